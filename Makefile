@@ -1,0 +1,21 @@
+# The two commands a new user needs: `make demo` and `make test`.
+VENV ?= .venv
+PYTHON := $(VENV)/bin/python
+OUT ?= results
+
+.PHONY: install test demo benchmarks clean
+
+install:
+	@bash scripts/install.sh
+
+test: install
+	$(PYTHON) -m pytest -q tests
+
+demo: install
+	$(PYTHON) case_studies/rigid_scara_time_optimal.py --demo --out $(OUT)/rigid_scara_demo
+
+benchmarks: install
+	$(PYTHON) benchmarks/collocation_scaling.py
+
+clean:
+	rm -rf $(OUT) .pytest_cache

@@ -1,0 +1,258 @@
+"""Dynamics in mass-matrix form, ``E(x, xi) dx/dt = F(x, u, xi)``, with two backends.
+
+Every model in the package (a rigid robot derived with Lagrange's equations, an
+assembled ANCF multibody system, a textbook double integrator) is handed to a
+transcription as a :class:`Dynamics`.  A dynamics object knows how to
+
+* write its equations onto Pyomo variables (the collocation side), and
+* evaluate ``f = E^{-1} F`` and the Jacobians ``df/dx``, ``df/du``, ``df/dxi`` on
+  numpy arrays (the shooting and verification side).
+
+Both backends come from the same symbolic source, so a collocation solution and a
+shooting re-simulation describe the same system.
+
+:class:`SymbolicDynamics` covers any model given as sympy expressions; large
+multibody systems implement the protocol element by element instead.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Sequence
+
+import numpy as np
+import sympy as sp
+
+from pyomo_ancf import sympy_bridge
+
+
+class Dynamics(abc.ABC):
+    """Abstract dynamics ``E(x, xi) dx/dt = F(x, u, xi)``.
+
+    Subclasses set :attr:`state_names`, :attr:`control_names`,
+    :attr:`parameter_names` (design parameters ``xi``; may be empty),
+    :attr:`parameter_values` (their nominal values) and
+    :attr:`state_symbols` (one sympy symbol per state, used to write objectives
+    and constraints of a problem on this system), and implement the methods below.
+    """
+
+    state_names: tuple[str, ...]
+    control_names: tuple[str, ...]
+    parameter_names: tuple[str, ...] = ()
+    parameter_values: np.ndarray = np.zeros(0)
+    state_symbols: tuple[sp.Symbol, ...]
+    control_symbols: tuple[sp.Symbol, ...]
+    parameter_symbols: tuple[sp.Symbol, ...] = ()
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_controls(self) -> int:
+        return len(self.control_names)
+
+    @property
+    def n_parameters(self) -> int:
+        return len(self.parameter_names)
+
+    # -- Pyomo backend ---------------------------------------------------
+    @abc.abstractmethod
+    def add_to_pyomo(self, block, time, x, dxdt, u, xi, scale):
+        """Add ``E(x) dxdt = scale * F(x, u, xi)`` at every point of ``time``.
+
+        Parameters
+        ----------
+        block : pyomo Block
+            Where the constraint (and any helper ``Expression``) is added.
+        time : pyomo.dae ContinuousSet
+        x, dxdt : indexed by ``(t, i)``, ``i in range(n_states)``
+            State variables and their ``DerivativeVar``.
+        u : indexed by ``(t, j)``, ``j in range(n_controls)``
+            Controls (Var or Expression).
+        xi : indexed by ``l in range(n_parameters)`` (Var or Param), or an empty list.
+        scale : float or scalar Var
+            ``tf`` when time is normalized, 1 otherwise.
+
+        Returns
+        -------
+        Constraint indexed by ``(t, i)``: the equation for row ``i`` of ``E dx/dt``.
+        """
+
+    # -- numeric backend -------------------------------------------------
+    @abc.abstractmethod
+    def mass_matrix(self, x, xi=None) -> np.ndarray:
+        """``E(x, xi)``, shape ``(n, n)``."""
+
+    @abc.abstractmethod
+    def force(self, x, u, xi=None) -> np.ndarray:
+        """``F(x, u, xi)``, shape ``(n,)``."""
+
+    @abc.abstractmethod
+    def rhs(self, x, u, xi=None) -> np.ndarray:
+        """``f = E^{-1} F``, shape ``(n,)``."""
+
+    @abc.abstractmethod
+    def jacobians(self, x, u, xi=None):
+        """Return ``(f, f_x, f_u, f_xi)`` with shapes ``(n,), (n, n), (n, m), (n, p)``."""
+
+    def _xi(self, xi):
+        if xi is None:
+            return np.asarray(self.parameter_values, dtype=float)
+        xi = np.asarray(xi, dtype=float).reshape(-1)
+        if xi.size != self.n_parameters:
+            raise ValueError(
+                f"xi: expected {self.n_parameters} design parameters "
+                f"{list(self.parameter_names)}, got {xi.size}"
+            )
+        return xi
+
+
+def _symbols(names: Sequence[str], given, what: str):
+    if given is None:
+        return tuple(sp.Symbol(n) for n in names)
+    given = tuple(given)
+    for s in given:
+        if not isinstance(s, sp.Symbol):
+            raise TypeError(f"{what}: expected sympy Symbols, got {s!r}")
+    return given
+
+
+class SymbolicDynamics(Dynamics):
+    """Dynamics given as sympy expressions.
+
+    Parameters
+    ----------
+    states : sequence of sympy.Symbol, length n
+    controls : sequence of sympy.Symbol, length m
+    force : sequence of sympy expressions, length n
+        ``F(x, u, xi)``; with ``mass=None`` this is ``f`` itself.
+    mass : sympy Matrix (n, n), optional
+        ``E(x, xi)``; must be invertible along trajectories.  Defaults to identity.
+    parameters : sequence of sympy.Symbol, length p, optional
+        Design parameters ``xi``.
+    parameter_values : sequence of float, length p
+        Nominal values of ``xi``.
+
+    The symbolic Jacobians are formed once, on first numeric use, and cached.
+    """
+
+    def __init__(self, states, controls, force, mass=None, parameters=(), parameter_values=()):
+        self.state_symbols = _symbols([], states, "states")
+        self.control_symbols = _symbols([], controls, "controls")
+        self.parameter_symbols = _symbols([], parameters, "parameters")
+        self.state_names = tuple(str(s) for s in self.state_symbols)
+        self.control_names = tuple(str(s) for s in self.control_symbols)
+        self.parameter_names = tuple(str(s) for s in self.parameter_symbols)
+        n, m, p = len(self.state_symbols), len(self.control_symbols), len(self.parameter_symbols)
+        if n == 0:
+            raise ValueError("states: at least one state is needed")
+        F = sp.Matrix(list(force))
+        if F.shape != (n, 1):
+            raise ValueError(f"force: expected {n} expressions (one per state), got {F.shape[0]}")
+        E = sp.eye(n) if mass is None else sp.Matrix(mass)
+        if E.shape != (n, n):
+            raise ValueError(f"mass: expected shape ({n}, {n}), got {E.shape}")
+        allowed = set(self.state_symbols) | set(self.control_symbols) | set(self.parameter_symbols)
+        for name, expr in (("force", F), ("mass", E)):
+            extra = expr.free_symbols - allowed
+            if extra:
+                raise ValueError(
+                    f"{name}: symbols {sorted(map(str, extra))} are neither states, controls nor parameters"
+                )
+        if len(parameter_values) != p:
+            raise ValueError(f"parameter_values: expected {p} values, got {len(parameter_values)}")
+        self.parameter_values = np.asarray(parameter_values, dtype=float)
+        self.F = F
+        self.E = E
+        self.identity_mass = mass is None
+        self._numeric = None
+
+    # -- Pyomo -----------------------------------------------------------
+    def add_to_pyomo(self, block, time, x, dxdt, u, xi, scale):
+        import pyomo.environ as pyo
+
+        n, m, p = self.n_states, self.n_controls, self.n_parameters
+        args = (*self.state_symbols, *self.control_symbols, *self.parameter_symbols)
+        F = [sympy_bridge.to_pyomo_function(args, self.F[i]) for i in range(n)]
+        E = [[sympy_bridge.to_pyomo_function(args, self.E[i, j]) for j in range(n)] for i in range(n)]
+        nonzero = [[self.E[i, j] != 0 for j in range(n)] for i in range(n)]
+
+        def rule(b, t, i):
+            vals = [x[t, a] for a in range(n)] + [u[t, j] for j in range(m)] + [xi[l] for l in range(p)]
+            lhs = sum(E[i][j](*vals) * dxdt[t, j] for j in range(n) if nonzero[i][j])
+            return lhs == scale * F[i](*vals)
+
+        con = pyo.Constraint(time, range(n), rule=rule)
+        block.add_component(sympy_bridge.unique_name(block, "ode"), con)
+        return con
+
+    # -- numeric ---------------------------------------------------------
+    def _compile(self):
+        if self._numeric is not None:
+            return self._numeric
+        args = (*self.state_symbols, *self.control_symbols, *self.parameter_symbols)
+        xs, us, ps = self.state_symbols, self.control_symbols, self.parameter_symbols
+        Fx = self.F.jacobian(xs) if xs else sp.zeros(self.n_states, 0)
+        Fu = self.F.jacobian(us) if us else sp.zeros(self.n_states, 0)
+        Fp = self.F.jacobian(ps) if ps else sp.zeros(self.n_states, 0)
+        lam = lambda M: sympy_bridge.to_numpy_function(args, M)
+        num = {"F": lam(self.F), "Fx": lam(Fx), "Fu": lam(Fu), "Fp": lam(Fp)}
+        if not self.identity_mass:
+            num["E"] = lam(self.E)
+            # dE/dx_k and dE/dxi_l as stacked matrices: the product rule for E^{-1}F.
+            num["Ex"] = [lam(self.E.diff(s)) for s in xs]
+            num["Ep"] = [lam(self.E.diff(s)) for s in ps]
+            num["E_const_x"] = all(self.E.diff(s).is_zero_matrix for s in xs)
+        self._numeric = num
+        return num
+
+    def _args(self, x, u, xi):
+        x = np.asarray(x, dtype=float).reshape(-1)
+        u = np.asarray(u, dtype=float).reshape(-1)
+        if x.size != self.n_states:
+            raise ValueError(f"x: expected {self.n_states} states, got {x.size}")
+        if u.size != self.n_controls:
+            raise ValueError(f"u: expected {self.n_controls} controls, got {u.size}")
+        return (*x, *u, *self._xi(xi))
+
+    def mass_matrix(self, x, xi=None):
+        if self.identity_mass:
+            return np.eye(self.n_states)
+        num = self._compile()
+        args = self._args(x, np.zeros(self.n_controls), xi)
+        return np.asarray(num["E"](*args), dtype=float).reshape(self.n_states, self.n_states)
+
+    def force(self, x, u, xi=None):
+        num = self._compile()
+        return np.asarray(num["F"](*self._args(x, u, xi)), dtype=float).reshape(-1)
+
+    def rhs(self, x, u, xi=None):
+        F = self.force(x, u, xi)
+        if self.identity_mass:
+            return F
+        return np.linalg.solve(self.mass_matrix(x, xi), F)
+
+    def jacobians(self, x, u, xi=None):
+        num = self._compile()
+        n, m, p = self.n_states, self.n_controls, self.n_parameters
+        args = self._args(x, u, xi)
+        F = np.asarray(num["F"](*args), dtype=float).reshape(n)
+        Fx = np.asarray(num["Fx"](*args), dtype=float).reshape(n, n)
+        Fu = np.asarray(num["Fu"](*args), dtype=float).reshape(n, m)
+        Fp = np.asarray(num["Fp"](*args), dtype=float).reshape(n, p)
+        if self.identity_mass:
+            return F, Fx, Fu, Fp
+        E = np.asarray(num["E"](*args), dtype=float).reshape(n, n)
+        f = np.linalg.solve(E, F)
+        # d(E^{-1}F)/ds = E^{-1} (dF/ds - dE/ds f)
+        if not num["E_const_x"]:
+            Fx = Fx - np.column_stack(
+                [np.asarray(dE(*args), dtype=float).reshape(n, n) @ f for dE in num["Ex"]]
+            )
+        if p:
+            Fp = Fp - np.column_stack(
+                [np.asarray(dE(*args), dtype=float).reshape(n, n) @ f for dE in num["Ep"]]
+            )
+        sol = np.linalg.solve(E, np.hstack([Fx, Fu, Fp]))
+        return f, sol[:, :n], sol[:, n : n + m], sol[:, n + m :]

@@ -1,0 +1,1 @@
+"""Ready-made systems and problems from the papers (rigid SCARA, double integrator, ...)."""

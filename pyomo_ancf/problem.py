@@ -1,0 +1,309 @@
+"""An optimal control problem as plain data, checked before any model is built.
+
+The same :class:`OptimalControlProblem` goes to the collocation transcription
+(Pyomo.DAE) and to the single-shooting transcription.  Objective, final and path
+constraints are sympy expressions in the dynamics' symbols (states ``x``,
+controls ``u``, design parameters ``xi``) and :data:`TF` for the final time.
+
+In normalized time ``tau = t / tf`` the problem reads::
+
+    min  J = tf * int_0^1 [L(x, u, xi) + P(u)] dtau + E(x(1), tf, xi)
+    s.t. dx/dtau = tf f(x, u, xi),  x(0) = x0,
+         phi(x(1), xi) = 0,  g(x, u, xi) <= 0,  lower <= u <= upper,
+
+where ``P`` is the papers' penalty when :class:`~pyomo_ancf.controls.PenaltyBounds`
+handles the bounds.  A time-optimal problem is ``lagrange=1, free_final_time=True``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+import sympy as sp
+
+from pyomo_ancf import sympy_bridge
+from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds, PiecewiseConstant
+from pyomo_ancf.dynamics import Dynamics
+
+#: The final time as a sympy symbol, for Mayer terms.
+TF = sp.Symbol("tf", positive=True)
+
+
+class ProblemError(ValueError):
+    """Inconsistent problem data (raised before any model is built)."""
+
+
+def _vector(name, value, size, allow_inf=False):
+    arr = np.atleast_1d(np.asarray(value, dtype=float)).reshape(-1)
+    if arr.size == 1 and size > 1:
+        arr = np.full(size, arr[0])
+    if arr.size != size:
+        raise ProblemError(f"{name}: expected {size} values, got {arr.size} ({value!r})")
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if np.any(bad):
+        raise ProblemError(f"{name}: values must be {'numbers' if allow_inf else 'finite'}, got {arr.tolist()}")
+    return arr
+
+
+@dataclass
+class OptimalControlProblem:
+    """Data of an optimal control problem (see the module docstring for the math).
+
+    Parameters
+    ----------
+    dynamics : Dynamics
+    x0 : sequence of float, shape (n,)
+        Initial state.
+    u_lower, u_upper : float or sequence, shape (m,)
+        Control bounds (``-inf``/``inf`` for none).
+    control : FreeControl | PiecewiseConstant | CubicSpline
+    bounds : HardBounds | PenaltyBounds
+    tf : float
+        The final time (fixed) or its initial guess (free).
+    free_final_time : bool
+    tf_bounds : (float, float)
+        Bounds on a free final time.
+    lagrange : sympy expression in (x, u, xi), default 0
+    mayer : sympy expression in (x, TF, xi), default 0 (x means the final state)
+    final_constraints : sequence of sympy expressions in (x, xi), each ``== 0`` at ``tau = 1``
+    path_constraints : sequence of sympy expressions in (x, u, xi), each ``<= 0`` along the motion
+    design : bool
+        If True the design parameters ``xi`` are optimization variables within ``xi_bounds``.
+    xi_bounds : (sequence, sequence), optional
+    x_final_guess : sequence of float, optional
+        A final state for the linear-interpolation initial guess.
+    name : str
+    """
+
+    dynamics: Dynamics
+    x0: Sequence[float]
+    u_lower: Any = -np.inf
+    u_upper: Any = np.inf
+    control: Any = field(default_factory=FreeControl)
+    bounds: Any = field(default_factory=HardBounds)
+    tf: float = 1.0
+    free_final_time: bool = False
+    tf_bounds: tuple = (1e-3, 1e3)
+    lagrange: Any = 0
+    mayer: Any = 0
+    final_constraints: Sequence[Any] = ()
+    path_constraints: Sequence[Any] = ()
+    design: bool = False
+    xi_bounds: Any = None
+    x_final_guess: Any = None
+    name: str = "ocp"
+
+    def __post_init__(self):
+        dyn = self.dynamics
+        if not isinstance(dyn, Dynamics):
+            raise ProblemError(f"dynamics: expected a pyomo_ancf Dynamics, got {type(dyn).__name__}")
+        n, m, p = dyn.n_states, dyn.n_controls, dyn.n_parameters
+        self.x0 = _vector("x0", self.x0, n)
+        self.u_lower = _vector("u_lower", self.u_lower, m, allow_inf=True)
+        self.u_upper = _vector("u_upper", self.u_upper, m, allow_inf=True)
+        for i in range(m):
+            if self.u_lower[i] > self.u_upper[i]:
+                raise ProblemError(
+                    f"u_lower[{i}] = {self.u_lower[i]} is above u_upper[{i}] = {self.u_upper[i]} "
+                    f"(control {dyn.control_names[i]!r})"
+                )
+        if not isinstance(self.control, (FreeControl, PiecewiseConstant, CubicSpline)):
+            raise ProblemError(
+                f"control: expected FreeControl(), PiecewiseConstant() or CubicSpline(k), got {self.control!r}"
+            )
+        if not isinstance(self.bounds, (HardBounds, PenaltyBounds)):
+            raise ProblemError(f"bounds: expected HardBounds() or PenaltyBounds(mu), got {self.bounds!r}")
+        if isinstance(self.bounds, PenaltyBounds):
+            try:
+                self.bounds.weights(m)
+            except ValueError as err:
+                raise ProblemError(str(err)) from None
+        if isinstance(self.bounds, HardBounds) and self.bounds.where == "nodes" and not isinstance(
+            self.control, CubicSpline
+        ):
+            raise ProblemError("bounds: HardBounds(where='nodes') needs control=CubicSpline(k)")
+        if not (np.isfinite(self.tf) and self.tf > 0):
+            raise ProblemError(f"tf: must be a positive number, got {self.tf!r}")
+        lo, hi = self.tf_bounds
+        if not (0 < lo <= hi):
+            raise ProblemError(f"tf_bounds: need 0 < lower <= upper, got {self.tf_bounds!r}")
+        if self.free_final_time and not lo <= self.tf <= hi:
+            raise ProblemError(f"tf: the guess {self.tf} lies outside tf_bounds {self.tf_bounds}")
+        self.free_final_time = bool(self.free_final_time)
+        xi0 = np.asarray(dyn.parameter_values, dtype=float)
+        if self.xi_bounds is None:
+            self.xi_bounds = (np.full(p, -np.inf), np.full(p, np.inf))
+        else:
+            self.xi_bounds = (
+                _vector("xi_bounds[0]", self.xi_bounds[0], p, allow_inf=True),
+                _vector("xi_bounds[1]", self.xi_bounds[1], p, allow_inf=True),
+            )
+        for l in range(p):
+            lo_l, hi_l = self.xi_bounds[0][l], self.xi_bounds[1][l]
+            if lo_l > hi_l:
+                raise ProblemError(f"xi_bounds: lower {lo_l} above upper {hi_l} for {dyn.parameter_names[l]!r}")
+            if not lo_l <= xi0[l] <= hi_l:
+                raise ProblemError(
+                    f"xi: {dyn.parameter_names[l]} = {xi0[l]} lies outside its bounds [{lo_l}, {hi_l}]"
+                )
+        if self.design and p == 0:
+            raise ProblemError("design: True needs design parameters in the dynamics, which has none")
+        if self.x_final_guess is not None:
+            self.x_final_guess = _vector("x_final_guess", self.x_final_guess, n)
+        xs, us, ps = set(dyn.state_symbols), set(dyn.control_symbols), set(dyn.parameter_symbols)
+        self.lagrange = self._check_expr("lagrange", self.lagrange, xs | us | ps)
+        self.mayer = self._check_expr("mayer", self.mayer, xs | ps | {TF})
+        self.final_constraints = tuple(
+            self._check_expr(f"final_constraints[{i}]", e, xs | ps) for i, e in enumerate(self.final_constraints)
+        )
+        self.path_constraints = tuple(
+            self._check_expr(f"path_constraints[{i}]", e, xs | us | ps) for i, e in enumerate(self.path_constraints)
+        )
+        if len(self.final_constraints) > n:
+            raise ProblemError(f"final_constraints: {len(self.final_constraints)} constraints on only {n} states")
+        self._numeric = None
+
+    @staticmethod
+    def _check_expr(name, expr, allowed):
+        try:
+            expr = sp.sympify(expr)
+        except (sp.SympifyError, TypeError) as err:
+            raise ProblemError(f"{name}: not a sympy expression ({expr!r}): {err}") from None
+        if not isinstance(expr, sp.Expr):
+            raise ProblemError(f"{name}: expected a scalar expression, got {type(expr).__name__}")
+        extra = expr.free_symbols - allowed
+        if extra:
+            raise ProblemError(f"{name}: unknown symbols {sorted(map(str, extra))}")
+        return expr
+
+    # -- conveniences -----------------------------------------------------
+    @property
+    def n_states(self):
+        return self.dynamics.n_states
+
+    @property
+    def n_controls(self):
+        return self.dynamics.n_controls
+
+    @property
+    def n_parameters(self):
+        return self.dynamics.n_parameters
+
+    @property
+    def xi(self) -> np.ndarray:
+        return np.asarray(self.dynamics.parameter_values, dtype=float)
+
+    @property
+    def has_penalty(self) -> bool:
+        return isinstance(self.bounds, PenaltyBounds)
+
+    def penalty(self, u) -> np.ndarray:
+        """Penalty ``P(u)`` at controls of shape ``(N, m)``; zeros under hard bounds."""
+        u = np.atleast_2d(u)
+        if not self.has_penalty:
+            return np.zeros(u.shape[0])
+        return self.bounds.value(u, self.u_lower, self.u_upper)
+
+    def penalty_gradient(self, u) -> np.ndarray:
+        u = np.atleast_2d(u)
+        if not self.has_penalty:
+            return np.zeros_like(u)
+        return self.bounds.gradient(u, self.u_lower, self.u_upper)
+
+    def replace(self, **changes) -> "OptimalControlProblem":
+        """A copy with some fields changed, validated again."""
+        import dataclasses
+
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        unknown = set(changes) - set(fields)
+        if unknown:
+            raise ProblemError(f"replace: unknown fields {sorted(unknown)}")
+        fields.update(changes)
+        return OptimalControlProblem(**fields)
+
+    def numeric(self) -> "NumericProblemFunctions":
+        """Numpy callables for the objective and constraint terms (built once, cached)."""
+        if self._numeric is None:
+            self._numeric = NumericProblemFunctions(self)
+        return self._numeric
+
+
+class NumericProblemFunctions:
+    """Lambdified objective and constraint terms with their symbolic gradients.
+
+    All functions take flat numpy arrays.  ``lagrange(x, u, xi) -> float`` and
+    ``lagrange_grad(x, u, xi) -> (L_x (n,), L_u (m,), L_xi (p,))``;
+    ``mayer(xf, tf, xi)`` and ``mayer_grad -> (E_x, E_tf, E_xi)``;
+    ``phi(xf, xi) -> (q,)``, ``phi_jac -> (phi_x (q, n), phi_xi (q, p))``;
+    ``path(x, u, xi) -> (r,)``, ``path_jac -> (g_x, g_u, g_xi)``.
+    """
+
+    def __init__(self, problem: OptimalControlProblem):
+        dyn = problem.dynamics
+        xs, us, ps = list(dyn.state_symbols), list(dyn.control_symbols), list(dyn.parameter_symbols)
+        self.n, self.m, self.p = len(xs), len(us), len(ps)
+        args_xu = (*xs, *us, *ps)
+        args_x = (*xs, *ps)
+        args_e = (*xs, TF, *ps)
+
+        def jac(exprs, syms):
+            M = sp.Matrix(exprs)
+            if not syms:
+                return sp.zeros(M.shape[0], 0)
+            return M.jacobian(syms) if M.shape[0] else sp.zeros(0, len(syms))
+
+        def f(args, exprs, rows, cols):
+            fn = sympy_bridge.to_numpy_function(args, sp.Matrix(exprs) if rows else sp.zeros(0, 1))
+            return lambda *a: np.asarray(fn(*a), dtype=float).reshape(rows, cols)
+
+        L = sp.Matrix([problem.lagrange])
+        self._L = f(args_xu, [problem.lagrange], 1, 1)
+        self._Lx = f(args_xu, jac(L, xs).T, self.n, 1) if self.n else None
+        self._Lu = f(args_xu, jac(L, us).T, self.m, 1)
+        self._Lp = f(args_xu, jac(L, ps).T, self.p, 1)
+        E = sp.Matrix([problem.mayer])
+        self._E = f(args_e, [problem.mayer], 1, 1)
+        self._Ex = f(args_e, jac(E, xs).T, self.n, 1)
+        self._Etf = f(args_e, [sp.diff(problem.mayer, TF)], 1, 1)
+        self._Ep = f(args_e, jac(E, ps).T, self.p, 1)
+        phi = list(problem.final_constraints)
+        self.q = len(phi)
+        self._phi = f(args_x, phi, self.q, 1)
+        self._phix = f(args_x, jac(phi, xs), self.q, self.n)
+        self._phip = f(args_x, jac(phi, ps), self.q, self.p)
+        g = list(problem.path_constraints)
+        self.r = len(g)
+        self._g = f(args_xu, g, self.r, 1)
+        self._gx = f(args_xu, jac(g, xs), self.r, self.n)
+        self._gu = f(args_xu, jac(g, us), self.r, self.m)
+        self._gp = f(args_xu, jac(g, ps), self.r, self.p)
+
+    def lagrange(self, x, u, xi):
+        return float(self._L(*x, *u, *xi)[0, 0])
+
+    def lagrange_grad(self, x, u, xi):
+        a = (*x, *u, *xi)
+        return self._Lx(*a)[:, 0], self._Lu(*a)[:, 0], self._Lp(*a)[:, 0]
+
+    def mayer(self, xf, tf, xi):
+        return float(self._E(*xf, tf, *xi)[0, 0])
+
+    def mayer_grad(self, xf, tf, xi):
+        a = (*xf, tf, *xi)
+        return self._Ex(*a)[:, 0], float(self._Etf(*a)[0, 0]), self._Ep(*a)[:, 0]
+
+    def phi(self, xf, xi):
+        return self._phi(*xf, *xi)[:, 0]
+
+    def phi_jac(self, xf, xi):
+        a = (*xf, *xi)
+        return self._phix(*a), self._phip(*a)
+
+    def path(self, x, u, xi):
+        return self._g(*x, *u, *xi)[:, 0]
+
+    def path_jac(self, x, u, xi):
+        a = (*x, *u, *xi)
+        return self._gx(*a), self._gu(*a), self._gp(*a)

@@ -1,0 +1,252 @@
+"""The one place that hands out Ipopt.
+
+Collocation models go to Ipopt through Pyomo's PyNumero (``PyomoNLP``, which
+needs the ASL library built by ``python -m pyomo.contrib.pynumero.build``) and
+cyipopt; shooting problems go to cyipopt directly.  Both are configured here by
+:class:`IpoptOptions`, and a missing piece is reported with the command that
+installs it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from pyomo.common.dependencies import attempt_import
+
+cyipopt, cyipopt_available = attempt_import("cyipopt")
+
+INSTALL_HINT = (
+    "run `make install` in the pyomo_ancf checkout, or by hand: "
+    "apt-get install coinor-libipopt-dev libamplsolver-dev libmumps-seq-dev liblapack-dev "
+    "libblas-dev pkg-config cmake g++ && pip install cyipopt && "
+    "python -m pyomo.contrib.pynumero.build -DASL_INCLUDE_DIR=/usr/include/ampl-netlib-solvers "
+    "-DASL_LIBRARY=/usr/lib/$(gcc -print-multiarch)/libamplsolver.so"
+)
+
+# Ipopt's return codes, named the way a Solution reports them.
+_STATUS_WORDS = {
+    0: "optimal",
+    1: "acceptable",
+    2: "infeasible",
+    3: "search_direction_too_small",
+    4: "diverging",
+    5: "user_stop",
+    6: "feasible_point_found",
+    -1: "max_iterations",
+    -2: "restoration_failed",
+    -3: "step_computation_error",
+    -4: "max_cpu_time",
+    -10: "not_enough_degrees_of_freedom",
+    -11: "invalid_problem",
+    -12: "invalid_option",
+    -13: "invalid_number",
+    -100: "unrecoverable_exception",
+    -101: "non_ipopt_exception",
+    -102: "insufficient_memory",
+    -199: "internal_error",
+}
+
+
+def status_word(code: int) -> str:
+    """The Solution status for an Ipopt return code (``'optimal'`` only for code 0)."""
+    return _STATUS_WORDS.get(int(code), f"ipopt_status_{int(code)}")
+
+
+class SolverUnavailable(RuntimeError):
+    """Ipopt, cyipopt or PyNumero's ASL library is missing."""
+
+
+def check_cyipopt():
+    """Raise :class:`SolverUnavailable` unless cyipopt imports."""
+    if not cyipopt_available:
+        raise SolverUnavailable(f"cyipopt (the Python interface to Ipopt) is not importable; {INSTALL_HINT}")
+
+
+def check_pynumero():
+    """Raise :class:`SolverUnavailable` unless PyNumero can write and evaluate NL files."""
+    check_cyipopt()
+    from pyomo.contrib.pynumero.asl import AmplInterface
+
+    if not AmplInterface.available():
+        raise SolverUnavailable(
+            "PyNumero's ASL library (libpynumero_ASL.so) was not found, so Pyomo models "
+            f"cannot be handed to Ipopt; {INSTALL_HINT}"
+        )
+
+
+_ALLOWED_LINEAR_SOLVERS = ("mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso")
+
+
+@dataclass(frozen=True)
+class IpoptOptions:
+    """Ipopt settings used by every solve in the package.
+
+    Parameters
+    ----------
+    tol : float
+        Ipopt's ``tol`` (scaled NLP error).
+    max_iter : int
+    linear_solver : str
+        ``'mumps'`` is what Debian's Ipopt ships.
+    print_level : int
+        Ipopt's own log level (0 = silent, 5 = the usual iteration table).
+    progress : bool
+        Print a compact line every ``progress_every`` iterations (independent of Ipopt's log).
+    hessian_approximation : str
+        ``'exact'`` (collocation) or ``'limited-memory'`` (shooting).
+    extra : dict
+        Any further Ipopt option, passed as is.
+    """
+
+    tol: float = 1e-8
+    max_iter: int = 3000
+    linear_solver: str = "mumps"
+    print_level: int = 0
+    progress: bool = False
+    progress_every: int = 10
+    hessian_approximation: str = "exact"
+    acceptable_tol: float = 1e-6
+    max_cpu_time: float = 1e6
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not self.tol > 0:
+            raise ValueError(f"IpoptOptions.tol must be positive, got {self.tol!r}")
+        if int(self.max_iter) < 0:
+            raise ValueError(f"IpoptOptions.max_iter must be >= 0, got {self.max_iter!r}")
+        if self.linear_solver not in _ALLOWED_LINEAR_SOLVERS:
+            raise ValueError(
+                f"IpoptOptions.linear_solver must be one of {_ALLOWED_LINEAR_SOLVERS}, got {self.linear_solver!r}"
+            )
+        if self.hessian_approximation not in ("exact", "limited-memory"):
+            raise ValueError(
+                "IpoptOptions.hessian_approximation must be 'exact' or 'limited-memory', "
+                f"got {self.hessian_approximation!r}"
+            )
+        if not 0 <= int(self.print_level) <= 12:
+            raise ValueError(f"IpoptOptions.print_level must be in 0..12, got {self.print_level!r}")
+
+    def replace(self, **changes) -> "IpoptOptions":
+        """A copy with some fields changed (unknown names raise ``TypeError``)."""
+        return dataclasses.replace(self, **changes)
+
+    def as_ipopt(self) -> dict[str, Any]:
+        opts = {
+            "tol": float(self.tol),
+            "max_iter": int(self.max_iter),
+            "linear_solver": self.linear_solver,
+            "print_level": int(self.print_level),
+            "hessian_approximation": self.hessian_approximation,
+            "acceptable_tol": float(self.acceptable_tol),
+            "max_cpu_time": float(self.max_cpu_time),
+            "sb": "yes",
+        }
+        opts.update(self.extra)
+        return opts
+
+
+@dataclass
+class SolveReport:
+    """What one Ipopt run did (plain data)."""
+
+    status: str
+    message: str
+    return_code: int
+    iterations: int
+    objective: float
+    handover_seconds: float
+    solve_seconds: float
+    constraint_violation: float = float("nan")
+
+
+class _Progress:
+    """Counts iterations and, if asked, prints a compact line per ``every`` iterations."""
+
+    def __init__(self, enabled: bool, every: int, stream=None):
+        self.enabled = enabled
+        self.every = max(1, int(every))
+        self.iterations = 0
+        self.stream = stream or sys.stdout
+        self.t0 = time.perf_counter()
+
+    def __call__(self, iter_count, obj_value, inf_pr, inf_du, mu):
+        self.iterations = int(iter_count)
+        if self.enabled and iter_count % self.every == 0:
+            print(
+                f"  iter {iter_count:5d}  objective {obj_value: .8e}  primal_inf {inf_pr:.2e}  "
+                f"dual_inf {inf_du:.2e}  mu {mu:.1e}  {time.perf_counter() - self.t0:7.1f} s",
+                file=self.stream,
+                flush=True,
+            )
+        return True
+
+
+def solve_pyomo(model, options: IpoptOptions | None = None) -> SolveReport:
+    """Solve a Pyomo model with Ipopt through PyNumero and cyipopt.
+
+    Primal values, constraint duals (into ``model.dual`` if that import Suffix exists)
+    and bound multipliers are loaded back into the model whatever the outcome, so
+    the caller can inspect a failed point; the report's ``status`` says what happened.
+    """
+    options = options or IpoptOptions()
+    check_pynumero()
+    from pyomo.contrib.pynumero.interfaces.cyipopt_interface import CyIpoptNLP
+    from pyomo.contrib.pynumero.interfaces.pyomo_nlp import PyomoNLP
+
+    t0 = time.perf_counter()
+    nlp = PyomoNLP(model)
+    handover = time.perf_counter() - t0
+
+    progress = _Progress(options.progress, options.progress_every)
+
+    # Pyomo picks the callback signature by counting positional parameters: spell all 13 out.
+    def callback(nlp_, problem_, alg_mod, iter_count, obj_value, inf_pr, inf_du, mu, d_norm, reg, a_du, a_pr, ls):
+        return progress(iter_count, obj_value, inf_pr, inf_du, mu)
+
+    problem = CyIpoptNLP(nlp, intermediate_callback=callback)
+    for key, value in options.as_ipopt().items():
+        problem.add_option(key, value)
+    t1 = time.perf_counter()
+    x, info = problem.solve(problem.x_init())
+    solve_seconds = time.perf_counter() - t1
+    nlp.set_primals(x)
+    nlp.set_duals(info["mult_g"])
+    nlp.load_state_into_pyomo(bound_multipliers=(info["mult_x_L"], info["mult_x_U"]))
+    msg = info["status_msg"]
+    if isinstance(msg, bytes):
+        msg = msg.decode(errors="replace")
+    viol = float("nan")
+    try:
+        import numpy as np
+
+        g = nlp.evaluate_constraints()
+        lo, hi = nlp.constraints_lb(), nlp.constraints_ub()
+        viol = float(np.max(np.concatenate([[0.0], lo - g, g - hi]))) if g.size else 0.0
+    except Exception:  # an evaluation error at the last point: leave nan
+        pass
+    problem.close()
+    return SolveReport(
+        status=status_word(info["status"]),
+        message=msg,
+        return_code=int(info["status"]),
+        iterations=progress.iterations,
+        objective=float(info["obj_val"]),
+        handover_seconds=handover,
+        solve_seconds=solve_seconds,
+        constraint_violation=viol,
+    )
+
+
+def ipopt_available() -> bool:
+    """True when both cyipopt and PyNumero's ASL library are usable."""
+    try:
+        check_pynumero()
+    except SolverUnavailable:
+        return False
+    return True

@@ -1,0 +1,64 @@
+"""Turn sympy expressions into Pyomo expressions and numpy callables.
+
+One symbolic source feeds both backends: :func:`to_pyomo_function` maps the
+elementary functions onto Pyomo's intrinsic functions (so the NL writer sees
+``sin``, ``cos``, ... and Ipopt gets exact derivatives), :func:`to_numpy_function`
+lambdifies with numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sympy as sp
+
+
+def _pyomo_modules():
+    import pyomo.environ as pyo
+
+    return [
+        {
+            "sin": pyo.sin,
+            "cos": pyo.cos,
+            "tan": pyo.tan,
+            "asin": pyo.asin,
+            "acos": pyo.acos,
+            "atan": pyo.atan,
+            "exp": pyo.exp,
+            "log": pyo.log,
+            "sqrt": pyo.sqrt,
+            "sinh": pyo.sinh,
+            "cosh": pyo.cosh,
+            "tanh": pyo.tanh,
+            "pi": np.pi,
+            "E": np.e,
+        },
+        "math",
+    ]
+
+
+def to_pyomo_function(args, expr):
+    """Callable ``g(*pyomo_objects) -> pyomo expression`` for one scalar sympy ``expr``.
+
+    Constants come back as floats; functions outside the elementary set raise
+    ``NameError`` at call time with the function's name.
+    """
+    expr = sp.sympify(expr)
+    if expr.is_number:
+        value = float(expr)
+        return lambda *a: value
+    return sp.lambdify(args, expr, modules=_pyomo_modules(), cse=False)
+
+
+def to_numpy_function(args, expr):
+    """Numpy callable of a scalar or matrix sympy expression (common subexpressions shared)."""
+    return sp.lambdify(args, expr, modules="numpy", cse=True)
+
+
+def unique_name(block, base: str) -> str:
+    """A component name on ``block`` starting with ``base`` that is not taken yet."""
+    if block.component(base) is None:
+        return base
+    i = 1
+    while block.component(f"{base}_{i}") is not None:
+        i += 1
+    return f"{base}_{i}"

@@ -1,0 +1,424 @@
+"""Full collocation of an :class:`~pyomo_ancf.problem.OptimalControlProblem` with Pyomo.DAE.
+
+The problem is written in normalized time ``tau in [0, 1]`` over a
+``ContinuousSet`` that ``dae.collocation`` discretizes (Radau or Legendre,
+``nfe`` finite elements, ``ncp`` points each); a free final time is the Var
+``tf`` that scales the right-hand side.  The result is an open Pyomo model:
+every Var, Constraint and the ContinuousSet can be reached and changed before
+:meth:`CollocationModel.solve` hands it to Ipopt.
+
+Components of ``CollocationModel.model``:
+
+``tau``
+    the ContinuousSet; ``x[tau, i]``, ``dx[tau, i]`` states and their derivatives;
+``u[tau, j]``
+    controls (a Var for free control, an Expression of ``u_nodes[j, k]`` for a
+    spline, of ``u_elem[e, j]`` for piecewise constant);
+``tf``, ``xi[l]``
+    final time and design parameters (fixed unless free / ``design=True``);
+``ode``
+    the dynamics' equations (returned by ``Dynamics.add_to_pyomo``);
+``cost``, ``dcost``, ``cost_ode``
+    the running cost ``tf * (L + P)`` integrated as an extra state;
+``slack_up``, ``slack_lo`` (with ``slack_up_def``, ``slack_lo_def``)
+    the smooth penalty form;
+``final``, ``path``, ``u_bound``
+    final constraints, path constraints, hard bounds at points;
+``obj``, ``dual``
+    the objective and the import Suffix for multipliers.
+
+Equations are written at the *active* points, where collocation imposes the ODE:
+every point but ``tau = 0`` for Radau, the interior points for Legendre.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pyomo_ancf import sympy_bridge
+from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds, PiecewiseConstant
+from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
+from pyomo_ancf.solution import Solution
+from pyomo_ancf.solver import IpoptOptions, solve_pyomo
+from pyomo_ancf.transcription.initial_guess import as_guess
+
+_SCHEMES = {"radau": "LAGRANGE-RADAU", "legendre": "LAGRANGE-LEGENDRE"}
+
+
+@dataclass(frozen=True)
+class Collocation:
+    """Pyomo.DAE collocation settings.
+
+    Parameters
+    ----------
+    nfe : int
+        Number of finite elements (equidistant in ``tau``).
+    ncp : int
+        Collocation points per element.
+    scheme : {'radau', 'legendre'}
+    """
+
+    nfe: int = 50
+    ncp: int = 3
+    scheme: str = "radau"
+
+    def __post_init__(self):
+        if not isinstance(self.nfe, (int, np.integer)) or self.nfe < 1:
+            raise ValueError(f"Collocation.nfe must be a positive integer, got {self.nfe!r}")
+        if not isinstance(self.ncp, (int, np.integer)) or not 1 <= self.ncp <= 10:
+            raise ValueError(f"Collocation.ncp must be an integer in 1..10, got {self.ncp!r}")
+        if self.scheme not in _SCHEMES:
+            raise ValueError(f"Collocation.scheme must be one of {sorted(_SCHEMES)}, got {self.scheme!r}")
+
+    def transcribe(self, problem: OptimalControlProblem, initial_guess=None) -> "CollocationModel":
+        """Build the Pyomo model (not solved)."""
+        return CollocationModel(problem, self, initial_guess)
+
+    def solve(self, problem: OptimalControlProblem, initial_guess=None, options: IpoptOptions | None = None) -> Solution:
+        """Transcribe and solve in one call."""
+        return self.transcribe(problem, initial_guess).solve(options)
+
+
+def _quadrature_weights(nodes: np.ndarray) -> np.ndarray:
+    """Weights ``int_0^1 l_j(s) ds`` of the Lagrange basis on ``nodes`` in ``(0, 1]``."""
+    k = nodes.size
+    V = np.vander(nodes, k, increasing=True)  # V[i, p] = nodes_i^p
+    moments = 1.0 / np.arange(1, k + 1)
+    return np.linalg.solve(V.T, moments)
+
+
+class CollocationModel:
+    """A transcribed problem: the Pyomo model plus what is needed to read a Solution back.
+
+    Attributes
+    ----------
+    model : pyomo ConcreteModel
+    problem : OptimalControlProblem
+    collocation : Collocation
+    build_seconds : float
+    """
+
+    def __init__(self, problem: OptimalControlProblem, collocation: Collocation, initial_guess=None):
+        if not isinstance(problem, OptimalControlProblem):
+            raise ProblemError(f"problem: expected an OptimalControlProblem, got {type(problem).__name__}")
+        self.problem = problem
+        self.collocation = collocation
+        guess = as_guess(initial_guess)
+        t0 = _time.perf_counter()
+        self._build()
+        self._initialize(guess)
+        self.build_seconds = _time.perf_counter() - t0
+
+    # -- construction -------------------------------------------------------
+    def _build(self):
+        import pyomo.dae as dae
+        import pyomo.environ as pyo
+
+        pb, col = self.problem, self.collocation
+        dyn = pb.dynamics
+        n, mc, p = pb.n_states, pb.n_controls, pb.n_parameters
+        m = pyo.ConcreteModel(name=pb.name)
+        self.model = m
+        m.tau = dae.ContinuousSet(bounds=(0.0, 1.0))
+        m.x = pyo.Var(m.tau, range(n), initialize=0.0)
+        m.dx = dae.DerivativeVar(m.x, wrt=m.tau, initialize=0.0)
+        has_cost = pb.has_penalty or sp_nonzero(pb.lagrange)
+        if has_cost:
+            m.cost = pyo.Var(m.tau, initialize=0.0)
+            m.dcost = dae.DerivativeVar(m.cost, wrt=m.tau, initialize=0.0)
+        if isinstance(pb.control, FreeControl):
+            m.u = pyo.Var(m.tau, range(mc), initialize=0.0)
+        pyo.TransformationFactory("dae.collocation").apply_to(
+            m, nfe=col.nfe, ncp=col.ncp, scheme=_SCHEMES[col.scheme], wrt=m.tau
+        )
+        tau = np.array(sorted(m.tau))
+        fe = np.array(sorted(m.tau.get_finite_elements()))
+        self.tau = tau
+        self.finite_elements = fe
+        boundary = np.isin(tau, fe)
+        if col.scheme == "radau":
+            active = tau > 0.0
+        else:
+            active = ~boundary
+        self.active = active
+        active_pts = [float(t) for t, a in zip(tau, active) if a]
+        self._active_pts = active_pts
+        # element index of each point (Radau: (t_e, t_e+1] belongs to element e)
+        elem = np.clip(np.searchsorted(fe, tau, side="left") - 1, 0, col.nfe - 1)
+        self.element_of_point = elem
+        # quadrature weights for costate estimates
+        h = np.diff(fe)
+        first = tau[(tau > fe[0]) & (tau <= fe[1])] if col.scheme == "radau" else tau[(tau > fe[0]) & (tau < fe[1])]
+        w = _quadrature_weights((first - fe[0]) / h[0])
+        self._weights = {}
+        for e in range(col.nfe):
+            pts = tau[(elem == e) & active]
+            for j, t in enumerate(pts):
+                self._weights[float(t)] = h[e] * w[j]
+
+        # final time and design parameters
+        m.tf = pyo.Var(bounds=pb.tf_bounds, initialize=pb.tf)
+        if not pb.free_final_time:
+            m.tf.fix(pb.tf)
+        xi0 = pb.xi
+        lo, hi = pb.xi_bounds
+        m.xi = pyo.Var(
+            range(p),
+            initialize={l: float(xi0[l]) for l in range(p)},
+            bounds=lambda _m, l: (None if np.isinf(lo[l]) else lo[l], None if np.isinf(hi[l]) else hi[l]),
+        )
+        if not pb.design:
+            m.xi.fix()
+
+        # controls
+        ctrl = pb.control
+        if isinstance(ctrl, CubicSpline):
+            C = ctrl.matrix(tau)
+            self._C = C
+            m.u_nodes = pyo.Var(range(mc), range(ctrl.k), initialize=0.0)
+            rows = {float(t): C[i] for i, t in enumerate(tau)}
+
+            def u_rule(_m, t, j):
+                row = rows[float(t)]
+                return sum(float(row[k]) * _m.u_nodes[j, k] for k in range(ctrl.k) if row[k] != 0.0)
+
+            m.u = pyo.Expression(m.tau, range(mc), rule=u_rule)
+        elif isinstance(ctrl, PiecewiseConstant):
+            m.u_elem = pyo.Var(range(col.nfe), range(mc), initialize=0.0)
+            e_of = {float(t): int(e) for t, e in zip(tau, elem)}
+            m.u = pyo.Expression(m.tau, range(mc), rule=lambda _m, t, j: _m.u_elem[e_of[float(t)], j])
+
+        # initial state
+        for i in range(n):
+            m.x[0.0, i].fix(float(pb.x0[i]))
+
+        # dynamics, written by the system itself; rows at inactive points are switched off
+        m.ode = pyo.Block()
+        ode = dyn.add_to_pyomo(m.ode, m.tau, m.x, m.dx, m.u, m.xi, m.tf)
+        self.ode = ode
+        for t, a in zip(tau, active):
+            if not a:
+                for i in range(n):
+                    ode[float(t), i].deactivate()
+
+        # hard bounds
+        lo_u, hi_u = pb.u_lower, pb.u_upper
+        bnd = lambda v: None if np.isinf(v) else float(v)
+        if isinstance(pb.bounds, HardBounds):
+            if isinstance(ctrl, FreeControl):
+                for t in tau:
+                    for j in range(mc):
+                        m.u[float(t), j].setlb(bnd(lo_u[j]))
+                        m.u[float(t), j].setub(bnd(hi_u[j]))
+            elif isinstance(ctrl, PiecewiseConstant):
+                for e in range(col.nfe):
+                    for j in range(mc):
+                        m.u_elem[e, j].setlb(bnd(lo_u[j]))
+                        m.u_elem[e, j].setub(bnd(hi_u[j]))
+            elif pb.bounds.where == "nodes":
+                for j in range(mc):
+                    for k in range(ctrl.k):
+                        m.u_nodes[j, k].setlb(bnd(lo_u[j]))
+                        m.u_nodes[j, k].setub(bnd(hi_u[j]))
+            else:
+                m.u_bound = pyo.Constraint(
+                    active_pts,
+                    range(mc),
+                    rule=lambda _m, t, j: (bnd(lo_u[j]), _m.u[t, j], bnd(hi_u[j]))
+                    if not (np.isinf(lo_u[j]) and np.isinf(hi_u[j]))
+                    else pyo.Constraint.Skip,
+                )
+
+        # running cost with the smooth penalty
+        xs, us, ps = dyn.state_symbols, dyn.control_symbols, dyn.parameter_symbols
+        L = sympy_bridge.to_pyomo_function((*xs, *us, *ps), pb.lagrange)
+
+        def vals(_m, t):
+            return [_m.x[t, i] for i in range(n)] + [_m.u[t, j] for j in range(mc)] + [_m.xi[l] for l in range(p)]
+
+        if pb.has_penalty:
+            mu = pb.bounds.weights(mc)
+            up_j = [j for j in range(mc) if np.isfinite(hi_u[j])]
+            lo_j = [j for j in range(mc) if np.isfinite(lo_u[j])]
+            m.slack_up = pyo.Var(active_pts, up_j, bounds=(0.0, None), initialize=0.0)
+            m.slack_lo = pyo.Var(active_pts, lo_j, bounds=(0.0, None), initialize=0.0)
+            m.slack_up_def = pyo.Constraint(active_pts, up_j, rule=lambda _m, t, j: _m.slack_up[t, j] >= _m.u[t, j] - float(hi_u[j]))
+            m.slack_lo_def = pyo.Constraint(active_pts, lo_j, rule=lambda _m, t, j: _m.slack_lo[t, j] >= float(lo_u[j]) - _m.u[t, j])
+
+            def penalty(_m, t):
+                return sum(0.5 * mu[j] * _m.slack_up[t, j] ** 2 for j in up_j if mu[j] != 0) + sum(
+                    0.5 * mu[j] * _m.slack_lo[t, j] ** 2 for j in lo_j if mu[j] != 0
+                )
+
+        else:
+
+            def penalty(_m, t):
+                return 0.0
+
+        if has_cost:
+            m.cost[0.0].fix(0.0)
+            m.cost_ode = pyo.Constraint(
+                active_pts, rule=lambda _m, t: _m.dcost[t] == _m.tf * (L(*vals(_m, t)) + penalty(_m, t))
+            )
+
+        # final and path constraints
+        final_args = [m.x[1.0, i] for i in range(n)] + [m.xi[l] for l in range(p)]
+        phis = [sympy_bridge.to_pyomo_function((*xs, *ps), e) for e in pb.final_constraints]
+        m.final = pyo.Constraint(range(len(phis)), rule=lambda _m, r: phis[r](*final_args) == 0.0)
+        gs = [sympy_bridge.to_pyomo_function((*xs, *us, *ps), e) for e in pb.path_constraints]
+        if gs:
+            m.path = pyo.Constraint(active_pts, range(len(gs)), rule=lambda _m, t, r: gs[r](*vals(_m, t)) <= 0.0)
+
+        # objective
+        E = sympy_bridge.to_pyomo_function((*xs, TF, *ps), pb.mayer)
+        mayer_args = [m.x[1.0, i] for i in range(n)] + [m.tf] + [m.xi[l] for l in range(p)]
+        m.obj = pyo.Objective(expr=(m.cost[1.0] if has_cost else 0.0) + E(*mayer_args))
+        m.dual = pyo.Suffix(direction=pyo.Suffix.IMPORT)
+
+    def _initialize(self, guess):
+        import pyomo.environ as pyo
+
+        m, pb = self.model, self.problem
+        n, mc, p = pb.n_states, pb.n_controls, pb.n_parameters
+        g = guess.trajectory(pb, self.tau)
+        tf = float(np.clip(g.tf, *pb.tf_bounds))
+        if pb.free_final_time:
+            m.tf.set_value(tf)
+        if pb.design:
+            for l in range(p):
+                m.xi[l].set_value(float(g.xi[l]))
+        tau = self.tau
+        dx = np.gradient(g.states, tau, axis=0) if tau.size > 1 else np.zeros_like(g.states)
+        for r, t in enumerate(tau):
+            t = float(t)
+            for i in range(n):
+                if not m.x[t, i].fixed:
+                    m.x[t, i].set_value(float(g.states[r, i]))
+                m.dx[t, i].set_value(float(dx[r, i]))
+        ctrl = pb.control
+        if isinstance(ctrl, FreeControl):
+            for r, t in enumerate(tau):
+                for j in range(mc):
+                    v = m.u[float(t), j]
+                    val = float(g.controls[r, j])
+                    if v.lb is not None:
+                        val = max(val, v.lb)
+                    if v.ub is not None:
+                        val = min(val, v.ub)
+                    v.set_value(val)
+        elif isinstance(ctrl, CubicSpline):
+            nodes = g.node_values if g.node_values is not None else np.zeros((mc, ctrl.k))
+            for j in range(mc):
+                for k in range(ctrl.k):
+                    m.u_nodes[j, k].set_value(float(nodes[j, k]))
+        else:
+            for e in range(self.collocation.nfe):
+                pts = self.element_of_point == e
+                for j in range(mc):
+                    m.u_elem[e, j].set_value(float(np.mean(g.controls[pts, j])))
+        # consistent cost state and slacks
+        u_now = np.array([[pyo.value(m.u[float(t), j]) for j in range(mc)] for t in tau]) if mc else np.zeros((tau.size, 0))
+        if hasattr(m, "cost"):
+            num = pb.numeric()
+            integrand = np.array(
+                [num.lagrange(g.states[r], u_now[r], g.xi) for r in range(tau.size)]
+            ) + pb.penalty(u_now)
+            cost = np.concatenate([[0.0], np.cumsum(0.5 * (integrand[1:] + integrand[:-1]) * np.diff(tau))]) * tf
+            for r, t in enumerate(tau):
+                if r > 0:
+                    m.cost[float(t)].set_value(float(cost[r]))
+                m.dcost[float(t)].set_value(float(tf * integrand[r]))
+        if hasattr(m, "slack_up"):
+            for (t, j) in m.slack_up:
+                m.slack_up[t, j].set_value(max(0.0, pyo.value(m.u[t, j]) - pb.u_upper[j]))
+            for (t, j) in m.slack_lo:
+                m.slack_lo[t, j].set_value(max(0.0, pb.u_lower[j] - pyo.value(m.u[t, j])))
+
+    # -- solving ---------------------------------------------------------------
+    def solve(self, options: IpoptOptions | None = None) -> Solution:
+        """Hand the model to Ipopt; return a Solution whose ``status`` says what happened."""
+        report = solve_pyomo(self.model, options or IpoptOptions())
+        sol = self.to_solution()
+        sol.status = report.status
+        sol.message = report.message
+        sol.iterations = report.iterations
+        sol.build_seconds = self.build_seconds
+        sol.handover_seconds = report.handover_seconds
+        sol.solve_seconds = report.solve_seconds
+        sol.info["constraint_violation"] = report.constraint_violation
+        sol.info["ipopt_return_code"] = report.return_code
+        return sol
+
+    def to_solution(self) -> Solution:
+        """Read the model's current values into a Solution (status ``'not_solved'``)."""
+        import pyomo.environ as pyo
+
+        m, pb = self.model, self.problem
+        n, mc = pb.n_states, pb.n_controls
+        tau = self.tau
+        X = np.array([[pyo.value(m.x[float(t), i]) for i in range(n)] for t in tau])
+        U = np.array([[pyo.value(m.u[float(t), j]) for j in range(mc)] for t in tau]).reshape(tau.size, mc)
+        if isinstance(pb.control, FreeControl):
+            # values at inactive points are not part of the NLP: take the neighbouring active value
+            act = np.flatnonzero(self.active)
+            for r in np.flatnonzero(~self.active):
+                U[r] = U[act[np.argmin(np.abs(act - r))]]
+        nodes = None
+        if isinstance(pb.control, CubicSpline):
+            nodes = np.array([[pyo.value(m.u_nodes[j, k]) for k in range(pb.control.k)] for j in range(mc)])
+        xi = np.array([pyo.value(m.xi[l]) for l in range(pb.n_parameters)])
+        col = self.collocation
+        return Solution(
+            tau=tau,
+            states=X,
+            controls=U,
+            tf=float(pyo.value(m.tf)),
+            objective=float(pyo.value(m.obj)),
+            status="not_solved",
+            node_values=nodes,
+            costates=self.costates(X, xi),
+            xi=xi,
+            state_names=list(pb.dynamics.state_names),
+            control_names=list(pb.dynamics.control_names),
+            control=pb.control.name,
+            method=f"collocation {col.scheme} nfe={col.nfe} ncp={col.ncp}",
+            info={"n_variables": None},
+        )
+
+    def costates(self, X=None, xi=None) -> np.ndarray:
+        """Costates ``lambda(tau)`` implied by the multipliers of the collocated ODE, shape ``(N, n)``.
+
+        With the ODE rows written as ``E (dx/dtau) - tf F = 0`` and multipliers ``mu``
+        (Ipopt's Lagrangian ``J + mu^T c``), a collocation point with quadrature weight
+        ``w`` (element length times the point's weight) carries ``lambda = -E^T mu / w``:
+        the discrete form of ``J + int lambda^T (tf f - dx/dtau) dtau``.  Inactive points
+        are ``nan``.  Requires a solved model.
+        """
+        import pyomo.environ as pyo
+
+        m, pb = self.model, self.problem
+        n = pb.n_states
+        if X is None:
+            X = np.array([[pyo.value(m.x[float(t), i]) for i in range(n)] for t in self.tau])
+        if xi is None:
+            xi = pb.xi
+        lam = np.full((self.tau.size, n), np.nan)
+        if len(m.dual) == 0:
+            return lam
+        for r, t in enumerate(self.tau):
+            t = float(t)
+            if not self.active[r]:
+                continue
+            mu = np.array([m.dual.get(self.ode[t, i], np.nan) for i in range(n)])
+            E = pb.dynamics.mass_matrix(X[r], xi)
+            lam[r] = -(E.T @ mu) / self._weights[t]
+        return lam
+
+
+def sp_nonzero(expr) -> bool:
+    import sympy as sp
+
+    return not (sp.sympify(expr).is_number and float(expr) == 0.0)

@@ -1,0 +1,159 @@
+"""Initial guesses for a transcription: small objects that produce a trajectory.
+
+Each guess answers ``trajectory(problem, tau) -> Guess`` on the normalized time
+points the transcription needs.  A :class:`~pyomo_ancf.solution.Solution` can be
+passed wherever a guess is expected (a warm start).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+from pyomo_ancf.controls import CubicSpline
+
+
+@dataclass
+class Guess:
+    """States ``(N, n)``, controls ``(N, m)``, final time, design parameters, spline nodes ``(m, k)``."""
+
+    states: np.ndarray
+    controls: np.ndarray
+    tf: float
+    xi: np.ndarray
+    node_values: Optional[np.ndarray] = None
+
+
+def _controls(problem, tau, value):
+    m = problem.n_controls
+    v = np.asarray(value, dtype=float).reshape(-1)
+    if v.size == 1:
+        v = np.full(m, v[0])
+    if v.size != m:
+        raise ValueError(f"control guess: expected 1 or {m} values, got {v.size}")
+    return np.tile(v, (np.size(tau), 1))
+
+
+def _nodes_from_controls(problem, controls_at):
+    if isinstance(problem.control, CubicSpline):
+        return np.asarray(controls_at(problem.control.nodes), dtype=float).T
+    return None
+
+
+@dataclass(frozen=True)
+class ConstantGuess:
+    """States held at ``x0``, controls at ``control`` (scalar or one value per control)."""
+
+    control: Any = 0.0
+
+    def trajectory(self, problem, tau) -> Guess:
+        u = _controls(problem, tau, self.control)
+        nodes = _nodes_from_controls(problem, lambda s: _controls(problem, s, self.control))
+        return Guess(np.tile(problem.x0, (tau.size, 1)), u, problem.tf, problem.xi.copy(), nodes)
+
+
+@dataclass(frozen=True)
+class LinearGuess:
+    """States interpolated linearly from ``x0`` to ``x_final`` (default: the problem's ``x_final_guess``)."""
+
+    x_final: Any = None
+    control: Any = 0.0
+
+    def trajectory(self, problem, tau) -> Guess:
+        xf = problem.x_final_guess if self.x_final is None else np.asarray(self.x_final, dtype=float)
+        if xf is None:
+            raise ValueError("LinearGuess: give x_final, or set x_final_guess on the problem")
+        xf = np.asarray(xf, dtype=float).reshape(-1)
+        if xf.size != problem.n_states:
+            raise ValueError(f"LinearGuess.x_final: expected {problem.n_states} values, got {xf.size}")
+        x = problem.x0[None, :] + tau[:, None] * (xf - problem.x0)[None, :]
+        u = _controls(problem, tau, self.control)
+        nodes = _nodes_from_controls(problem, lambda s: _controls(problem, s, self.control))
+        return Guess(x, u, problem.tf, problem.xi.copy(), nodes)
+
+
+@dataclass(frozen=True)
+class SimulationGuess:
+    """States from simulating a given control.
+
+    Parameters
+    ----------
+    control : callable or array
+        ``control(tau) -> (m,)`` for scalar ``tau``, or spline node values ``(m, k)``
+        (when the problem's control is a :class:`CubicSpline`), or a constant.
+    rtol, atol : float
+        Tolerances of the adaptive integrator.
+    """
+
+    control: Any = 0.0
+    rtol: float = 1e-8
+    atol: float = 1e-10
+
+    def _control_fn(self, problem) -> Callable:
+        c = self.control
+        if callable(c):
+            return lambda s: np.asarray(c(s), dtype=float).reshape(-1)
+        arr = np.asarray(c, dtype=float)
+        if arr.ndim == 2:
+            if not isinstance(problem.control, CubicSpline) or arr.shape != (problem.n_controls, problem.control.k):
+                raise ValueError(
+                    f"SimulationGuess.control: node values of shape {arr.shape} do not match the problem's control"
+                )
+            spline = problem.control
+            return lambda s: spline.evaluate([s], arr)[0]
+        return lambda s: _controls(problem, np.atleast_1d(s), c)[0]
+
+    def trajectory(self, problem, tau) -> Guess:
+        from scipy.integrate import solve_ivp
+
+        ufn = self._control_fn(problem)
+        dyn, tf, xi = problem.dynamics, problem.tf, problem.xi
+
+        def rhs(s, x):
+            return tf * dyn.rhs(x, ufn(s), xi)
+
+        sol = solve_ivp(rhs, (0.0, 1.0), problem.x0, method="RK45", rtol=self.rtol, atol=self.atol, dense_output=True)
+        if sol.status != 0:
+            raise RuntimeError(f"SimulationGuess: the simulation stopped at tau = {sol.t[-1]:.4g}: {sol.message}")
+        x = sol.sol(tau).T
+        u = np.array([ufn(s) for s in tau])
+        nodes = _nodes_from_controls(problem, lambda s: np.array([ufn(v) for v in s]))
+        return Guess(x, u, tf, xi.copy(), nodes)
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """Start from an earlier :class:`~pyomo_ancf.solution.Solution` (any grid, any control)."""
+
+    solution: Any
+
+    def trajectory(self, problem, tau) -> Guess:
+        s = self.solution
+        if s.states.shape[1] != problem.n_states or s.controls.shape[1] != problem.n_controls:
+            raise ValueError(
+                f"WarmStart: the solution has {s.states.shape[1]} states and {s.controls.shape[1]} controls, "
+                f"the problem {problem.n_states} and {problem.n_controls}"
+            )
+        x = s.state_at(tau)
+        u = s.control_at(tau)
+        nodes = _nodes_from_controls(problem, s.control_at)
+        xi = s.xi if s.xi.size == problem.n_parameters else problem.xi.copy()
+        return Guess(x, u, s.tf, np.asarray(xi, dtype=float), nodes)
+
+
+def as_guess(guess):
+    """Accept a guess object, a Solution (warm start), or None (constant)."""
+    from pyomo_ancf.solution import Solution
+
+    if guess is None:
+        return ConstantGuess()
+    if isinstance(guess, Solution):
+        return WarmStart(guess)
+    if not hasattr(guess, "trajectory"):
+        raise TypeError(
+            "initial_guess: expected ConstantGuess, LinearGuess, SimulationGuess, WarmStart or a Solution, "
+            f"got {type(guess).__name__}"
+        )
+    return guess
