@@ -250,3 +250,114 @@ def ipopt_available() -> bool:
     except SolverUnavailable:
         return False
     return True
+
+
+@dataclass
+class NLPCounts:
+    """Evaluation counts of a callback NLP (shooting transcriptions)."""
+
+    objective: int = 0
+    constraints: int = 0
+    gradient: int = 0
+    jacobian: int = 0
+
+    @property
+    def function_evaluations(self) -> int:
+        """Objective plus constraint evaluations (as Publication I, Table 1 counts them)."""
+        return self.objective + self.constraints
+
+    @property
+    def gradient_evaluations(self) -> int:
+        return self.gradient + self.jacobian
+
+
+def solve_nlp(
+    objective,
+    gradient,
+    constraints,
+    jacobian,
+    z0,
+    z_lower,
+    z_upper,
+    c_lower,
+    c_upper,
+    options: IpoptOptions | None = None,
+):
+    """Solve ``min f(z) s.t. c_lower <= c(z) <= c_upper, z_lower <= z <= z_upper`` with cyipopt.
+
+    The callbacks take a numpy vector ``z`` of shape ``(nz,)``: ``objective(z) -> float``,
+    ``gradient(z) -> (nz,)``, ``constraints(z) -> (nc,)``, ``jacobian(z) -> (nc, nz)`` dense.
+    The Hessian is Ipopt's limited-memory quasi-Newton approximation.
+
+    Returns
+    -------
+    z : ndarray, shape (nz,)
+        The last iterate (optimal only if ``report.status == 'optimal'``).
+    report : SolveReport
+    counts : NLPCounts
+    multipliers : ndarray, shape (nc,)
+        Constraint multipliers at ``z`` (Ipopt's sign convention, Lagrangian ``f + mult^T c``).
+    """
+    import numpy as np
+
+    check_cyipopt()
+    options = (options or IpoptOptions()).replace(hessian_approximation="limited-memory")
+    z0 = np.asarray(z0, dtype=float)
+    nz = z0.size
+    nc = len(c_lower)
+    counts = NLPCounts()
+    progress = _Progress(options.progress, options.progress_every)
+
+    class _Problem:
+        def objective(self, z):
+            counts.objective += 1
+            return float(objective(z))
+
+        def gradient(self, z):
+            counts.gradient += 1
+            return np.asarray(gradient(z), dtype=float)
+
+        def constraints(self, z):
+            counts.constraints += 1
+            return np.asarray(constraints(z), dtype=float)
+
+        def jacobian(self, z):
+            counts.jacobian += 1
+            return np.asarray(jacobian(z), dtype=float).reshape(-1)
+
+        def jacobianstructure(self):
+            return np.unravel_index(np.arange(nc * nz), (nc, nz))
+
+        def intermediate(self, alg_mod, iter_count, obj_value, inf_pr, inf_du, mu, *rest):
+            return progress(iter_count, obj_value, inf_pr, inf_du, mu)
+
+    nlp = cyipopt.Problem(
+        n=nz,
+        m=nc,
+        problem_obj=_Problem(),
+        lb=np.asarray(z_lower, dtype=float),
+        ub=np.asarray(z_upper, dtype=float),
+        cl=np.asarray(c_lower, dtype=float),
+        cu=np.asarray(c_upper, dtype=float),
+    )
+    for key, value in options.as_ipopt().items():
+        nlp.add_option(key, value)
+    t0 = time.perf_counter()
+    z, info = nlp.solve(z0)
+    seconds = time.perf_counter() - t0
+    msg = info["status_msg"]
+    if isinstance(msg, bytes):
+        msg = msg.decode(errors="replace")
+    g = np.asarray(info["g"], dtype=float) if nc else np.zeros(0)
+    viol = float(np.max(np.concatenate([[0.0], np.asarray(c_lower) - g, g - np.asarray(c_upper)]))) if nc else 0.0
+    report = SolveReport(
+        status=status_word(info["status"]),
+        message=msg,
+        return_code=int(info["status"]),
+        iterations=progress.iterations,
+        objective=float(info["obj_val"]),
+        handover_seconds=0.0,
+        solve_seconds=seconds,
+        constraint_violation=viol,
+    )
+    return z, report, counts, np.asarray(info["mult_g"], dtype=float)
