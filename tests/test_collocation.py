@@ -1,0 +1,124 @@
+"""Pyomo.DAE collocation on problems with known answers."""
+
+import numpy as np
+import pytest
+import sympy as sp
+from scipy.integrate import solve_ivp
+
+from pyomo_ancf import CubicSpline, FreeControl, HardBounds, OptimalControlProblem, PiecewiseConstant, SymbolicDynamics
+from pyomo_ancf.transcription import Collocation, LinearGuess, SimulationGuess
+
+
+def double_integrator(control=FreeControl()):
+    """x'' = u, |u| <= 1, rest at 0 to rest at 1 in minimum time: tf* = 2, switch at t = 1."""
+    x, v, u = sp.symbols("x v u")
+    dyn = SymbolicDynamics([x, v], [u], [v, u])
+    return OptimalControlProblem(
+        dyn,
+        x0=[0.0, 0.0],
+        u_lower=-1.0,
+        u_upper=1.0,
+        control=control,
+        bounds=HardBounds(),
+        tf=1.5,
+        free_final_time=True,
+        tf_bounds=(0.1, 10.0),
+        lagrange=1,
+        final_constraints=[x - 1.0, v],
+        x_final_guess=[1.0, 0.0],
+    )
+
+
+@pytest.mark.parametrize("scheme", ["radau", "legendre"])
+def test_double_integrator_bang_bang_has_tf_two(require_ipopt, scheme):
+    sol = Collocation(nfe=20, ncp=3, scheme=scheme).solve(double_integrator(), LinearGuess())
+    assert sol.status == "optimal"
+    assert sol.tf == pytest.approx(2.0, abs=1e-6)
+    # bang-bang: +1 before t = 1, -1 after (the switch falls on an element boundary)
+    active = sol.tau > 0 if scheme == "radau" else ~np.isin(sol.tau, np.linspace(0, 1, 21))
+    t, u = sol.t[active], sol.controls[active, 0]
+    np.testing.assert_allclose(u[t < 0.999], 1.0, atol=1e-5)
+    np.testing.assert_allclose(u[t > 1.001], -1.0, atol=1e-5)
+
+
+def test_piecewise_constant_control_is_constant_per_element(require_ipopt):
+    sol = Collocation(nfe=10, ncp=3).solve(double_integrator(PiecewiseConstant()), LinearGuess())
+    assert sol.status == "optimal"
+    assert sol.tf == pytest.approx(2.0, abs=1e-6)
+    for e in range(10):
+        in_e = (sol.tau > e / 10) & (sol.tau <= (e + 1) / 10 + 1e-12)
+        assert np.ptp(sol.controls[in_e, 0]) < 1e-10
+
+
+def riccati_lq(a=0.5, b=1.0, q=2.0, r=0.5, tf=1.0):
+    """Riccati solution P(t) of the scalar LQ problem, P(tf) = 0."""
+    sol = solve_ivp(lambda t, P: -(2 * a * P - b**2 * P**2 / r + q), (tf, 0.0), [0.0], rtol=1e-12, atol=1e-12, dense_output=True)
+    return lambda t: sol.sol(t)[0]
+
+
+@pytest.mark.parametrize("scheme, costate_tol", [("radau", 3e-4), ("legendre", 3e-5)])
+def test_fixed_time_lq_matches_riccati(require_ipopt, scheme, costate_tol):
+    a, b, q, r = 0.5, 1.0, 2.0, 0.5
+    x, u = sp.symbols("x u")
+    pb = OptimalControlProblem(
+        SymbolicDynamics([x], [u], [a * x + b * u]), x0=[1.0], tf=1.0, lagrange=(q * x**2 + r * u**2) / 2
+    )
+    sol = Collocation(nfe=20, ncp=3, scheme=scheme).solve(pb)
+    P = riccati_lq(a, b, q, r)
+    assert sol.status == "optimal"
+    assert sol.objective == pytest.approx(0.5 * P(0.0), rel=1e-8)
+    # optimal feedback u = -b P x / r, and the costate lambda = P x from the collocation multipliers
+    ok = ~np.isnan(sol.costates[:, 0])
+    np.testing.assert_allclose(sol.controls[ok, 0], -b * P(sol.t[ok]) * sol.states[ok, 0] / r, atol=5 * costate_tol)
+    np.testing.assert_allclose(sol.costates[ok, 0], P(sol.t[ok]) * sol.states[ok, 0], atol=costate_tol)
+
+
+def test_lq_costate_error_shrinks_with_refinement(require_ipopt):
+    """Convergence order of the collocation objective (Radau, 2 points: order 3 in h)."""
+    a, b, q, r = 0.5, 1.0, 2.0, 0.5
+    x, u = sp.symbols("x u")
+    pb = OptimalControlProblem(
+        SymbolicDynamics([x], [u], [a * x + b * u]), x0=[1.0], tf=1.0, lagrange=(q * x**2 + r * u**2) / 2
+    )
+    exact = 0.5 * riccati_lq(a, b, q, r)(0.0)
+    nfes = np.array([4, 8, 16])
+    err = [abs(Collocation(nfe=int(n), ncp=2).solve(pb).objective - exact) for n in nfes]
+    slope = np.polyfit(np.log(1.0 / nfes), np.log(err), 1)[0]
+    assert slope > 2.7, (err, slope)
+
+
+def test_model_stays_open_to_the_user(require_ipopt):
+    """A user may add a constraint to the Pyomo model before solving."""
+    import pyomo.environ as pyo
+
+    cm = Collocation(nfe=20, ncp=3).transcribe(double_integrator(), LinearGuess())
+    m = cm.model
+    assert {"tau", "x", "dx", "u", "tf", "ode", "final", "obj"} <= {c.name for c in m.component_objects()}
+    # cap the speed: v <= 0.5 makes the motion slower than bang-bang (tf > 2)
+    m.speed = pyo.Constraint([t for t in m.tau], rule=lambda _m, t: _m.x[t, 1] <= 0.5)
+    sol = cm.solve()
+    assert sol.status == "optimal"
+    # accelerate 0.5 s, cruise 1.5 s, brake 0.5 s: tf = 2.5, switches at tau = 0.2, 0.8 (element boundaries)
+    assert sol.tf == pytest.approx(2.5, abs=1e-6)
+
+
+def test_simulation_guess_follows_the_dynamics():
+    pb = double_integrator(CubicSpline(3))
+    guess = SimulationGuess(np.array([[1.0, 1.0, 1.0]])).trajectory(pb, np.linspace(0, 1, 5))
+    t = pb.tf * np.linspace(0, 1, 5)
+    np.testing.assert_allclose(guess.states[:, 0], 0.5 * t**2, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(guess.node_values, [[1.0, 1.0, 1.0]])
+
+
+def test_non_optimal_solve_is_reported_as_such(require_ipopt):
+    from pyomo_ancf.solver import IpoptOptions
+
+    sol = Collocation(nfe=20, ncp=3).solve(double_integrator(), LinearGuess(), IpoptOptions(max_iter=2))
+    assert sol.status == "max_iterations"
+    assert not sol.optimal
+
+
+def test_infeasible_problem_is_not_called_optimal(require_ipopt):
+    pb = double_integrator().replace(free_final_time=False, tf=1.0)  # 1 m in 1 s with |u| <= 1 is impossible
+    sol = Collocation(nfe=10, ncp=3).solve(pb, LinearGuess())
+    assert sol.status != "optimal"
