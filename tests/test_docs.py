@@ -1,0 +1,33 @@
+"""Every ```python block in docs/ runs, in order, one namespace per page."""
+
+import os
+import re
+from pathlib import Path
+
+import pytest
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+PAGES = sorted(DOCS.glob("*.md"))
+FENCE = re.compile(r"^```python[^\n]*\n(.*?)^```", re.S | re.M)
+
+
+def blocks(page: Path):
+    return FENCE.findall(page.read_text())
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
+def test_docs_page_runs(page, tmp_path, monkeypatch, require_ipopt):
+    code = blocks(page)
+    if not code:
+        pytest.skip(f"{page.name} has no python blocks")
+    monkeypatch.chdir(tmp_path)  # pages write results into the working directory
+    namespace = {"__name__": f"docs_{page.stem}"}
+    for i, block in enumerate(code):
+        try:
+            exec(compile(block, f"{page.name}[block {i + 1}]", "exec"), namespace)
+        except Exception as err:
+            raise AssertionError(f"{page.name}, code block {i + 1} failed: {err!r}\n{block}") from err
+
+
+def test_there_are_docs_pages():
+    assert (DOCS / "getting_started.md").exists()
