@@ -122,3 +122,36 @@ def test_infeasible_problem_is_not_called_optimal(require_ipopt):
     pb = double_integrator().replace(free_final_time=False, tf=1.0)  # 1 m in 1 s with |u| <= 1 is impossible
     sol = Collocation(nfe=10, ncp=3).solve(pb, LinearGuess())
     assert sol.status != "optimal"
+
+
+def test_warm_start_across_k_and_meshes(require_ipopt):
+    """A Solution is a valid initial guess for a finer spline on another mesh, and helps."""
+    from pyomo_ancf.controls import PenaltyBounds
+    from pyomo_ancf.models.rigid_scara import time_optimal_problem
+
+    coarse = Collocation(nfe=30, ncp=3).solve(time_optimal_problem(CubicSpline(5), PenaltyBounds(10.0)), LinearGuess())
+    assert coarse.optimal
+    fine_pb = time_optimal_problem(CubicSpline(10), PenaltyBounds(10.0))
+    cold = Collocation(nfe=40, ncp=2).solve(fine_pb, LinearGuess())
+    warm = Collocation(nfe=40, ncp=2).solve(fine_pb, coarse)
+    assert cold.optimal and warm.optimal
+    assert warm.tf == pytest.approx(cold.tf, rel=1e-7)
+    # an interior-point method profits from a warm start once the barrier starts small
+    from pyomo_ancf.solver import IpoptOptions
+
+    again = Collocation(nfe=40, ncp=2).solve(fine_pb, cold, IpoptOptions(extra={"mu_init": 1e-5}))
+    assert again.optimal and again.tf == pytest.approx(cold.tf, rel=1e-7)
+    assert again.iterations < cold.iterations
+
+
+def test_hard_bounds_on_spline_nodes_only(require_ipopt):
+    """where='nodes' bounds the node values; where='points' bounds the control everywhere."""
+    from pyomo_ancf.models.rigid_scara import time_optimal_problem
+
+    nodes = Collocation(nfe=40, ncp=3).solve(time_optimal_problem(CubicSpline(8), HardBounds("nodes")), LinearGuess())
+    points = Collocation(nfe=40, ncp=3).solve(time_optimal_problem(CubicSpline(8), HardBounds("points")), LinearGuess())
+    assert nodes.optimal and points.optimal
+    assert np.all(np.abs(nodes.node_values[0]) <= 4.0 + 1e-7) and np.all(np.abs(nodes.node_values[1]) <= 2.0 + 1e-7)
+    assert np.abs(points.controls[:, 0]).max() <= 4.0 + 1e-7 and np.abs(points.controls[:, 1]).max() <= 2.0 + 1e-7
+    # bounding only the nodes is a relaxation of bounding every point
+    assert nodes.tf <= points.tf + 1e-9

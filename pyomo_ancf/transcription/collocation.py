@@ -224,8 +224,9 @@ class CollocationModel:
                         m.u_nodes[j, k].setlb(bnd(lo_u[j]))
                         m.u_nodes[j, k].setub(bnd(hi_u[j]))
             else:
+                # a spline is a control everywhere, so it is bounded at every mesh point
                 m.u_bound = pyo.Constraint(
-                    active_pts,
+                    [float(t) for t in tau],
                     range(mc),
                     rule=lambda _m, t, j: (bnd(lo_u[j]), _m.u[t, j], bnd(hi_u[j]))
                     if not (np.isinf(lo_u[j]) and np.isinf(hi_u[j]))
