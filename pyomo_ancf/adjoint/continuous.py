@@ -1,0 +1,627 @@
+"""Continuous adjoint gradients for single shooting (Publication I, Sect. 2.2 and 3.1).
+
+The shooting NLP has the variables ``z = (tf, u_bar, xi)`` (``tf`` only when the
+final time is free, ``xi`` only for ``design=True``), the objective and the
+final constraints
+
+.. math::
+
+    J(z) = t_f \\int_0^1 \\ell(x, u, \\xi)\\,d\\tau + E(x(1), t_f, \\xi),
+    \\qquad \\ell = L + P, \\qquad \\phi(z) = \\phi(x(1), \\xi),
+
+with ``x' = tf f(x, C(tau) u_bar, xi)``.  Three ways to get ``dJ/dz`` and ``dphi/dz``:
+
+**Adjoint** (:class:`AdjointGradient`).  Backward in ``tau`` (eqs. 46, 47)::
+
+    p' = -tf (l_x^T + f_x^T p),   p(1) = E_x^T          (cost adjoint)
+    R' = -tf f_x^T R,             R(1) = phi_x^T        (influence adjoints, one column per constraint)
+
+and, by quadrature (eq. 48 and its analogues)::
+
+    dJ/du_bar   = tf int (l_u + p^T f_u) C dtau        dphi/du_bar = tf int R^T f_u C dtau
+    dJ/dtf      = int (l + p^T f) dtau + E_tf          dphi/dtf    = int R^T f dtau
+    dJ/dxi      = tf int (l_xi + p^T f_xi) dtau + E_xi dphi/dxi    = tf int R^T f_xi dtau + phi_xi
+
+The ``tf`` rows are derived, not taken from the paper (which computes them
+numerically): the sensitivity ``s = dx/dtf`` obeys ``s' = f + tf f_x s``,
+``s(0) = 0``; multiplying by ``p^T``, integrating by parts and using the adjoint
+equation turns ``tf int l_x s dtau + E_x s(1)`` into ``int p^T f dtau``.  The
+same steps with ``R`` give ``phi_x s(1) = int R^T f dtau``.  The quadratures are
+carried as extra states of the backward solve, so they are integrated to the
+same tolerance as ``p`` and ``R`` and on the same segments (the integration is
+restarted at every spline knot).  Cost: one forward and one backward solve of
+fixed size ``n (1 + q)`` plus the accumulators, whatever the number of variables.
+
+**Forward / direct differentiation** (:class:`ForwardGradient`, Publication II,
+Sect. 3.1).  ``S = dx/dz`` with ``S' = tf (f_x S + f_u dU/dz) + [f | 0 | tf f_xi]``;
+the size grows with the number of variables, so it wins when there are fewer
+variables than functions ``1 + q``.
+
+**Central finite differences** (:class:`FiniteDifferenceGradient`): two
+simulations per variable; the check for the other two.
+
+``'auto'`` picks the adjoint when ``nz > 1 + q``, else the forward method.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Optional, Union
+
+import numpy as np
+import sympy as sp
+
+from pyomo_ancf.controls import CubicSpline, HardBounds, PiecewiseConstant
+from pyomo_ancf.simulation import (
+    Adaptive,
+    PiecewiseDense,
+    RK4,
+    SampledSignal,
+    Trajectory,
+    integrate_piecewise,
+    segments_for,
+    signal_for,
+    simulate,
+)
+
+__all__ = [
+    "AdjointGradient",
+    "ForwardGradient",
+    "FiniteDifferenceGradient",
+    "DecisionLayout",
+    "Evaluation",
+    "AdjointSolution",
+    "RunningCost",
+    "choose_gradient",
+    "evaluate",
+    "solve_adjoints",
+]
+
+
+# ---------------------------------------------------------------------------
+# strategies
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class AdjointGradient:
+    """Gradients from the cost and influence adjoints (one backward solve)."""
+
+    name = "adjoint"
+
+
+@dataclass(frozen=True)
+class ForwardGradient:
+    """Gradients from forward sensitivities ``dx/dz`` (direct differentiation)."""
+
+    name = "forward"
+
+
+@dataclass(frozen=True)
+class FiniteDifferenceGradient:
+    """Central finite differences, ``2 nz`` extra simulations.
+
+    Parameters
+    ----------
+    step : float
+        Relative step: variable ``z_i`` moves by ``step * max(1, |z_i|)``.
+        With integration tolerances ``rtol ~ 1e-12`` a step near ``1e-5`` balances
+        truncation (``~step^2``) and integration noise (``~rtol / step``).
+    """
+
+    step: float = 1e-5
+    name = "fd"
+
+    def __post_init__(self):
+        if not (np.isfinite(self.step) and self.step > 0):
+            raise ValueError(f"FiniteDifferenceGradient.step must be a positive number, got {self.step!r}")
+
+
+GradientMethod = Union[AdjointGradient, ForwardGradient, FiniteDifferenceGradient]
+
+_BY_NAME = {"adjoint": AdjointGradient, "forward": ForwardGradient, "fd": FiniteDifferenceGradient}
+
+
+def choose_gradient(method, n_variables: int, n_functions: int):
+    """Resolve ``'auto'`` or a name to a strategy.
+
+    ``'auto'``: :class:`AdjointGradient` when there are more variables than
+    functions (objective plus constraints), else :class:`ForwardGradient` -- the
+    adjoint's cost grows with the number of functions, the forward method's with
+    the number of variables.
+    """
+    if isinstance(method, (AdjointGradient, ForwardGradient, FiniteDifferenceGradient)):
+        return method
+    if method == "auto":
+        return AdjointGradient() if n_variables > n_functions else ForwardGradient()
+    if isinstance(method, str) and method in _BY_NAME:
+        return _BY_NAME[method]()
+    raise ValueError(
+        f"gradient: expected AdjointGradient(), ForwardGradient(), FiniteDifferenceGradient(step) "
+        f"or one of 'auto', 'adjoint', 'forward', 'fd'; got {method!r}"
+    )
+
+
+# ---------------------------------------------------------------------------
+# the decision vector
+# ---------------------------------------------------------------------------
+class DecisionLayout:
+    """How ``z`` packs ``(tf, u_bar, xi)`` for a problem.
+
+    Order: ``tf`` (if free), then the node values of control 0, of control 1, ...
+    (``u_bar = (u_hat_1, ..., u_hat_m)`` as in Publication II), then ``xi`` (if
+    ``design``).
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+        Its control must be :class:`CubicSpline` or :class:`PiecewiseConstant`.
+    intervals : int, optional
+        Intervals of a piecewise-constant control (required for one).
+    """
+
+    def __init__(self, problem, intervals: Optional[int] = None):
+        ctrl = problem.control
+        if isinstance(ctrl, CubicSpline):
+            nb = ctrl.k
+        elif isinstance(ctrl, PiecewiseConstant):
+            if intervals is None or int(intervals) < 1:
+                raise ValueError(
+                    f"intervals: a PiecewiseConstant control needs a positive number of intervals, got {intervals!r}"
+                )
+            nb = int(intervals)
+        else:
+            raise ValueError(
+                f"control: shooting needs CubicSpline(k) or PiecewiseConstant(), got {ctrl!r} "
+                "(a FreeControl has one value per collocation point and no finite parameterization)"
+            )
+        self.problem = problem
+        self.m = problem.n_controls
+        self.nb = nb
+        self.free_tf = bool(problem.free_final_time)
+        self.n_design = problem.n_parameters if problem.design else 0
+        self.i_tf = 0 if self.free_tf else None
+        start = 1 if self.free_tf else 0
+        self.nodes_slice = slice(start, start + self.m * nb)
+        self.xi_slice = slice(self.nodes_slice.stop, self.nodes_slice.stop + self.n_design)
+        self.size = self.xi_slice.stop
+
+    @property
+    def names(self) -> list:
+        """A label per entry of ``z``."""
+        names = ["tf"] if self.free_tf else []
+        ctrl = self.problem.dynamics.control_names
+        names += [f"{ctrl[j]}[{i}]" for j in range(self.m) for i in range(self.nb)]
+        if self.n_design:
+            names += list(self.problem.dynamics.parameter_names)
+        return names
+
+    def split(self, z):
+        """``z -> (tf, nodes (m, nb), xi (p,))``, checking shape and values."""
+        z = np.asarray(z, dtype=float)
+        if z.shape != (self.size,):
+            raise ValueError(f"z: expected shape ({self.size},) [{self.describe()}], got {z.shape}")
+        if not np.all(np.isfinite(z)):
+            bad = [self.names[i] for i in np.flatnonzero(~np.isfinite(z))]
+            raise ValueError(f"z: non-finite values in {bad}")
+        tf = float(z[0]) if self.free_tf else float(self.problem.tf)
+        if not tf > 0:
+            raise ValueError(f"tf: must be a positive number of seconds, got {tf!r}")
+        nodes = z[self.nodes_slice].reshape(self.m, self.nb)
+        xi = z[self.xi_slice].copy() if self.n_design else np.asarray(self.problem.xi, dtype=float)
+        return tf, nodes, xi
+
+    def join(self, tf=None, nodes=None, xi=None) -> np.ndarray:
+        """Pack ``(tf, nodes, xi)`` into ``z`` (defaults: the problem's ``tf``, zero nodes, nominal ``xi``)."""
+        z = np.zeros(self.size)
+        if self.free_tf:
+            tf = self.problem.tf if tf is None else tf
+            if not (np.isfinite(tf) and tf > 0):
+                raise ValueError(f"tf: must be a positive number of seconds, got {tf!r}")
+            z[0] = tf
+        if nodes is not None:
+            nodes = np.asarray(nodes, dtype=float)
+            if nodes.shape != (self.m, self.nb):
+                raise ValueError(f"node_values: expected shape ({self.m}, {self.nb}), got {nodes.shape}")
+            z[self.nodes_slice] = nodes.reshape(-1)
+        if self.n_design:
+            xi = self.problem.xi if xi is None else xi
+            xi = np.asarray(xi, dtype=float).reshape(-1)
+            if xi.size != self.n_design:
+                raise ValueError(f"xi: expected {self.n_design} values, got {xi.size}")
+            z[self.xi_slice] = xi
+        return z
+
+    def bounds(self):
+        """Variable bounds ``(lower, upper)``, each ``(size,)``: ``tf_bounds``, node bounds for
+        ``HardBounds(where='nodes')``, ``xi_bounds``."""
+        pb = self.problem
+        lo, hi = np.full(self.size, -np.inf), np.full(self.size, np.inf)
+        if self.free_tf:
+            lo[0], hi[0] = pb.tf_bounds
+        if isinstance(pb.bounds, HardBounds) and pb.bounds.where == "nodes":
+            lo[self.nodes_slice] = np.repeat(pb.u_lower, self.nb)
+            hi[self.nodes_slice] = np.repeat(pb.u_upper, self.nb)
+        if self.n_design:
+            lo[self.xi_slice], hi[self.xi_slice] = pb.xi_bounds
+        return lo, hi
+
+    def describe(self) -> str:
+        parts = ["tf"] if self.free_tf else []
+        parts.append(f"{self.m}x{self.nb} control nodes")
+        if self.n_design:
+            parts.append(f"{self.n_design} design parameters")
+        return " + ".join(parts)
+
+    def signal(self, nodes):
+        return signal_for(self.problem, nodes, self.nb)
+
+
+# ---------------------------------------------------------------------------
+# running cost l = L + P and its derivatives
+# ---------------------------------------------------------------------------
+class RunningCost:
+    """``l(x, u, xi) = L + P`` with its partial derivatives, fast when ``L`` is a constant."""
+
+    def __init__(self, problem):
+        self.problem = problem
+        self.num = problem.numeric()
+        L = sp.sympify(problem.lagrange)
+        self.constant = bool(L.is_number)
+        self.L0 = float(L) if self.constant else None
+        self.n, self.m, self.p = problem.n_states, problem.n_controls, problem.n_parameters
+        self._zx, self._zu, self._zp = np.zeros(self.n), np.zeros(self.m), np.zeros(self.p)
+
+    def value(self, x, u, xi) -> float:
+        L = self.L0 if self.constant else self.num.lagrange(x, u, xi)
+        if self.problem.has_penalty:
+            L += float(self.problem.penalty(u[None, :])[0])
+        return L
+
+    def grad(self, x, u, xi):
+        """``(l, l_x (n,), l_u (m,), l_xi (p,))``."""
+        if self.constant:
+            l, lx, lu, lp = self.L0, self._zx, self._zu, self._zp
+        else:
+            l = self.num.lagrange(x, u, xi)
+            lx, lu, lp = self.num.lagrange_grad(x, u, xi)
+        if self.problem.has_penalty:
+            u2 = u[None, :]
+            l = l + float(self.problem.penalty(u2)[0])
+            lu = lu + self.problem.penalty_gradient(u2)[0]
+        return l, lx, lu, lp
+
+
+# ---------------------------------------------------------------------------
+# results
+# ---------------------------------------------------------------------------
+@dataclass
+class AdjointSolution:
+    """Cost and influence adjoints from one backward solve.
+
+    ``p(tau)`` has shape ``(N, n)``, ``R(tau)`` shape ``(N, n, q)``;
+    ``costates(tau, nu)`` gives ``lambda = p + R nu``, shape ``(N, n)``.
+    """
+
+    dense: PiecewiseDense
+    n: int
+    q: int
+
+    def _W(self, tau):
+        tau = np.atleast_1d(np.asarray(tau, dtype=float))
+        y = self.dense(tau)[:, : self.n * (1 + self.q)]
+        return y.reshape(tau.size, self.n, 1 + self.q)
+
+    def p(self, tau) -> np.ndarray:
+        return self._W(tau)[:, :, 0]
+
+    def R(self, tau) -> np.ndarray:
+        return self._W(tau)[:, :, 1:]
+
+    def costates(self, tau, nu) -> np.ndarray:
+        nu = np.asarray(nu, dtype=float).reshape(-1)
+        if nu.size != self.q:
+            raise ValueError(f"nu: expected {self.q} multipliers (one per final constraint), got {nu.size}")
+        W = self._W(tau)
+        return W[:, :, 0] + W[:, :, 1:] @ nu
+
+
+@dataclass
+class Evaluation:
+    """Objective, constraints and (optionally) their gradients at one ``z``.
+
+    Attributes
+    ----------
+    z : ndarray, shape (nz,)
+    J : float
+        Objective.
+    phi : ndarray, shape (q,)
+        Final constraints (``= 0`` at a feasible point).
+    grad_J : ndarray, shape (nz,) or None
+    jac_phi : ndarray, shape (q, nz) or None
+    trajectory : Trajectory
+        The nominal forward simulation.
+    adjoint : AdjointSolution or None
+        Only from the adjoint method.
+    method : str
+    simulations : int
+        Forward simulations spent (FD counts its perturbations here).
+    seconds : float
+        Wall time of the gradient part.
+    """
+
+    z: np.ndarray
+    J: float
+    phi: np.ndarray
+    trajectory: Trajectory
+    grad_J: Optional[np.ndarray] = None
+    jac_phi: Optional[np.ndarray] = None
+    adjoint: Optional[AdjointSolution] = None
+    method: str = ""
+    simulations: int = 1
+    seconds: float = 0.0
+    n_rhs: int = 0
+
+
+# ---------------------------------------------------------------------------
+# primal evaluation
+# ---------------------------------------------------------------------------
+def _primal(problem, layout, z, integrator, cost: RunningCost):
+    tf, nodes, xi = layout.split(z)
+    signal = layout.signal(nodes)
+    traj = simulate(
+        problem,
+        signal,
+        tf=tf,
+        xi=xi,
+        integrator=integrator,
+        quadrature=lambda tau, x, u: np.array([tf * cost.value(x, u, xi)]),
+        n_quadrature=1,
+    )
+    num = cost.num
+    xf = traj.final_state
+    J = float(traj.quadrature[0]) + num.mayer(xf, tf, xi)
+    phi = np.asarray(num.phi(xf, xi), dtype=float)
+    return tf, nodes, xi, signal, traj, J, phi
+
+
+def solve_adjoints(
+    problem,
+    trajectory: Trajectory,
+    integrator=Adaptive(rtol=1e-11, atol=1e-13),
+    gradients: bool = True,
+    cost: Optional[RunningCost] = None,
+):
+    """Integrate ``p`` and ``R`` backward along a simulated trajectory.
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+    trajectory : Trajectory
+        From :func:`pyomo_ancf.simulation.simulate` (any signal).
+    integrator : Adaptive or RK4
+    gradients : bool
+        Also accumulate the quadratures for ``dJ/dz`` and ``dphi/dz`` (needs a
+        parameterized signal; ignored for a :class:`SampledSignal`).
+    cost : RunningCost, optional
+
+    Returns
+    -------
+    adjoint : AdjointSolution
+    grads : dict or None
+        ``'nodes'`` ``(1+q, m, nb)``, ``'tf'`` ``(1+q,)``, ``'xi'`` ``(1+q, p)``: the
+        integrals (row 0 for ``J``, rows ``1..q`` for ``phi``) *without* the
+        Mayer/``phi_xi`` end terms.
+    n_rhs : int
+    """
+    cost = cost or RunningCost(problem)
+    num = cost.num
+    dyn = problem.dynamics
+    signal, tf, xi = trajectory.signal, trajectory.tf, trajectory.xi
+    n, m, p = problem.n_states, problem.n_controls, problem.n_parameters
+    q = num.q
+    c = 1 + q
+    nb = signal.n_basis if (gradients and not isinstance(signal, SampledSignal)) else 0
+    want = gradients and nb > 0
+    xf = trajectory.final_state
+    Ex, _, _ = num.mayer_grad(xf, tf, xi)
+    phix, _ = num.phi_jac(xf, xi)
+    W1 = np.column_stack([Ex, phix.T]) if q else Ex[:, None]
+    nW = n * c
+    nU = c * m * nb if want else 0
+    nT = c if want else 0
+    nP = c * p if want else 0
+    y1 = np.concatenate([W1.reshape(-1), np.zeros(nU + nT + nP)])
+    e0 = np.zeros(c)
+    e0[0] = 1.0
+
+    segs = trajectory.segments
+    owner = segs.owner
+
+    def fun(tau, y, i):
+        seg = owner[i]
+        x = trajectory.state_in_segment(i, tau)
+        u = signal.value(tau, seg)
+        f, fx, fu, fp = dyn.jacobians(x, u, xi)
+        W = y[:nW].reshape(n, c)
+        out = np.empty_like(y)
+        l, lx, lu, lp = cost.grad(x, u, xi)
+        dW = fx.T @ W
+        dW[:, 0] += lx
+        out[:nW] = (-tf * dW).reshape(-1)
+        if want:
+            a = fu.T @ W  # (m, c)
+            a[:, 0] += lu
+            b = signal.basis(tau, seg)
+            out[nW : nW + nU] = (-tf * (a.T[:, :, None] * b[None, None, :])).reshape(-1)
+            g = W.T @ f
+            g[0] += l
+            out[nW + nU : nW + nU + nT] = -g
+            if p:
+                gp = W.T @ fp  # (c, p)
+                gp[0] += lp
+                out[nW + nU + nT :] = (-tf * gp).reshape(-1)
+        return out
+
+    res = integrate_piecewise(fun, y1, segs, integrator, backward=True, tf=tf, what="adjoints")
+    adj = AdjointSolution(dense=res.dense, n=n, q=q)
+    grads = None
+    if want:
+        y0 = res.y_end
+        grads = {
+            "nodes": y0[nW : nW + nU].reshape(c, m, nb),
+            "tf": y0[nW + nU : nW + nU + nT].copy(),
+            "xi": y0[nW + nU + nT :].reshape(c, p),
+        }
+    return adj, grads, res.n_rhs
+
+
+def _assemble(layout, grads, num, xf, tf, xi):
+    """Turn the adjoint integrals into ``grad_J (nz,)`` and ``jac_phi (q, nz)``."""
+    q = num.q
+    c = 1 + q
+    G = np.zeros((c, layout.size))
+    _, Etf, Exi = num.mayer_grad(xf, tf, xi)
+    _, phixi = num.phi_jac(xf, xi)
+    if layout.free_tf:
+        G[:, 0] = grads["tf"]
+        G[0, 0] += Etf
+    G[:, layout.nodes_slice] = grads["nodes"].reshape(c, -1)
+    if layout.n_design:
+        G[:, layout.xi_slice] = grads["xi"]
+        G[0, layout.xi_slice] += Exi
+        if q:
+            G[1:, layout.xi_slice] += phixi
+    return G[0], G[1:]
+
+
+def _forward_sensitivities(problem, layout, z, integrator, cost):
+    """Direct differentiation: integrate ``x``, the cost and ``dx/dz``, ``dcost/dz`` together."""
+    tf, nodes, xi = layout.split(z)
+    signal = layout.signal(nodes)
+    dyn, num = problem.dynamics, cost.num
+    n, m, nz = problem.n_states, problem.n_controls, layout.size
+    nb = layout.nb
+    sl = layout.nodes_slice
+    xs = layout.xi_slice
+
+    segs = segments_for(signal, problem)
+    owner = segs.owner
+
+    def fun(tau, y, i):
+        seg = owner[i]
+        x = y[:n]
+        S = y[n + 1 : n + 1 + n * nz].reshape(n, nz)
+        u = signal.value(tau, seg)
+        f, fx, fu, fp = dyn.jacobians(x, u, xi)
+        l, lx, lu, lp = cost.grad(x, u, xi)
+        b = signal.basis(tau, seg)
+        # du/dz: control j depends on its own nb nodes through the basis b
+        dU = np.zeros((m, nz))
+        for j in range(m):
+            dU[j, sl.start + j * nb : sl.start + (j + 1) * nb] = b
+        dS = tf * (fx @ S + fu @ dU)
+        dc = tf * (lx @ S + lu @ dU)
+        if layout.free_tf:
+            dS[:, 0] += f
+            dc[0] += l
+        if layout.n_design:
+            dS[:, xs] += tf * fp
+            dc[xs] += tf * lp
+        out = np.empty_like(y)
+        out[:n] = tf * f
+        out[n] = tf * l
+        out[n + 1 : n + 1 + n * nz] = dS.reshape(-1)
+        out[n + 1 + n * nz :] = dc
+        return out
+
+    y0 = np.concatenate([problem.x0, [0.0], np.zeros(n * nz + nz)])
+    res = integrate_piecewise(fun, y0, segs, integrator, tf=tf, what="forward sensitivities")
+    y1 = res.y_end
+    xf = y1[:n]
+    S1 = y1[n + 1 : n + 1 + n * nz].reshape(n, nz)
+    dc1 = y1[n + 1 + n * nz :]
+    Ex, Etf, Exi = num.mayer_grad(xf, tf, xi)
+    phix, phixi = num.phi_jac(xf, xi)
+    gJ = dc1 + Ex @ S1
+    jphi = phix @ S1
+    if layout.free_tf:
+        gJ[0] += Etf
+    if layout.n_design:
+        gJ[xs] += Exi
+        jphi[:, xs] += phixi
+    return gJ, jphi, res.n_rhs
+
+
+def evaluate(
+    problem,
+    z,
+    *,
+    layout: Optional[DecisionLayout] = None,
+    gradient="auto",
+    integrator=Adaptive(rtol=1e-11, atol=1e-13),
+    adjoint_integrator=None,
+    with_gradient: bool = True,
+    cost: Optional[RunningCost] = None,
+) -> Evaluation:
+    """``J``, ``phi`` and, if asked, ``dJ/dz`` and ``dphi/dz`` at ``z``.
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+        Spline or piecewise-constant control.
+    z : array_like, shape (nz,)
+        Packed as described by :class:`DecisionLayout`.
+    layout : DecisionLayout, optional
+        Defaults to ``DecisionLayout(problem)``.
+    gradient : AdjointGradient, ForwardGradient, FiniteDifferenceGradient, or 'auto'
+    integrator : Adaptive or RK4
+        Forward (and FD) simulations.
+    adjoint_integrator : Adaptive or RK4, optional
+        Backward solve; defaults to ``integrator``.
+    with_gradient : bool
+        False: only ``J`` and ``phi``.
+
+    Returns
+    -------
+    Evaluation
+    """
+    layout = layout or DecisionLayout(problem)
+    cost = cost or RunningCost(problem)
+    num = cost.num
+    method = choose_gradient(gradient, layout.size, 1 + num.q)
+    z = np.asarray(z, dtype=float)
+    tf, nodes, xi, signal, traj, J, phi = _primal(problem, layout, z, integrator, cost)
+    ev = Evaluation(z=z.copy(), J=J, phi=phi, trajectory=traj, method=method.name, n_rhs=traj.n_rhs)
+    if not with_gradient:
+        return ev
+    t0 = time.perf_counter()
+    if isinstance(method, AdjointGradient):
+        adj, grads, n_rhs = solve_adjoints(problem, traj, adjoint_integrator or integrator, True, cost)
+        ev.grad_J, ev.jac_phi = _assemble(layout, grads, num, traj.final_state, tf, xi)
+        ev.adjoint = adj
+        ev.n_rhs += n_rhs
+    elif isinstance(method, ForwardGradient):
+        ev.grad_J, ev.jac_phi, n_rhs = _forward_sensitivities(problem, layout, z, integrator, cost)
+        ev.n_rhs += n_rhs
+    else:
+        gJ = np.zeros(layout.size)
+        jphi = np.zeros((num.q, layout.size))
+        lo, hi = layout.bounds()
+        for i in range(layout.size):
+            h = method.step * max(1.0, abs(z[i]))
+            zp, zm = z.copy(), z.copy()
+            zp[i] += h
+            zm[i] -= h
+            if layout.free_tf and i == 0:
+                # a central step must not push tf through zero
+                h = min(h, 0.5 * z[0])
+                zp[0], zm[0] = z[0] + h, z[0] - h
+            _, _, _, _, tp, Jp, php = _primal(problem, layout, zp, integrator, cost)
+            _, _, _, _, tm, Jm, phm = _primal(problem, layout, zm, integrator, cost)
+            gJ[i] = (Jp - Jm) / (2 * h)
+            jphi[:, i] = (php - phm) / (2 * h)
+            ev.n_rhs += tp.n_rhs + tm.n_rhs
+        ev.grad_J, ev.jac_phi = gJ, jphi
+        ev.simulations += 2 * layout.size
+    ev.seconds = time.perf_counter() - t0
+    return ev
