@@ -1,0 +1,651 @@
+"""Discrete single shooting with discrete-adjoint (or forward) gradients, solved by Ipopt.
+
+An :class:`~pyomo_ancf.problem.OptimalControlProblem` with a fixed final time and
+a cubic-spline control becomes the NLP of Publication III, eqs. 1-4::
+
+    min_z  J(z) = sum_i w_i [L(x_i, u_i, xi) + P(u_i)] + E(x_N, tf, xi)
+    s.t.   g_N = phi(x_N, xi) = 0,      h_j = g(x_{ej}, u_{ej}, xi) <= 0  (j = 0..M),
+           z_min <= z <= z_max,
+
+with ``z = (xi, u_bar)`` (``xi`` only when ``problem.design``), ``u_i = C(t_i/tf) u_bar``
+and the states ``x_i`` from a one-step scheme.  The constraints are stacked as
+``c = (g_N, h_0, ..., h_M)`` (eq. 8; inside ``h_j`` the path functions in the
+problem's order).  ``w_i`` is the quadrature consistent with the scheme.
+
+Gradients are exact derivatives of this discrete map, from the discrete adjoint
+recursion (eqs. 17-19, 21) or from direct differentiation; see
+:mod:`pyomo_ancf.discrete.modes`.  In the notation used here ``mu_i = dc/dx_i`` is
+the adjoint row vector (one row per function)::
+
+    mu_N = dc/dx_N,   mu_i = mu_{i+1} Phi_i + dc/dx_i  (the source is dh_j/dx at i = e j),
+    dc/dz = sum_i mu_{i+1} (G0_i C_i + G1_i C_{i+1} + Gxi_i) + (explicit partials),
+
+and the paper's adjoint variables are ``R_{i+1} = -mu_{i+1} D_i^{-1}`` (``R = -mu`` for
+explicit Euler).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+import sympy as sp
+
+from pyomo_ancf.controls import CubicSpline, HardBounds, PenaltyBounds
+from pyomo_ancf.discrete.evaluation import CompiledDynamics, _MatrixFunction
+from pyomo_ancf.discrete.grid import TimeGrid
+from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, Trapezoidal
+from pyomo_ancf.discrete.modes import Adjoint, Auto, FiniteDifference, Forward, gradient_mode
+from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
+from pyomo_ancf.solution import Solution
+from pyomo_ancf.solver import IpoptOptions, solve_nlp
+
+_SCHEME_TYPES = (ExplicitEuler, ImplicitEuler, Trapezoidal)
+
+#: Steps per block when the adjoint sweep folds its per-step products into the
+#: spline nodes (bounded memory: block x functions x controls floats).
+_ADJOINT_BLOCK = 512
+
+
+class DesignOutOfBounds(ProblemError):
+    """Design parameters outside their bounds (refused before any simulation)."""
+
+
+@dataclass(frozen=True)
+class DiscreteShooting:
+    """Settings of the discrete single-shooting transcription.
+
+    Parameters
+    ----------
+    scheme : ExplicitEuler | ImplicitEuler | Trapezoidal
+    dt : float
+        Integration step [s]; ``tf / dt`` must be whole.
+    macro_intervals : int
+        ``M``: inequality constraints at ``M + 1`` equidistant times (``M`` divides ``N``).
+    gradient : Adjoint | Forward | FiniteDifference | Auto, or its name
+    """
+
+    scheme: Any = field(default_factory=ExplicitEuler)
+    dt: float = 1e-3
+    macro_intervals: int = 1
+    gradient: Any = field(default_factory=Auto)
+
+    def __post_init__(self):
+        if not isinstance(self.scheme, _SCHEME_TYPES):
+            raise ValueError(
+                f"DiscreteShooting.scheme: expected ExplicitEuler(), ImplicitEuler() or Trapezoidal(), got {self.scheme!r}"
+            )
+        object.__setattr__(self, "gradient", gradient_mode(self.gradient))
+
+    def transcribe(self, problem: OptimalControlProblem) -> "DiscreteShootingNLP":
+        return DiscreteShootingNLP(problem, self)
+
+    def solve(self, problem, initial_guess=None, options: IpoptOptions | None = None) -> Solution:
+        """Transcribe and solve in one call."""
+        return self.transcribe(problem).solve(initial_guess, options)
+
+
+@dataclass
+class Trajectory:
+    """One simulation: states ``X (N+1, n)``, controls ``U (N+1, m)``, design ``xi (p,)``, nodes ``(m, k)``."""
+
+    X: np.ndarray
+    U: np.ndarray
+    xi: np.ndarray
+    nodes: np.ndarray
+
+
+class DiscreteShootingNLP:
+    """The NLP of a problem under :class:`DiscreteShooting` (functions of ``z``).
+
+    Attributes
+    ----------
+    grid : TimeGrid
+    C : ndarray, shape (N+1, k)
+        Spline weights at the integration points.
+    nz, nc : int
+        Numbers of variables and constraints; ``nc = q + r (M+1)``.
+    n_equality : int
+        ``q``, the final constraints (the first ``q`` entries of ``c``).
+    timers : dict
+        Cumulative ``[calls, seconds]`` for ``simulate``, ``sensitivity`` (the batched
+        step Jacobians), ``adjoint``, ``forward`` and ``fd``.
+    """
+
+    def __init__(self, problem: OptimalControlProblem, settings: DiscreteShooting):
+        if not isinstance(problem, OptimalControlProblem):
+            raise ProblemError(f"problem: expected an OptimalControlProblem, got {type(problem).__name__}")
+        if problem.free_final_time:
+            raise ProblemError("discrete shooting: the final time must be fixed (free_final_time=False)")
+        if not isinstance(problem.control, CubicSpline):
+            raise ProblemError(f"discrete shooting: needs control=CubicSpline(k), got {problem.control!r}")
+        if isinstance(problem.bounds, HardBounds) and problem.bounds.where != "nodes":
+            raise ProblemError(
+                "discrete shooting: control bounds are variable bounds on the spline nodes; "
+                "use HardBounds(where='nodes') or PenaltyBounds(mu)"
+            )
+        self.problem = problem
+        self.settings = settings
+        self.scheme = settings.scheme
+        self.grid = TimeGrid.from_dt(problem.tf, settings.dt, settings.macro_intervals)
+        self.cd = CompiledDynamics(problem.dynamics)
+        n, m, p = problem.n_states, problem.n_controls, problem.n_parameters
+        self.n, self.m, self.p = n, m, p
+        self.k = problem.control.k
+        self.n_xi = p if problem.design else 0
+        self.nz = self.n_xi + m * self.k
+        self.C = problem.control.matrix(self.grid.tau)
+        self.w = self.scheme.quadrature_weights(self.grid.steps, self.grid.dt)
+        self._compile_terms()
+        self.n_equality = self.q
+        self.nc = self.q + self.r * (self.grid.macro_intervals + 1)
+        self.timers = {key: [0, 0.0] for key in ("simulate", "sensitivity", "adjoint", "forward", "fd")}
+        self._cache_key = None
+        self._cache = {}
+
+    # -- symbolic terms, compiled for batched evaluation ------------------------
+    def _compile_terms(self):
+        pb = self.problem
+        dyn = pb.dynamics
+        xs, us, ps = list(dyn.state_symbols), list(dyn.control_symbols), list(dyn.parameter_symbols)
+        axu, ax, ae = (*xs, *us, *ps), (*xs, *ps), (*xs, TF, *ps)
+
+        def jac(rows, syms):
+            M = sp.Matrix(rows) if rows else sp.zeros(0, 1)
+            if not syms or not rows:
+                return sp.zeros(M.shape[0], len(syms))
+            return M.jacobian(syms)
+
+        L = [pb.lagrange]
+        self._L = _MatrixFunction(axu, sp.Matrix(L))
+        self._Lx = _MatrixFunction(axu, jac(L, xs))
+        self._Lu = _MatrixFunction(axu, jac(L, us))
+        self._Lp = _MatrixFunction(axu, jac(L, ps))
+        E = [pb.mayer]
+        self._E = _MatrixFunction(ae, sp.Matrix(E))
+        self._Ex = _MatrixFunction(ae, jac(E, xs))
+        self._Ep = _MatrixFunction(ae, jac(E, ps))
+        phi = list(pb.final_constraints)
+        self.q = len(phi)
+        self._phi = _MatrixFunction(ax, sp.Matrix(phi) if phi else sp.zeros(0, 1))
+        self._phix = _MatrixFunction(ax, jac(phi, xs))
+        self._phip = _MatrixFunction(ax, jac(phi, ps))
+        g = list(pb.path_constraints)
+        self.r = len(g)
+        self._g = _MatrixFunction(axu, sp.Matrix(g) if g else sp.zeros(0, 1))
+        self._gx = _MatrixFunction(axu, jac(g, xs))
+        self._gu = _MatrixFunction(axu, jac(g, us))
+        self._gp = _MatrixFunction(axu, jac(g, ps))
+        # the objective needs a sensitivity row only if it depends on the states
+        self.objective_depends_on_state = not (self._Lx.is_zero and self._Ex.is_zero)
+
+    # -- variables ------------------------------------------------------------
+    def split(self, z) -> tuple[np.ndarray, np.ndarray]:
+        """``(xi (p,), nodes (m, k))`` from ``z (nz,)``; ``xi`` is the nominal value unless ``design``."""
+        z = np.asarray(z, dtype=float).reshape(-1)
+        if z.size != self.nz:
+            raise ValueError(f"z: expected {self.nz} variables ({self.n_xi} design + {self.m} x {self.k} nodes), got {z.size}")
+        xi = z[: self.n_xi].copy() if self.problem.design else self.problem.xi.copy()
+        return xi, z[self.n_xi :].reshape(self.m, self.k)
+
+    def join(self, nodes, xi=None) -> np.ndarray:
+        """``z`` from nodes ``(m, k)`` (and ``xi`` when ``design``)."""
+        nodes = np.asarray(nodes, dtype=float).reshape(self.m, self.k)
+        parts = []
+        if self.problem.design:
+            parts.append(self.problem.xi if xi is None else np.asarray(xi, dtype=float).reshape(self.p))
+        parts.append(nodes.reshape(-1))
+        return np.concatenate(parts)
+
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(z_min, z_max)``: ``xi_bounds`` and, under ``HardBounds('nodes')``, the control bounds on the nodes."""
+        pb = self.problem
+        lo, hi = [], []
+        if pb.design:
+            lo.append(pb.xi_bounds[0])
+            hi.append(pb.xi_bounds[1])
+        if isinstance(pb.bounds, HardBounds):
+            lo.append(np.repeat(pb.u_lower, self.k))
+            hi.append(np.repeat(pb.u_upper, self.k))
+        else:
+            lo.append(np.full(self.m * self.k, -np.inf))
+            hi.append(np.full(self.m * self.k, np.inf))
+        return np.concatenate(lo), np.concatenate(hi)
+
+    def constraint_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(c_min, c_max)``: ``g_N = 0``, ``h_j <= 0``."""
+        nh = self.nc - self.q
+        return (np.concatenate([np.zeros(self.q), np.full(nh, -np.inf)]), np.zeros(self.nc))
+
+    def check_design(self, z):
+        """Raise :class:`DesignOutOfBounds` when the design part of ``z`` lies outside ``xi_bounds``."""
+        if not self.problem.design:
+            return
+        xi, _ = self.split(z)
+        lo, hi = self.problem.xi_bounds
+        bad = [l for l in range(self.p) if not (lo[l] <= xi[l] <= hi[l])]
+        if bad:
+            names = self.problem.dynamics.parameter_names
+            detail = ", ".join(f"{names[l]} = {xi[l]:.6g} not in [{lo[l]:.6g}, {hi[l]:.6g}]" for l in bad)
+            raise DesignOutOfBounds(f"design parameters outside their bounds (nothing simulated): {detail}")
+
+    # -- simulation and values -----------------------------------------------
+    def _tick(self, key, t0):
+        rec = self.timers[key]
+        rec[0] += 1
+        rec[1] += time.perf_counter() - t0
+
+    def _point(self, z):
+        """Cache of everything computed at one ``z`` (Ipopt asks f, c, grad, jac at the same point)."""
+        key = np.asarray(z, dtype=float).tobytes()
+        if key != self._cache_key:
+            self._cache_key = key
+            self._cache = {}
+        return self._cache
+
+    def simulate(self, z, check: bool = True) -> Trajectory:
+        """Simulate at ``z`` (cached).  ``check``: refuse design parameters outside their bounds first."""
+        if check:
+            self.check_design(z)
+        cache = self._point(z)
+        if "traj" not in cache:
+            cache["traj"] = self._simulate(z)
+        return cache["traj"]
+
+    def _simulate(self, z) -> Trajectory:
+        t0 = time.perf_counter()
+        xi, nodes = self.split(z)
+        U = self.C @ nodes.T
+        X = self.scheme.simulate(self.cd, self.problem.x0, U, xi, self.grid.dt)
+        self._tick("simulate", t0)
+        return Trajectory(X, U, xi, nodes)
+
+    def _values_of(self, tr: Trajectory) -> tuple[float, np.ndarray]:
+        X, U, xi = tr.X, tr.U, tr.xi
+        K = X.shape[0]
+        a = (*X.T, *U.T, *xi)
+        L = self._L.batch(K, *a)[:, 0, 0]
+        J = float(self.w @ (L + self.problem.penalty(U)))
+        J += float(self._E.point(*X[-1], self.grid.tf, *xi)[0, 0])
+        idx = self.grid.macro_indices
+        g = self._phi.point(*X[-1], *xi)[:, 0]
+        Xm, Um = X[idx], U[idx]
+        h = self._g.batch(idx.size, *Xm.T, *Um.T, *xi)[:, :, 0].reshape(-1)
+        return J, np.concatenate([g, h])
+
+    def values(self, z, check: bool = True) -> tuple[float, np.ndarray]:
+        """``(J, c)`` at ``z``; ``c`` has shape ``(nc,)`` ordered ``(g_N, h_0, ..., h_M)``."""
+        cache = self._point(z)
+        if "values" not in cache:
+            cache["values"] = self._values_of(self.simulate(z, check))
+        return cache["values"]
+
+    def objective(self, z) -> float:
+        return self.values(z)[0]
+
+    def constraints(self, z) -> np.ndarray:
+        return self.values(z)[1]
+
+    # -- derivatives ------------------------------------------------------------
+    def derivatives(self, z, mode=None, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """``(dJ/dz (nz,), dc/dz (nc, nz))`` at ``z`` by ``mode`` (default: the settings' mode)."""
+        mode = gradient_mode(self.settings.gradient if mode is None else mode)
+        if isinstance(mode, Auto):
+            mode = self.resolve_auto(z, mode)
+        cache = self._point(z)
+        key = ("derivs", mode)
+        if key not in cache:
+            tr = self.simulate(z, check)
+            if isinstance(mode, Adjoint):
+                cache[key] = self._adjoint(z, tr)[:2]
+            elif isinstance(mode, Forward):
+                cache[key] = self._forward(z, tr)
+            else:
+                cache[key] = self._finite_differences(z, mode)
+        return cache[key]
+
+    def adjoint_rows(self) -> float:
+        """Average number of adjoint rows carried per step (see :class:`~pyomo_ancf.discrete.modes.Auto`)."""
+        return float(self.objective_depends_on_state) + self.q + 0.5 * self.r * (self.grid.macro_intervals + 1)
+
+    def resolve_auto(self, z, auto: Auto):
+        """The exact mode :class:`Auto` picks here (for ``'timed'``: measured at ``z``)."""
+        if auto.policy == "count":
+            return auto.choose_by_count(self.nz, self.adjoint_rows())
+        times = self.time_modes(z)
+        return Forward() if times["forward"] <= times["adjoint"] else Adjoint()
+
+    def time_modes(self, z, repeat: int = 1) -> dict:
+        """Wall time [s] of one adjoint and one forward sweep at ``z`` (simulation excluded)."""
+        tr = self.simulate(z)
+        self._sensitivities(tr, self._point(z))
+        out = {}
+        for name, fn in (("adjoint", self._adjoint), ("forward", self._forward)):
+            best = np.inf
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                fn(z, tr)
+                best = min(best, time.perf_counter() - t0)
+            out[name] = best
+        return out
+
+    def _sensitivities(self, tr, cache):
+        if "sens" not in cache:
+            t0 = time.perf_counter()
+            cache["sens"] = self.scheme.sensitivities(self.cd, tr.X, tr.U, tr.xi, self.grid.dt, need_xi=self.problem.design)
+            self._tick("sensitivity", t0)
+        return cache["sens"]
+
+    def _explicit_partials(self, tr):
+        """Terms of ``dJ/dz`` and ``dc/dz`` that do not go through the states."""
+        X, U, xi = tr.X, tr.U, tr.xi
+        K, nxi, m, k = X.shape[0], self.n_xi, self.m, self.k
+        a = (*X.T, *U.T, *xi)
+        dJ = np.zeros(self.nz)
+        Lu = self._Lu.batch(K, *a)[:, 0, :] + self.problem.penalty_gradient(U)
+        dJ[nxi:] = np.einsum("im,ik->mk", self.w[:, None] * Lu, self.C).reshape(-1)
+        if nxi:
+            dJ[:nxi] = self.w @ self._Lp.batch(K, *a)[:, 0, :] + self._Ep.point(*X[-1], self.grid.tf, *xi)[0]
+        dc = np.zeros((self.nc, self.nz))
+        q, r = self.q, self.r
+        idx = self.grid.macro_indices
+        Xm, Um = X[idx], U[idx]
+        am = (*Xm.T, *Um.T, *xi)
+        if r and not self._gu.is_zero:
+            gu = self._gu.batch(idx.size, *am)  # (M+1, r, m)
+            dc[q:, nxi:] = np.einsum("jrm,jk->jrmk", gu, self.C[idx]).reshape(-1, m * k)
+        if nxi:
+            dc[:q, :nxi] = self._phip.point(*X[-1], *xi)
+            if r:
+                dc[q:, :nxi] = self._gp.batch(idx.size, *am).reshape(-1, self.p)
+        return dJ, dc
+
+    def _state_sources(self, tr):
+        """``dc/dx`` at the points where functions touch the states."""
+        X, U, xi = tr.X, tr.U, tr.xi
+        idx = self.grid.macro_indices
+        Xm, Um = X[idx], U[idx]
+        hx = self._gx.batch(idx.size, *Xm.T, *Um.T, *xi)  # (M+1, r, n)
+        gx = self._phix.point(*X[-1], *xi)  # (q, n)
+        wLx = None
+        Ex = None
+        if self.objective_depends_on_state:
+            K = X.shape[0]
+            wLx = self.w[:, None] * self._Lx.batch(K, *X.T, *U.T, *xi)[:, 0, :]
+            Ex = self._Ex.point(*X[-1], self.grid.tf, *xi)[0]
+        return hx, gx, wLx, Ex
+
+    def _forward(self, z, tr):
+        """Direct differentiation: ``S_{i+1} = Phi_i S_i + G_i`` with ``S_i = dx_i/dz``."""
+        sens = self._sensitivities(tr, self._point(z))
+        t0 = time.perf_counter()
+        N, n, nz, nxi, m, k = self.grid.steps, self.n, self.nz, self.n_xi, self.m, self.k
+        C = self.C
+        G = np.zeros((N, n, nz))
+        if sens.G0 is not None:
+            G[:, :, nxi:] += (sens.G0[:, :, :, None] * C[:-1, None, None, :]).reshape(N, n, m * k)
+        if sens.G1 is not None:
+            G[:, :, nxi:] += (sens.G1[:, :, :, None] * C[1:, None, None, :]).reshape(N, n, m * k)
+        if nxi:
+            G[:, :, :nxi] = sens.Gxi
+        hx, gx, wLx, Ex = self._state_sources(tr)
+        e, M = self.grid.steps_per_macro, self.grid.macro_intervals
+        Sm = np.zeros((M + 1, n, nz))
+        S = np.zeros((n, nz))
+        dJx = np.zeros(nz)
+        Phi = sens.Phi
+        track = wLx is not None
+        for i in range(N):
+            S = Phi[i] @ S
+            S += G[i]
+            if track:
+                dJx += wLx[i + 1] @ S
+            if (i + 1) % e == 0:
+                Sm[(i + 1) // e] = S
+        dJ, dc = self._explicit_partials(tr)
+        if track:
+            dJ += dJx + Ex @ S
+        dc[: self.q] += gx @ S
+        if self.r:
+            dc[self.q :] += np.einsum("jrn,jnz->jrz", hx, Sm).reshape(-1, nz)
+        self._tick("forward", t0)
+        return dJ, dc
+
+    def _adjoint(self, z, tr, record: bool = False):
+        """Discrete adjoint sweep; returns ``(dJ, dc, mu)`` with ``mu (N+1, rows, n)`` if ``record``.
+
+        Rows are kept internally as ``[J | g_N | h_M | h_{M-1} | ... | h_0]``: the rows of
+        ``h_j`` enter at step ``e j`` and are zero before (later in time), so the
+        active rows are always a leading block and never-touched rows cost nothing.
+        """
+        sens = self._sensitivities(tr, self._point(z))
+        t0 = time.perf_counter()
+        N, n, nxi, m, k, p = self.grid.steps, self.n, self.n_xi, self.m, self.k, self.p
+        e, M, q, r = self.grid.steps_per_macro, self.grid.macro_intervals, self.q, self.r
+        hx, gx, wLx, Ex = self._state_sources(tr)
+        nJ = 1 if wLx is not None else 0
+        nr = nJ + q + r * (M + 1)
+        blocks = [sens.Phi]
+        has0, has1 = sens.G0 is not None, sens.G1 is not None
+        if has0:
+            blocks.append(sens.G0)
+        if has1:
+            blocks.append(sens.G1)
+        if nxi:
+            blocks.append(sens.Gxi)
+        T = np.concatenate(blocks, axis=2) if len(blocks) > 1 else blocks[0]
+        ncol = T.shape[2] - n
+        mu = np.zeros((nr, n))
+        if nJ:
+            mu[0] = wLx[N] + Ex
+        mu[nJ : nJ + q] = gx
+        mu[nJ + q : nJ + q + r] = hx[M]
+        act = nJ + q + r
+        MU = np.zeros((N + 1, nr, n)) if record else None
+        if record:
+            MU[N] = mu
+        gU = np.zeros((nr, m, k))
+        gXi = np.zeros((nr, p if nxi else 0))
+        B = min(_ADJOINT_BLOCK, N)
+        W = np.zeros((B, nr, ncol))
+        C = self.C
+        hi = N - 1  # first (latest) step of the current block
+        for i in range(N - 1, -1, -1):
+            b = hi - i
+            prod = mu[:act] @ T[i]
+            W[b, :act] = prod[:, n:]
+            mu[:act] = prod[:, :n]
+            if nJ:
+                mu[0] += wLx[i]
+            if i % e == 0 and r:
+                j = i // e
+                mu[act : act + r] = hx[j]
+                act += r
+            if record:
+                MU[i] = mu
+            if b == B - 1 or i == 0:
+                # fold the block's products into the spline nodes: u_i = C_i u_bar
+                steps = np.arange(hi, i - 1, -1)
+                Wb = W[: b + 1, :act]
+                col = 0
+                if has0:
+                    gU[:act] += np.tensordot(Wb[:, :, col : col + m], C[steps], axes=(0, 0))
+                    col += m
+                if has1:
+                    gU[:act] += np.tensordot(Wb[:, :, col : col + m], C[steps + 1], axes=(0, 0))
+                    col += m
+                if nxi:
+                    gXi[:act] += Wb[:, :, col : col + p].sum(axis=0)
+                W[: b + 1] = 0.0
+                hi = i - 1
+        # internal row order -> c = (g_N, h_0, ..., h_M)
+        order = np.concatenate(
+            [np.arange(nJ, nJ + q)]
+            + [nJ + q + r * (M - j) + np.arange(r) for j in range(M + 1)]
+        ).astype(int)
+        dJ, dc = self._explicit_partials(tr)
+        grad = np.concatenate([gXi, gU.reshape(nr, m * k)], axis=1)
+        dc += grad[order]
+        if nJ:
+            dJ += grad[0]
+        self._tick("adjoint", t0)
+        if record:
+            MU = MU[:, np.concatenate([np.arange(nJ), order]).astype(int)]
+        return dJ, dc, MU
+
+    def _finite_differences(self, z, mode: FiniteDifference):
+        t0 = time.perf_counter()
+        z = np.asarray(z, dtype=float)
+        J0, c0 = self.values(z, check=False)
+        h = mode.steps(z)
+        dJ = np.zeros(self.nz)
+        dc = np.zeros((self.nc, self.nz))
+        for col in range(self.nz):
+            zp = z.copy()
+            zp[col] += h[col]
+            Jp, cp = self._values_of(self._simulate(zp))
+            if mode.central:
+                zm = z.copy()
+                zm[col] -= h[col]
+                Jm, cm = self._values_of(self._simulate(zm))
+                dJ[col] = (Jp - Jm) / (2 * h[col])
+                dc[:, col] = (cp - cm) / (2 * h[col])
+            else:
+                dJ[col] = (Jp - J0) / h[col]
+                dc[:, col] = (cp - c0) / h[col]
+        self._tick("fd", t0)
+        return dJ, dc
+
+    def adjoint_variables(self, z, convention: str = "paper") -> np.ndarray:
+        """The adjoint variables along the grid, shape ``(N+1, nc, n)``, rows as in ``c``.
+
+        ``convention='paper'``: Publication III's ``R_i`` (``R_{i+1} = -mu_{i+1} D_i^{-1}``, so
+        ``R = -mu`` for explicit Euler; ``R_0 = -mu_0``).  ``convention='mu'``: ``mu_i = dc/dx_i``.
+        The rows of ``h_j`` are exactly zero after ``t_j``.  (An objective row, when the
+        objective depends on the states, is left out.)
+        """
+        if convention not in ("paper", "mu"):
+            raise ValueError(f"convention must be 'paper' or 'mu', got {convention!r}")
+        tr = self.simulate(z)
+        _, _, MU = self._adjoint(z, tr, record=True)
+        MU = MU[:, 1:] if self.objective_depends_on_state else MU
+        if convention == "mu":
+            return MU
+        sens = self._sensitivities(tr, self._point(z))
+        R = -MU
+        if sens.D is not None:
+            # R_{i+1} D_i = -mu_{i+1}  ->  solve D_i^T R_{i+1}^T = -mu_{i+1}^T
+            R[1:] = np.linalg.solve(np.transpose(sens.D, (0, 2, 1)), np.transpose(-MU[1:], (0, 2, 1))).transpose(0, 2, 1)
+        return R
+
+    # -- solving ----------------------------------------------------------------
+    def initial_z(self, initial_guess=None) -> np.ndarray:
+        """``z0`` from None (zero nodes, nominal xi), a Solution / guess with ``node_values``, nodes ``(m, k)`` or ``z``."""
+        if initial_guess is None:
+            return self.join(np.zeros((self.m, self.k)))
+        if isinstance(initial_guess, Solution):
+            if initial_guess.node_values is None:
+                raise ProblemError("initial_guess: the Solution has no spline node values")
+            nodes = np.asarray(initial_guess.node_values, dtype=float)
+            if nodes.shape != (self.m, self.k):
+                raise ProblemError(f"initial_guess: node values of shape {nodes.shape}, expected {(self.m, self.k)}")
+            xi = initial_guess.xi if (self.problem.design and initial_guess.xi.size == self.p) else None
+            return self.join(nodes, xi)
+        if hasattr(initial_guess, "trajectory"):
+            g = initial_guess.trajectory(self.problem, self.grid.tau)
+            nodes = g.node_values if g.node_values is not None else np.zeros((self.m, self.k))
+            return self.join(nodes, g.xi if self.problem.design else None)
+        arr = np.asarray(initial_guess, dtype=float)
+        if arr.shape == (self.m, self.k):
+            return self.join(arr)
+        if arr.size == self.nz:
+            return arr.reshape(-1).copy()
+        raise ProblemError(f"initial_guess: expected None, a Solution, nodes {(self.m, self.k)} or z ({self.nz},), got shape {arr.shape}")
+
+    def solve(self, initial_guess=None, options: IpoptOptions | None = None) -> Solution:
+        """Solve with Ipopt (limited-memory Hessian) from ``initial_guess``; returns a :class:`Solution`.
+
+        Design parameters of the start outside their bounds are refused before anything is simulated.
+        """
+        z0 = self.initial_z(initial_guess)
+        self.check_design(z0)
+        zl, zu = self.variable_bounds()
+        cl, cu = self.constraint_bounds()
+        mode = self.settings.gradient
+        info = {"gradient_requested": mode.name}
+        if isinstance(mode, Auto):
+            if mode.policy == "timed":
+                info["auto_times"] = self.time_modes(z0)
+            mode = self.resolve_auto(z0, mode)
+            info["auto_work"] = Auto.work(self.nz, self.adjoint_rows())
+        info["gradient"] = mode.name
+        for key in self.timers:
+            self.timers[key] = [0, 0.0]
+
+        def f(z):
+            return self.values(z, check=False)[0]
+
+        def c(z):
+            return self.values(z, check=False)[1]
+
+        def df(z):
+            return self.derivatives(z, mode, check=False)[0]
+
+        def dc(z):
+            return self.derivatives(z, mode, check=False)[1]
+
+        z, report, counts, mult = solve_nlp(f, df, c, dc, z0, zl, zu, cl, cu, options or IpoptOptions())
+        sol = self.to_solution(z, check=False)
+        sol.status = report.status
+        sol.message = report.message
+        sol.iterations = report.iterations
+        sol.solve_seconds = report.solve_seconds
+        sol.objective = self.objective(z)
+        info.update(
+            constraint_violation=report.constraint_violation,
+            ipopt_return_code=report.return_code,
+            evaluations={
+                "objective": counts.objective,
+                "constraints": counts.constraints,
+                "gradient": counts.gradient,
+                "jacobian": counts.jacobian,
+            },
+            timers={key: {"calls": v[0], "seconds": v[1]} for key, v in self.timers.items()},
+            multipliers=mult.tolist(),
+        )
+        sol.info.update(info)
+        return sol
+
+    def to_solution(self, z, check: bool = True) -> Solution:
+        """The simulation at ``z`` as a Solution (status ``'not_solved'``)."""
+        tr = self.simulate(z, check)
+        J, cv = self.values(z, check=False)
+        g = self.grid
+        dyn = self.problem.dynamics
+        return Solution(
+            tau=g.tau,
+            states=tr.X,
+            controls=tr.U,
+            tf=g.tf,
+            objective=J,
+            status="not_solved",
+            node_values=tr.nodes.copy(),
+            xi=tr.xi,
+            state_names=list(dyn.state_names),
+            control_names=list(dyn.control_names),
+            control="spline",
+            method=(
+                f"discrete shooting {self.scheme.name} dt={g.dt:g} N={g.steps} M={g.macro_intervals} "
+                f"gradient={self.settings.gradient.name}"
+            ),
+            info={
+                "n_variables": self.nz,
+                "n_constraints": self.nc,
+                "final_defect": float(np.max(np.abs(cv[: self.q]))) if self.q else 0.0,
+                "max_inequality": float(np.max(cv[self.q :])) if self.nc > self.q else None,
+                "mass_matrix": self.cd.mass_kind,
+                "mass_factorizations": self.cd.stats["factorizations"],
+            },
+        )
