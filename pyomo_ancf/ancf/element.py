@@ -1,0 +1,387 @@
+"""Base class of planar two-node ANCF elements: lazy symbolic derivation, disk cache,
+vectorized numeric evaluation.
+
+An element is derived once with sympy for symbolic nodal coordinates ``q`` and
+symbolic geometric/material parameters ``p``; every element of a mesh then
+evaluates the same generated code with its own numbers (Publication III,
+Sect. 4.1: the symbolic cost does not grow with the number of elements).
+
+Generated functions (all plain arithmetic, see :mod:`._codegen`):
+
+``mass(p)``            ``M`` (nd, nd), ``Ng`` (nd, 2), ``m`` (1,)
+``mass_p(p)``          ``dM/dp`` (np, nd, nd), ``dNg/dp`` (np, nd, 2), ``dm/dp`` (np,)
+``elastic(q, p)``      ``Qe = dU/dq`` (nd,)
+``elastic_q(q, p)``    ``Qe`` (nd,), ``K = dQe/dq`` (nd, nd)
+``elastic_p(q, p)``    ``dQe/dp`` (nd, np)
+``energy(q, p)``       ``U`` (1,)
+``rotation(q)``        ``c`` (2, nd): gradient of the cross-section angle at node 1, 2
+``rotation_q(q)``      ``dc/dq`` (2, nd, nd)
+
+``nd`` is the number of element coordinates, ``np`` the number of parameters.
+``Ng`` maps a gravity vector ``g`` (m/s^2) to generalized forces ``Qg = Ng g``.
+"""
+
+from __future__ import annotations
+
+import time as _time
+
+import numpy as np
+import sympy as sp
+
+from pyomo_ancf.ancf import _cache, _codegen
+
+
+class NotDerivedError(RuntimeError):
+    """Raised when symbolic expressions are requested before the element was derived."""
+
+
+def _identity(e):
+    return e
+
+
+def kron_identity2(Mbar):
+    """``Mbar (x) I_2``: scalar shape-function integrals to the 2-D coordinate layout."""
+    n = Mbar.shape[0]
+    M = sp.zeros(2 * n, 2 * n)
+    for i in range(n):
+        for j in range(n):
+            M[2 * i, 2 * j] = Mbar[i, j]
+            M[2 * i + 1, 2 * j + 1] = Mbar[i, j]
+    return M
+
+
+def shape_integrals(s, integrate):
+    """Mass-type integrals ``int s_i s_j`` (matrix) and ``int s_i`` (vector) of shape functions ``s``."""
+    n = len(s)
+    Mbar = sp.zeros(n, n)
+    for i in range(n):
+        for j in range(i, n):
+            Mbar[i, j] = Mbar[j, i] = sp.factor(integrate(sp.expand(s[i] * s[j])))
+    vbar = sp.Matrix([sp.factor(integrate(sp.expand(si))) for si in s])
+    return Mbar, vbar
+
+
+def gravity_matrix(vbar):
+    """``Ng`` (2n, 2) from ``int s_i``: ``Qg = Ng g`` for a gravity vector ``g``."""
+    n = vbar.shape[0]
+    Ng = sp.zeros(2 * n, 2)
+    for i in range(n):
+        Ng[2 * i, 0] = vbar[i]
+        Ng[2 * i + 1, 1] = vbar[i]
+    return Ng
+
+
+def quadrature_forces(points, q, p):
+    """Energy, forces, tangent stiffness and design sensitivity from quadrature points.
+
+    Each point is ``(c, J, W, X)``: weight ``c(p)``, the linear map ``J(p)`` (nX, nd)
+    from element coordinates to the point's kinematic quantities ``X = J q``
+    (slopes, curvature vectors), the energy density ``W(X, p)`` and the symbols ``X``.
+    With ``U = sum c W(J q)`` the chain rule gives, without differentiating large
+    expressions::
+
+        Qe   = sum c J^T W_X
+        K    = sum c J^T W_XX J
+        Qe_p = sum [c_p J^T W_X + c J_p^T W_X + c J^T (W_XX J_p q + W_Xp)]
+
+    The ``X`` symbols are replaced by ``J q`` at the end; the code generator's
+    common-subexpression pass recovers them as temporaries.
+
+    Returns
+    -------
+    dict with ``U`` (1, 1), ``Qe`` (nd, 1), ``K`` (nd, nd), ``Qe_p`` (nd, np).
+    """
+    nd, npar = len(q), len(p)
+    qv = sp.Matrix(q)
+    U = sp.S(0)
+    Qe = sp.zeros(nd, 1)
+    K = sp.zeros(nd, nd)
+    Qp = sp.zeros(nd, npar)
+    for c, J, W, X in points:
+        Xv = sp.Matrix(X)
+        WX = sp.Matrix([W.diff(x) for x in X])
+        WXX = WX.jacobian(X)
+        sub = dict(zip(X, list(J * qv)))
+        WXs = WX.xreplace(sub)
+        WXXs = WXX.xreplace(sub)
+        U += c * W.xreplace(sub)
+        JT = J.T
+        Qe += c * (JT * WXs)
+        K += c * (JT * WXXs * J)
+        for k, pk in enumerate(p):
+            Jp = J.diff(pk)
+            term = c.diff(pk) * (JT * WXs) + c * (Jp.T * WXs)
+            term += c * (JT * (WXXs * (Jp * qv) + WX.diff(pk).xreplace(sub)))
+            Qp[:, k] += term
+    return {"U": sp.Matrix([U]), "Qe": Qe, "K": K, "Qe_p": Qp}
+
+
+class PlanarElement:
+    """Common machinery of the planar ANCF elements.
+
+    Subclasses define :attr:`kind`, :attr:`node_coordinates`, :attr:`parameter_names`,
+    :attr:`slope_coordinates` and :meth:`_derive`, which returns the symbolic quantities.
+
+    Derivation is lazy: the first numeric call (or :meth:`derive`) loads the
+    generated code from the disk cache, or derives and stores it.  Symbolic
+    expressions are available through :meth:`expression` only after that.
+    """
+
+    kind: str = "abstract"
+    #: names of the coordinates of one node, in order
+    node_coordinates: tuple[str, ...] = ()
+    #: names of the element parameters (geometric and material symbols), in order
+    parameter_names: tuple[str, ...] = ()
+    #: per node, the local coordinate pairs whose norm must not vanish (slopes)
+    slope_coordinates: tuple[tuple[str, tuple[int, int]], ...] = ()
+    #: extra generated functions of a subclass: name -> argument groups
+    extra_functions: dict = {}
+
+    def __init__(self, **options):
+        self.options = dict(options)
+        self._functions = None
+        self._symbolic = None
+        self.derivation_seconds = None
+        self.load_seconds = None
+        self.loaded_from_cache = None
+
+    # -- sizes ---------------------------------------------------------------
+    @property
+    def n_node_dofs(self) -> int:
+        return len(self.node_coordinates)
+
+    @property
+    def n_dofs(self) -> int:
+        return 2 * self.n_node_dofs
+
+    @property
+    def n_parameters(self) -> int:
+        return len(self.parameter_names)
+
+    @property
+    def q_symbols(self):
+        # No assumptions on the symbols: assumption queries dominate derivation time.
+        return sp.symbols(f"q0:{self.n_dofs}")
+
+    @property
+    def p_symbols(self):
+        return tuple(sp.Symbol(n) for n in self.parameter_names)
+
+    @property
+    def cache_stem(self) -> str:
+        return _cache.cache_key(self.kind, self.options)
+
+    def __repr__(self):
+        opts = ", ".join(f"{k}={v!r}" for k, v in self.options.items())
+        state = "derived" if self._functions is not None else "not derived yet"
+        return f"{type(self).__name__}({opts}) [{state}]"
+
+    # -- derivation ------------------------------------------------------------
+    def _derive(self) -> dict:
+        """Return ``{output_name: sympy.Matrix}`` for all outputs (subclass)."""
+        raise NotImplementedError
+
+    def _function_specs(self):
+        """``{function: (arg_groups, [output names])}``."""
+        q, p = self.q_symbols, self.p_symbols
+        specs = {
+            "mass": ({"p": p}, ["M", "Ng", "m"]),
+            "mass_p": ({"p": p}, ["M_p", "Ng_p", "m_p"]),
+            "elastic": ({"q": q, "p": p}, ["Qe"]),
+            "elastic_q": ({"q": q, "p": p}, ["Qe", "K"]),
+            "elastic_p": ({"q": q, "p": p}, ["Qe_p"]),
+            "energy": ({"q": q, "p": p}, ["U"]),
+            "rotation": ({"q": q}, ["c"]),
+            "rotation_q": ({"q": q}, ["c_q"]),
+        }
+        specs.update(self._extra_specs())
+        return specs
+
+    def _extra_specs(self):
+        return {}
+
+    @property
+    def is_derived(self) -> bool:
+        """True once the generated code is loaded (from cache or a fresh derivation)."""
+        return self._functions is not None
+
+    def derive(self, force: bool = False):
+        """Load the generated code from the cache, or derive and cache it.
+
+        Parameters
+        ----------
+        force : bool
+            Re-derive even when a cache entry exists (and overwrite it).
+
+        Returns
+        -------
+        self
+        """
+        if self._functions is not None and not force:
+            return self
+        t0 = _time.perf_counter()
+        code = None if force else _cache.load(self.cache_stem, "code")
+        if code is None:
+            symbolic = self._derive_all()
+            code = self._generate(symbolic)
+            _cache.store(self.cache_stem, "sympy", symbolic)
+            _cache.store(self.cache_stem, "code", code)
+            self._symbolic = symbolic
+            self.loaded_from_cache = False
+            self.derivation_seconds = _time.perf_counter() - t0
+        else:
+            self.loaded_from_cache = True
+        funcs = {}
+        for name, (source, outputs) in code.items():
+            funcs[name] = (_codegen.compile_source(name, source), outputs)
+        self._functions = funcs
+        self.load_seconds = _time.perf_counter() - t0
+        return self
+
+    def _derive_all(self) -> dict:
+        sym = self._derive()
+        nd, npar = self.n_dofs, self.n_parameters
+        q, p = self.q_symbols, self.p_symbols
+        # Design sensitivities are derived symbolically from the same expressions.
+        M, Ng, m = sym["M"], sym["Ng"], sym["m"]
+        sym["M_p"] = [M.diff(s) for s in p]
+        sym["Ng_p"] = [Ng.diff(s) for s in p]
+        sym["m_p"] = sp.Matrix([m[0].diff(s) for s in p])
+        if "Qe_p" not in sym:
+            sym["Qe_p"] = sym["Qe"].jacobian(p)
+        c = sym["c"]
+        sym["c_q"] = [c[j, :].jacobian(q) for j in range(2)]
+        return sym
+
+    def _generate(self, sym) -> dict:
+        code = {}
+        for name, (groups, outs) in self._function_specs().items():
+            flat, shapes = [], []
+            for o in outs:
+                val = sym[o]
+                if isinstance(val, list):
+                    arr = [list(mat) for mat in val]
+                    shape = (len(val),) + tuple(val[0].shape) if val else (0,)
+                    flat.extend(e for mat in val for e in mat)
+                else:
+                    shape = tuple(val.shape)
+                    flat.extend(list(val))
+                # column vectors are stored as 1-D outputs
+                if len(shape) == 2 and shape[1] == 1:
+                    shape = (shape[0],)
+                shapes.append((o, shape))
+            source = _codegen.generate(name, groups, flat)
+            code[name] = (source, shapes)
+        return code
+
+    # -- symbolic access -----------------------------------------------------------
+    def expression(self, name: str):
+        """Symbolic quantity ``name`` (a sympy Matrix or list of Matrices).
+
+        Raises
+        ------
+        NotDerivedError
+            if the element has not been derived (or loaded) yet.
+        KeyError
+            if this element has no quantity of that name.
+        """
+        if self._functions is None:
+            raise NotDerivedError(
+                f"{type(self).__name__}: symbolic quantity {name!r} does not exist yet; "
+                "call .derive() first (numeric methods derive on first use)"
+            )
+        if self._symbolic is None:
+            self._symbolic = _cache.load(self.cache_stem, "sympy")
+            if self._symbolic is None:  # cache entry removed since loading: re-derive
+                self._symbolic = self._derive_all()
+        if name not in self._symbolic:
+            raise KeyError(
+                f"{type(self).__name__} has no symbolic quantity {name!r}; "
+                f"available: {sorted(self._symbolic)}"
+            )
+        return self._symbolic[name]
+
+    # -- numeric evaluation ------------------------------------------------------
+    def function(self, name: str):
+        """Generated function ``name`` and its output layout ``[(output, shape), ...]``."""
+        self.derive()
+        if name not in self._functions:
+            raise KeyError(
+                f"{type(self).__name__} has no generated function {name!r}; "
+                f"available: {sorted(self._functions)}"
+            )
+        return self._functions[name]
+
+    def evaluate(self, name: str, *args):
+        """Evaluate generated function ``name`` on numpy arrays, vectorized.
+
+        Parameters
+        ----------
+        name : str
+            One of the functions listed in the module docstring.
+        *args : array_like
+            One per argument group, shape ``(group_size,)`` or ``(group_size, N)``
+            for ``N`` evaluations at once (elements x time points).
+
+        Returns
+        -------
+        dict[str, numpy.ndarray]
+            Each output with shape ``out_shape`` or ``out_shape + (N,)``.
+        """
+        fn, outputs = self.function(name)
+        arrays = [np.asarray(a, dtype=float) for a in args]
+        batch = ()
+        for a in arrays:
+            if a.ndim > 1:
+                batch = np.broadcast_shapes(batch, a.shape[1:])
+        flat = fn(*arrays, _identity)
+        total = sum(int(np.prod(s)) for _, s in outputs)
+        out = np.empty((total,) + batch)
+        for k, val in enumerate(flat):
+            out[k] = val
+        result, k = {}, 0
+        for oname, shape in outputs:
+            size = int(np.prod(shape))
+            result[oname] = out[k : k + size].reshape(shape + batch)
+            k += size
+        return result
+
+    # -- conveniences ---------------------------------------------------------------
+    def parameter_vector(self, **values) -> np.ndarray:
+        """Parameter vector ``p`` in :attr:`parameter_names` order from keyword values."""
+        missing = [n for n in self.parameter_names if n not in values]
+        extra = [n for n in values if n not in self.parameter_names]
+        if missing or extra:
+            raise ValueError(
+                f"{type(self).__name__} parameters are {list(self.parameter_names)}; "
+                f"missing {missing}, unknown {extra}"
+            )
+        return np.array([float(values[n]) for n in self.parameter_names])
+
+    def mass_matrix(self, p):
+        """Constant element mass matrix, shape (nd, nd) [kg, kg m, ...]."""
+        return self.evaluate("mass", p)["M"]
+
+    def elastic_force(self, q, p):
+        """``Q_elast(q)``, shape (nd,) or (nd, N) [N]."""
+        return self.evaluate("elastic", q, p)["Qe"]
+
+    def stiffness(self, q, p):
+        """Tangent stiffness ``dQ_elast/dq``, shape (nd, nd) or (nd, nd, N)."""
+        return self.evaluate("elastic_q", q, p)["K"]
+
+    def strain_energy(self, q, p):
+        """Strain energy ``U(q)`` [J], scalar or shape (N,)."""
+        return self.evaluate("energy", q, p)["U"][0]
+
+    def rotation_gradient(self, q, node: int):
+        """``c = d theta / dq`` of the cross-section angle at ``node`` (0 or 1), shape (nd,)."""
+        return self.evaluate("rotation", q)["c"][node]
+
+    def rotation_angle(self, q, node: int):
+        """Cross-section angle at ``node`` (0 or 1) [rad], in ``(-pi, pi]``."""
+        raise NotImplementedError
+
+    def reference_coordinates(self, length: float, start=(0.0, 0.0), angle: float = 0.0, height=None):
+        """Element coordinates of the undeformed straight element, shape (nd,)."""
+        raise NotImplementedError
