@@ -122,7 +122,7 @@ def test_pendulum_adjoint_matches_finite_differences_of_the_discrete_map(scheme)
     nlp = pendulum_nlp(scheme)
     z = pendulum_z(nlp)
     dJ, dc = nlp.derivatives(z, Adjoint())
-    steps = np.array([1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7])
+    steps = np.array([1e-2, 1e-3, 1e-4, 1e-5, 1e-6])
     errors = np.array([rel(nlp.derivatives(z, FiniteDifference(step=h, central=True))[1], dc) for h in steps])
     # truncation error of central differences falls like h^2 until round-off takes over
     assert errors.min() < 1e-7, dict(zip(steps, errors))

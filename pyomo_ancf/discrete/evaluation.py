@@ -224,6 +224,18 @@ class CompiledDynamics:
             return lambda x, u: Einv @ base(x, u)
         return lambda x, u: self.rhs(x, np.asarray(u, dtype=float), xi)
 
+    def jacobian_x_function(self, xi):
+        """A fast ``f_x(x, u)`` for a fixed ``xi`` (the Newton matrix of the implicit schemes)."""
+        xi = np.asarray(xi, dtype=float)
+        if not self.symbolic or self.mass_kind == "state":
+            return lambda x, u: self.rhs_and_jacobian_x(x, np.asarray(u, dtype=float), xi)[1]
+        Fx = self._Fx
+        solver = self._mass(xi)
+        xi_l = xi.tolist()
+        if solver.kind == "identity":
+            return lambda x, u: Fx.point(*x.tolist(), *u, *xi_l)
+        return lambda x, u: solver.solve_point(Fx.point(*x.tolist(), *u, *xi_l))
+
     def rhs(self, x, u, xi) -> np.ndarray:
         """``f(x, u, xi)``, shape ``(n,)``."""
         if not self.symbolic:

@@ -103,18 +103,18 @@ class _OneStep:
         """Weights ``w`` of shape ``(N+1,)``: ``int L dt ~ sum_i w_i L(x_i, u_i)``."""
         raise NotImplementedError
 
-    def _newton(self, cd, residual_base, x_prev, guess, u_next, xi, h, step, t):
+    def _newton(self, rhs, jac, residual_base, guess, u_next, h, step, t):
         """Solve ``y - residual_base - h f(y, u_next) = 0`` (``h = dt`` or ``dt/2``).
 
+        ``rhs(y, u)`` and ``jac(y, u)`` are the compiled ``f`` and ``f_x`` at fixed ``xi``.
         Returns ``(y, f(y))``.  The residual is checked at every iterate, so the
         returned ``y`` satisfies the step equation to ``tol * (1 + |y|)``.
         """
         y = guess
-        n = y.size
-        eye = np.eye(n)
+        eye = np.eye(y.size)
         norm = np.inf
         for it in range(self.max_newton + 1):
-            f = cd.rhs(y, u_next, xi)
+            f = rhs(y, u_next)
             r = y - residual_base - h * f
             norm = float(np.max(np.abs(r)))
             if not np.isfinite(norm):
@@ -123,8 +123,7 @@ class _OneStep:
                 return y, f
             if it == self.max_newton:
                 break
-            _, fx = cd.rhs_and_jacobian_x(y, u_next, xi)
-            y = y - np.linalg.solve(eye - h * fx, r)
+            y = y - np.linalg.solve(eye - h * jac(y, u_next), r)
         raise NewtonConvergenceError(self.name, step, t, norm, min(it, self.max_newton), self.tol)
 
     # single-step interface (tests and the tutorial use it; the transcription uses the batched one)
@@ -223,10 +222,12 @@ class ImplicitEuler(_OneStep):
         N = U.shape[0] - 1
         X = np.empty((N + 1, cd.n))
         X[0] = x0
+        rhs, jac = cd.rhs_function(xi), cd.jacobian_x_function(xi)
+        rows = U.tolist()
         for i in range(N):
             # linear extrapolation of the last two states: a free, good Newton start
             guess = 2.0 * X[i] - X[i - 1] if i > 0 else X[0].copy()
-            X[i + 1], _ = self._newton(cd, X[i], X[i], guess, U[i + 1], xi, dt, i, i * dt)
+            X[i + 1], _ = self._newton(rhs, jac, X[i], guess, rows[i + 1], dt, i, i * dt)
         return X
 
     def quadrature_weights(self, N, dt):
@@ -294,12 +295,14 @@ class Trapezoidal(_OneStep):
         N = U.shape[0] - 1
         X = np.empty((N + 1, cd.n))
         X[0] = x0
-        f_i = cd.rhs(X[0], U[0], xi)
+        rhs, jac = cd.rhs_function(xi), cd.jacobian_x_function(xi)
+        rows = U.tolist()
+        f_i = rhs(X[0], rows[0])
         h = 0.5 * dt
         for i in range(N):
             guess = X[i] + dt * f_i
             # the end-point derivative of this step is the start-point one of the next
-            X[i + 1], f_i = self._newton(cd, X[i] + h * f_i, X[i], guess, U[i + 1], xi, h, i, i * dt)
+            X[i + 1], f_i = self._newton(rhs, jac, X[i] + h * f_i, guess, rows[i + 1], h, i, i * dt)
         return X
 
     def quadrature_weights(self, N, dt):
