@@ -72,7 +72,7 @@ def reaction_force(dyn: SymbolicDynamics, params: OscillatorParameters = Oscilla
 
 
 def sensitivity_problem(
-    f_max: float = 5.0,
+    f_max: float = 10.0,
     k: int = 3,
     tf: float = PAPER_TF,
     params: OscillatorParameters = OscillatorParameters(),
