@@ -146,14 +146,18 @@ class OmarShabanaBeam(PlanarElement):
                 points.append((float(wag) * w * l * h, Jat(float(ag), 0), W_center, X))
         forces = quadrature_forces(points, list(q), list(self.p_symbols))
         U, Qe, K = forces["U"][0], forces["Qe"], forces["K"]
-        # Cross-section angle (eqs. 4.43–4.50): sin(theta) = -tx/f, cos(theta) = ty/f.
+        # Cross-section angle (eqs. 4.43–4.45): sin(theta) = -tx/f, cos(theta) = ty/f, i.e.
+        # theta = atan2(-tx, ty), counterclockwise positive like the Berzeri–Shabana angle.
+        # Its gradient is (-ty, tx)/f^2; eqs. 4.46/4.49 as printed carry the opposite
+        # sign (a clockwise-positive angle).  Using the exact gradient of the angle of
+        # eq. 4.45 keeps motor torques and joint dampers consistent with the angle.
         c = sp.zeros(2, 12)
         theta = []
         for j, (ix, iy) in enumerate(((4, 5), (10, 11))):
             tx, ty = q[ix], q[iy]
             f2 = tx**2 + ty**2
-            c[j, ix] = ty / f2
-            c[j, iy] = -tx / f2
+            c[j, ix] = -ty / f2
+            c[j, iy] = tx / f2
             theta.append(sp.atan2(-tx, ty))
         # Stress at a marker (a_m, b_m), chain rule through the slopes there.
         am, bm = sp.symbols("a_m b_m")

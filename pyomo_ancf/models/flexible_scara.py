@@ -1,0 +1,149 @@
+"""Flexible two-arm SCARA robots built from ANCF beams.
+
+* :func:`flexible_scara` – Publication I, Sect. 4.2: Berzeri–Shabana arms in the
+  horizontal plane, time-optimal rest-to-rest motion.
+* :func:`sizing_scara` – Publication III, Sect. 5.3: Omar–Shabana arms under
+  gravity, element heights as design parameters, one stress marker per element.
+
+Both return a :class:`FlexibleScara` holding the assembled system, the initial
+state and the tool-centre-point (TCP) expressions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pyomo_ancf.ancf import BerzeriShabanaBeam, OmarShabanaBeam
+from pyomo_ancf.multibody import FlexibleMultibodySystem, MultibodyModel
+
+
+@dataclass
+class FlexibleScara:
+    """An assembled flexible SCARA.
+
+    Attributes
+    ----------
+    system : FlexibleMultibodySystem
+        The dynamics (states ``x = (q, v)``, controls ``(u1, u2)`` [N m]).
+    x0 : ndarray (n,)
+        Initial state (undeformed, at rest).
+    tcp_position, tcp_velocity : tuple of two sympy expressions
+        TCP position [m] and velocity [m/s], linear in ``system.state_symbols``.
+    tcp_body, tcp_node : str, int
+        Where the TCP is (last node of ``arm2``).
+    """
+
+    system: FlexibleMultibodySystem
+    x0: np.ndarray
+    tcp_position: tuple
+    tcp_velocity: tuple
+    tcp_body: str = "arm2"
+    tcp_node: int = -1
+
+    def tcp(self, x):
+        """Numeric TCP position [m], shape (2,) or (N, 2)."""
+        return self.system.node_position(x, self.tcp_body, self.tcp_node)
+
+    def tcp_dot(self, x):
+        """Numeric TCP velocity [m/s], shape (2,) or (N, 2)."""
+        return self.system.node_velocity(x, self.tcp_body, self.tcp_node)
+
+
+def _finish(mb: MultibodyModel) -> FlexibleScara:
+    system = mb.assemble()
+    return FlexibleScara(
+        system=system,
+        x0=system.x0.copy(),
+        tcp_position=system.node_position_expressions("arm2", -1),
+        tcp_velocity=system.node_velocity_expressions("arm2", -1),
+    )
+
+
+def flexible_scara(
+    elements_per_arm: int = 1,
+    arm_mass: float = 2.0,
+    length: float = 1.0,
+    EA: float = 300.0,
+    EI: float = 3.0,
+    damping: float = 0.1,
+    tip_mass: float = 0.5,
+    phi1: float = -math.pi / 4,
+    phi2: float = 0.0,
+    gravity=None,
+    element: BerzeriShabanaBeam | None = None,
+) -> FlexibleScara:
+    """Flexible SCARA of Publication I, Sect. 4.2 (Berzeri–Shabana beams).
+
+    Two arms of mass ``arm_mass`` [kg] and length ``length`` [m], ``EA`` [N],
+    ``EI`` [N m^2]; revolute joints at the ground and between the arms, each with
+    a damper ``damping`` [N m s/rad]; motor ``u1`` between ground and arm 1, motor
+    ``u2`` between arm 1 and arm 2; point mass ``tip_mass`` [kg] at the TCP; no
+    gravity (horizontal plane).  The initial state is undeformed at absolute
+    angles ``phi1``, ``phi2`` [rad], at rest.
+    """
+    el = element or BerzeriShabanaBeam()
+    mb = MultibodyModel(gravity=gravity)
+    rhoA = arm_mass / length
+    mb.add_body("arm1", el, length, elements_per_arm, (0.0, 0.0), phi1, rhoA=rhoA, EA=EA, EI=EI)
+    elbow = (length * math.cos(phi1), length * math.sin(phi1))
+    mb.add_body("arm2", el, length, elements_per_arm, elbow, phi2, rhoA=rhoA, EA=EA, EI=EI)
+    mb.ground_joint("arm1", 0, damping=damping, name="shoulder")
+    mb.revolute_joint("arm1", -1, "arm2", 0, damping=damping, name="elbow")
+    mb.motor("u1", "arm1")
+    mb.motor("u2", "arm2", "arm1")
+    mb.point_mass("arm2", -1, tip_mass)
+    return _finish(mb)
+
+
+def sizing_scara(
+    heights=0.02,
+    length: float = 1.0,
+    elements_per_arm: int = 2,
+    E: float = 3e9,
+    rho: float = 1300.0,
+    width: float = 0.002,
+    nu: float = 0.3,
+    poisson: str = "centerline",
+    damping: float = 0.2,
+    tip_mass: float = 1.0,
+    gravity: float = 9.81,
+    marker=(0.0, 0.5),
+    element: OmarShabanaBeam | None = None,
+) -> FlexibleScara:
+    """Flexible SCARA of Publication III, Sect. 5.3 (Omar–Shabana beams, sizing).
+
+    Each arm (length ``length`` [m]) has ``elements_per_arm`` elements of width
+    ``width`` [m]; the element heights ``h1..h4`` [m] are the design parameters
+    (nominal ``heights``, a scalar or one per element).  ``E`` [Pa], ``rho``
+    [kg/m^3], ``nu``; ``poisson="centerline"`` removes Poisson locking (see
+    :class:`~pyomo_ancf.ancf.OmarShabanaBeam`).  Joint dampers ``damping``
+    [N m s/rad], TCP mass ``tip_mass`` [kg], gravity ``gravity`` [m/s^2] along
+    -y.  Both arms start hanging vertically down, undeformed, at rest.
+
+    One stress marker per element (``sigma1..``) at unit coordinates ``marker``:
+    by default ``(0, 1/2)``, the upper fiber at the element's first node, where
+    the bending moment of a hanging or cantilevered arm segment is largest.
+    """
+    el = element or OmarShabanaBeam(poisson=poisson)
+    n = elements_per_arm
+    h = np.broadcast_to(np.asarray(heights, dtype=float).reshape(-1), (2 * n,))
+    mb = MultibodyModel(gravity=gravity)
+    down = -math.pi / 2
+    common = dict(w=width, rho=rho, E=E, nu=nu)
+    mb.add_body("arm1", el, length, n, (0.0, 0.0), down, h=h[:n], **common)
+    mb.add_body("arm2", el, length, n, (0.0, -length), down, h=h[n:], **common)
+    mb.ground_joint("arm1", 0, damping=damping, name="shoulder")
+    mb.revolute_joint("arm1", -1, "arm2", 0, damping=damping, name="elbow")
+    mb.motor("u1", "arm1")
+    mb.motor("u2", "arm2", "arm1")
+    mb.point_mass("arm2", -1, tip_mass)
+    k = 0
+    for arm in ("arm1", "arm2"):
+        for e in range(n):
+            k += 1
+            mb.design_parameter(f"h{k}", arm, "h", elements=[e])
+            mb.stress_marker(f"sigma{k}", arm, e, marker)
+    return _finish(mb)
