@@ -510,6 +510,7 @@ def integrate_piecewise(
     backward: bool = False,
     tf: Optional[float] = None,
     what: str = "states",
+    dense: bool = True,
 ) -> PiecewiseResult:
     """Integrate ``y' = fun(tau, y, i)`` over ``[0, 1]`` one interval at a time.
 
@@ -528,6 +529,9 @@ def integrate_piecewise(
         Only used to state a failure in seconds.
     what : str
         Name of the integrated quantity in error messages.
+    dense : bool
+        Build the dense output (DOP853 spends three extra evaluations per step on
+        it); without it ``result.dense`` is None and only step values are kept.
 
     Raises
     ------
@@ -598,16 +602,19 @@ def integrate_piecewise(
                     rtol=integrator.rtol,
                     atol=integrator.atol,
                     max_step=integrator.max_step,
-                    dense_output=True,
+                    dense_output=dense,
                     **kw,
                 )
                 n_rhs += counter[0]
                 if sol.status != 0:
                     raise _Blowup(sol.t[-1], sol.message)
                 check(sol.t[-1], sol.y[:, -1])
-                if sol.t.size > 1:
-                    # the last full step is a good first guess for the next segment
-                    first_step = abs(sol.t[-1] - sol.t[-2]) if sol.t.size > 2 else None
+                if sol.t.size > 2:
+                    # The last step was cut short to land on the breakpoint; the one
+                    # before it is the step size the error control wanted.
+                    first_step = float(np.max(np.abs(np.diff(sol.t[-3:]))))
+                elif sol.t.size == 2:
+                    first_step = 2.0 * abs(sol.t[-1] - sol.t[0])
                 pieces[seg] = sol.sol
                 taus.append(sol.t)
                 ys.append(sol.y.T)
@@ -619,7 +626,8 @@ def integrate_piecewise(
             raise SimulationError(f"{type(err).__name__}: {err}", t0, tf) from err
     tau = np.concatenate(taus)
     Y = np.concatenate(ys, axis=0)
-    return PiecewiseResult(tau=tau, y=Y, dense=PiecewiseDense(b, pieces, ny), y_end=y, n_rhs=n_rhs)
+    dense_out = PiecewiseDense(b, pieces, ny) if (dense or isinstance(integrator, RK4)) else None
+    return PiecewiseResult(tau=tau, y=Y, dense=dense_out, y_end=y, n_rhs=n_rhs)
 
 
 # ---------------------------------------------------------------------------
@@ -664,6 +672,8 @@ class Trajectory:
 
     def __call__(self, tau) -> np.ndarray:
         """States at ``tau``: ``(N, n)`` for an array, ``(n,)`` for a scalar."""
+        if self.dense is None:
+            raise ValueError("this trajectory was simulated with dense=False: only its final state is kept")
         out = self.dense(tau)
         return out[..., : self.n]
 
@@ -699,6 +709,7 @@ def simulate(
     integrator: Integrator = Adaptive(),
     quadrature: Optional[Callable] = None,
     n_quadrature: int = 0,
+    dense: bool = True,
 ) -> Trajectory:
     """Integrate ``x' = tf f(x, u(tau), xi)``, ``x(0) = x0`` over ``tau in [0, 1]``.
 
@@ -719,6 +730,9 @@ def simulate(
         holds ``int_0^1`` of it, integrated to the same tolerance as the states.
     n_quadrature : int
         Length ``r`` of the quadrature output.
+    dense : bool
+        Keep the dense output (needed for ``trajectory(tau)`` and adjoints); a
+        finite-difference perturbation only needs the end values.
 
     Returns
     -------
@@ -759,7 +773,7 @@ def simulate(
             return tf * dyn.rhs(y, signal.value(tau, owner[i]), xi)
 
     y0 = np.concatenate([problem.x0, np.zeros(nq)])
-    res = integrate_piecewise(fun, y0, segs, integrator, tf=tf, what="states")
+    res = integrate_piecewise(fun, y0, segs, integrator, tf=tf, what="states", dense=dense)
     traj = Trajectory(
         tau=res.tau,
         states=res.y[:, :n],

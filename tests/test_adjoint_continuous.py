@@ -142,7 +142,7 @@ def test_auto_picks_adjoint_for_many_variables():
     assert isinstance(choose_gradient("auto", n_variables=5, n_functions=5), ForwardGradient)
     assert isinstance(choose_gradient("fd", 3, 5), FiniteDifferenceGradient)
     pb = time_optimal_problem(control=CubicSpline(5))
-    ev = evaluate(pb, DecisionLayout(pb).join(1.9, NODES_K5), gradient="auto")
+    ev = evaluate(pb, DecisionLayout(pb).join(1.9, NODES_K5), gradient="auto", keep_adjoint=True)
     assert ev.method == "adjoint" and ev.adjoint is not None
     with pytest.raises(ValueError, match="gradient: expected"):
         choose_gradient("exact", 3, 5)

@@ -270,11 +270,37 @@ class RunningCost:
         self.L0 = float(L) if self.constant else None
         self.n, self.m, self.p = problem.n_states, problem.n_controls, problem.n_parameters
         self._zx, self._zu, self._zp = np.zeros(self.n), np.zeros(self.m), np.zeros(self.p)
+        # The penalty is evaluated thousands of times per simulation on m ~ 2 numbers:
+        # plain Python floats beat numpy's per-call overhead by an order of magnitude.
+        self.has_penalty = problem.has_penalty
+        if self.has_penalty:
+            mu = problem.bounds.weights(self.m)
+            self._pen = [
+                (j, float(mu[j]), float(problem.u_lower[j]), float(problem.u_upper[j]))
+                for j in range(self.m)
+                if mu[j] != 0.0
+            ]
+
+    def penalty(self, u):
+        """``(P, P_u (m,))`` at one control vector; the same as ``problem.penalty``/``penalty_gradient``."""
+        P = 0.0
+        g = np.zeros(self.m)
+        for j, mu, lo, hi in self._pen:
+            v = u[j]
+            if v > hi:
+                d = v - hi
+                P += 0.5 * mu * d * d
+                g[j] = mu * d
+            elif v < lo:
+                d = lo - v
+                P += 0.5 * mu * d * d
+                g[j] = -mu * d
+        return P, g
 
     def value(self, x, u, xi) -> float:
         L = self.L0 if self.constant else self.num.lagrange(x, u, xi)
-        if self.problem.has_penalty:
-            L += float(self.problem.penalty(u[None, :])[0])
+        if self.has_penalty:
+            L += self.penalty(u)[0]
         return L
 
     def grad(self, x, u, xi):
@@ -284,10 +310,10 @@ class RunningCost:
         else:
             l = self.num.lagrange(x, u, xi)
             lx, lu, lp = self.num.lagrange_grad(x, u, xi)
-        if self.problem.has_penalty:
-            u2 = u[None, :]
-            l = l + float(self.problem.penalty(u2)[0])
-            lu = lu + self.problem.penalty_gradient(u2)[0]
+        if self.has_penalty:
+            P, Pu = self.penalty(u)
+            l = l + P
+            lu = lu + Pu
         return l, lx, lu, lp
 
 
@@ -365,7 +391,7 @@ class Evaluation:
 # ---------------------------------------------------------------------------
 # primal evaluation
 # ---------------------------------------------------------------------------
-def _primal(problem, layout, z, integrator, cost: RunningCost):
+def _primal(problem, layout, z, integrator, cost: RunningCost, dense: bool = True):
     tf, nodes, xi = layout.split(z)
     signal = layout.signal(nodes)
     traj = simulate(
@@ -376,6 +402,7 @@ def _primal(problem, layout, z, integrator, cost: RunningCost):
         integrator=integrator,
         quadrature=lambda tau, x, u: np.array([tf * cost.value(x, u, xi)]),
         n_quadrature=1,
+        dense=dense,
     )
     num = cost.num
     xf = traj.final_state
@@ -390,6 +417,7 @@ def solve_adjoints(
     integrator=Adaptive(rtol=1e-11, atol=1e-13),
     gradients: bool = True,
     cost: Optional[RunningCost] = None,
+    dense: bool = True,
 ):
     """Integrate ``p`` and ``R`` backward along a simulated trajectory.
 
@@ -403,10 +431,12 @@ def solve_adjoints(
         Also accumulate the quadratures for ``dJ/dz`` and ``dphi/dz`` (needs a
         parameterized signal; ignored for a :class:`SampledSignal`).
     cost : RunningCost, optional
+    dense : bool
+        Keep ``p(tau)``, ``R(tau)`` as dense output (not needed for gradients alone).
 
     Returns
     -------
-    adjoint : AdjointSolution
+    adjoint : AdjointSolution or None (``dense=False``)
     grads : dict or None
         ``'nodes'`` ``(1+q, m, nb)``, ``'tf'`` ``(1+q,)``, ``'xi'`` ``(1+q, p)``: the
         integrals (row 0 for ``J``, rows ``1..q`` for ``phi``) *without* the
@@ -462,8 +492,8 @@ def solve_adjoints(
                 out[nW + nU + nT :] = (-tf * gp).reshape(-1)
         return out
 
-    res = integrate_piecewise(fun, y1, segs, integrator, backward=True, tf=tf, what="adjoints")
-    adj = AdjointSolution(dense=res.dense, n=n, q=q)
+    res = integrate_piecewise(fun, y1, segs, integrator, backward=True, tf=tf, what="adjoints", dense=dense)
+    adj = AdjointSolution(dense=res.dense, n=n, q=q) if res.dense is not None else None
     grads = None
     if want:
         y0 = res.y_end
@@ -535,7 +565,7 @@ def _forward_sensitivities(problem, layout, z, integrator, cost):
         return out
 
     y0 = np.concatenate([problem.x0, [0.0], np.zeros(n * nz + nz)])
-    res = integrate_piecewise(fun, y0, segs, integrator, tf=tf, what="forward sensitivities")
+    res = integrate_piecewise(fun, y0, segs, integrator, tf=tf, what="forward sensitivities", dense=False)
     y1 = res.y_end
     xf = y1[:n]
     S1 = y1[n + 1 : n + 1 + n * nz].reshape(n, nz)
@@ -562,6 +592,7 @@ def evaluate(
     adjoint_integrator=None,
     with_gradient: bool = True,
     cost: Optional[RunningCost] = None,
+    keep_adjoint: bool = False,
 ) -> Evaluation:
     """``J``, ``phi`` and, if asked, ``dJ/dz`` and ``dphi/dz`` at ``z``.
 
@@ -580,6 +611,9 @@ def evaluate(
         Backward solve; defaults to ``integrator``.
     with_gradient : bool
         False: only ``J`` and ``phi``.
+    keep_adjoint : bool
+        Keep ``p(tau)``, ``R(tau)`` as dense output in ``Evaluation.adjoint``
+        (adjoint method only; costs about a fifth more backward work).
 
     Returns
     -------
@@ -590,13 +624,17 @@ def evaluate(
     num = cost.num
     method = choose_gradient(gradient, layout.size, 1 + num.q)
     z = np.asarray(z, dtype=float)
-    tf, nodes, xi, signal, traj, J, phi = _primal(problem, layout, z, integrator, cost)
+    # the nominal trajectory needs dense output only when a backward solve reads it
+    need_dense = with_gradient and isinstance(method, AdjointGradient)
+    tf, nodes, xi, signal, traj, J, phi = _primal(problem, layout, z, integrator, cost, dense=need_dense or keep_adjoint)
     ev = Evaluation(z=z.copy(), J=J, phi=phi, trajectory=traj, method=method.name, n_rhs=traj.n_rhs)
     if not with_gradient:
         return ev
     t0 = time.perf_counter()
     if isinstance(method, AdjointGradient):
-        adj, grads, n_rhs = solve_adjoints(problem, traj, adjoint_integrator or integrator, True, cost)
+        adj, grads, n_rhs = solve_adjoints(
+            problem, traj, adjoint_integrator or integrator, True, cost, dense=keep_adjoint
+        )
         ev.grad_J, ev.jac_phi = _assemble(layout, grads, num, traj.final_state, tf, xi)
         ev.adjoint = adj
         ev.n_rhs += n_rhs
@@ -616,8 +654,8 @@ def evaluate(
                 # a central step must not push tf through zero
                 h = min(h, 0.5 * z[0])
                 zp[0], zm[0] = z[0] + h, z[0] - h
-            _, _, _, _, tp, Jp, php = _primal(problem, layout, zp, integrator, cost)
-            _, _, _, _, tm, Jm, phm = _primal(problem, layout, zm, integrator, cost)
+            _, _, _, _, tp, Jp, php = _primal(problem, layout, zp, integrator, cost, dense=False)
+            _, _, _, _, tm, Jm, phm = _primal(problem, layout, zm, integrator, cost, dense=False)
             gJ[i] = (Jp - Jm) / (2 * h)
             jphi[:, i] = (php - phm) / (2 * h)
             ev.n_rhs += tp.n_rhs + tm.n_rhs

@@ -1,0 +1,311 @@
+"""Direct single shooting on Ipopt with adjoint (or forward, or finite-difference) gradients.
+
+The NLP of Publication I, Sect. 2.1/3.1: variables ``z = (tf, u_bar, xi)`` (``tf``
+when free, the control's node values, ``xi`` when ``design=True``), objective
+``J(z)`` from one forward simulation, equality constraints ``phi(z) = 0`` on the
+final state, and variable bounds (``tf_bounds``, ``xi_bounds`` and, for
+``HardBounds(where='nodes')``, the control bounds on the node values).  Bounds
+along the motion are only possible through :class:`~pyomo_ancf.controls.PenaltyBounds`
+(or on the nodes); ``HardBounds(where='points')`` needs collocation.
+
+Each new ``z`` is simulated once; the objective and constraint callbacks of
+Ipopt share it, and so do the gradient and Jacobian callbacks.  The Hessian is
+Ipopt's limited-memory BFGS (``solver.solve_nlp``).
+
+Counts recorded in ``Solution.info``:
+
+``function_evaluations``
+    Ipopt's objective plus constraint callbacks, plus -- for finite differences --
+    two per perturbed point (``J`` and ``phi``), i.e. what it would cost if every
+    function value were computed separately, as Publication I, Table 1 counts.
+``gradient_evaluations``
+    Ipopt's gradient plus Jacobian callbacks.
+``simulations``
+    Forward simulations actually run (the honest cost measure: one simulation
+    gives both ``J`` and ``phi``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Optional
+
+import numpy as np
+
+from pyomo_ancf.adjoint.continuous import (
+    AdjointGradient,
+    DecisionLayout,
+    FiniteDifferenceGradient,
+    RunningCost,
+    choose_gradient,
+    evaluate,
+    solve_adjoints,
+)
+from pyomo_ancf.controls import CubicSpline, HardBounds, PiecewiseConstant
+from pyomo_ancf.problem import OptimalControlProblem, ProblemError
+from pyomo_ancf.simulation import Adaptive, SimulationError
+from pyomo_ancf.solution import Solution
+from pyomo_ancf.solver import IpoptOptions, solve_nlp
+
+__all__ = ["Shooting", "ShootingNLP"]
+
+
+@dataclass(frozen=True)
+class Shooting:
+    """Single-shooting settings.
+
+    Parameters
+    ----------
+    gradient : AdjointGradient, ForwardGradient, FiniteDifferenceGradient or str
+        ``'auto'`` (adjoint when there are more variables than functions), or a
+        name ``'adjoint'``, ``'forward'``, ``'fd'``.
+    integrator : Adaptive or RK4
+        Forward simulations (and the finite differences' perturbations).
+    adjoint_integrator : Adaptive or RK4, optional
+        Backward solves; defaults to ``integrator``.
+    intervals : int, optional
+        Intervals of a :class:`~pyomo_ancf.controls.PiecewiseConstant` control.
+    output_points : int
+        Equidistant points in ``tau`` on which the returned Solution holds states,
+        controls and costates.
+    """
+
+    gradient: Any = "auto"
+    integrator: Any = Adaptive(rtol=1e-10, atol=1e-12)
+    adjoint_integrator: Any = None
+    intervals: Optional[int] = None
+    output_points: int = 401
+
+    def __post_init__(self):
+        choose_gradient(self.gradient, 2, 1)  # validates the name / type
+        if not isinstance(self.output_points, (int, np.integer)) or self.output_points < 2:
+            raise ValueError(f"Shooting.output_points must be an integer >= 2, got {self.output_points!r}")
+        if self.intervals is not None and (not isinstance(self.intervals, (int, np.integer)) or self.intervals < 1):
+            raise ValueError(f"Shooting.intervals must be a positive integer, got {self.intervals!r}")
+
+    def transcribe(self, problem: OptimalControlProblem) -> "ShootingNLP":
+        return ShootingNLP(problem, self)
+
+    def solve(self, problem: OptimalControlProblem, initial_guess=None, options: IpoptOptions | None = None) -> Solution:
+        """Solve with Ipopt; see :meth:`ShootingNLP.solve`."""
+        return self.transcribe(problem).solve(initial_guess, options)
+
+
+class ShootingNLP:
+    """The shooting NLP of one problem: callbacks with caching and counting.
+
+    Attributes
+    ----------
+    layout : DecisionLayout
+    method : the resolved gradient strategy
+    simulations : int
+        Forward simulations run so far.
+    fd_function_evaluations : int
+        Function values the finite differences computed (two per perturbed point).
+    """
+
+    def __init__(self, problem: OptimalControlProblem, settings: Shooting):
+        if not isinstance(problem, OptimalControlProblem):
+            raise ProblemError(f"problem: expected an OptimalControlProblem, got {type(problem).__name__}")
+        if problem.path_constraints:
+            raise ProblemError("path_constraints: single shooting here handles final constraints only; use Collocation")
+        if isinstance(problem.bounds, HardBounds) and problem.bounds.where == "points":
+            lo, hi = problem.u_lower, problem.u_upper
+            if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
+                raise ProblemError(
+                    "bounds: HardBounds(where='points') cannot be imposed by single shooting; "
+                    "use PenaltyBounds(mu), HardBounds(where='nodes') or Collocation"
+                )
+        self.problem = problem
+        self.settings = settings
+        self.layout = DecisionLayout(problem, intervals=settings.intervals)
+        self.cost = RunningCost(problem)
+        self.q = self.cost.num.q
+        self.method = choose_gradient(settings.gradient, self.layout.size, 1 + self.q)
+        self.simulations = 0
+        self.fd_function_evaluations = 0
+        self.gradient_seconds = 0.0
+        self._primal = None
+        self._grad = None
+
+    # -- cached evaluations ------------------------------------------------
+    def _key(self, z):
+        return np.asarray(z, dtype=float).tobytes()
+
+    def primal(self, z):
+        key = self._key(z)
+        if self._primal is None or self._primal[0] != key:
+            try:
+                ev = evaluate(
+                    self.problem, z, layout=self.layout, integrator=self.settings.integrator,
+                    with_gradient=False, cost=self.cost,
+                )
+                val = (ev.J, ev.phi)
+            except SimulationError:
+                # Ipopt treats non-finite values at a trial point as a reason to cut the step
+                val = (np.nan, np.full(self.q, np.nan))
+            self.simulations += 1
+            self._primal = (key, val)
+        return self._primal[1]
+
+    def derivatives(self, z):
+        key = self._key(z)
+        if self._grad is None or self._grad[0] != key:
+            t0 = time.perf_counter()
+            ev = evaluate(
+                self.problem, z, layout=self.layout, gradient=self.method, integrator=self.settings.integrator,
+                adjoint_integrator=self.settings.adjoint_integrator, cost=self.cost,
+            )
+            self.gradient_seconds += time.perf_counter() - t0
+            self.simulations += ev.simulations
+            if isinstance(self.method, FiniteDifferenceGradient):
+                self.fd_function_evaluations += 2 * (ev.simulations - 1)
+            self._grad = (key, (ev.grad_J, ev.jac_phi))
+            self._primal = (key, (ev.J, ev.phi))
+        return self._grad[1]
+
+    def objective(self, z):
+        return self.primal(z)[0]
+
+    def constraints(self, z):
+        return self.primal(z)[1]
+
+    def gradient(self, z):
+        return self.derivatives(z)[0]
+
+    def jacobian(self, z):
+        return self.derivatives(z)[1]
+
+    # -- initial point -------------------------------------------------------
+    def initial_point(self, guess=None) -> np.ndarray:
+        """``z0`` from ``None`` (the problem's ``tf``, zero nodes), an array ``z``, a Solution
+        (its control sampled at the new nodes: continuation in ``k``), or a guess object
+        of :mod:`pyomo_ancf.transcription.initial_guess`."""
+        lay, pb = self.layout, self.problem
+        if guess is None:
+            return lay.join(pb.tf, np.zeros((lay.m, lay.nb)), pb.xi)
+        if isinstance(guess, np.ndarray) or isinstance(guess, (list, tuple)):
+            z = np.asarray(guess, dtype=float)
+            if z.shape != (lay.size,):
+                raise ValueError(f"initial_guess: expected z of shape ({lay.size},) [{lay.describe()}], got {z.shape}")
+            return z.copy()
+        tau = self._node_times()
+        if isinstance(guess, Solution):
+            if guess.controls.shape[1] != pb.n_controls:
+                raise ValueError(
+                    f"initial_guess: the solution has {guess.controls.shape[1]} controls, the problem {pb.n_controls}"
+                )
+            nodes = guess.control_at(tau).T
+            tf, xi = guess.tf, (guess.xi if guess.xi.size == pb.n_parameters else pb.xi)
+        elif hasattr(guess, "trajectory"):
+            g = guess.trajectory(pb, tau)
+            nodes = np.asarray(g.controls, dtype=float).T
+            tf, xi = g.tf, g.xi
+        else:
+            raise ValueError(f"initial_guess: expected None, an array z, a Solution or a guess object, got {guess!r}")
+        tf = float(np.clip(tf, *pb.tf_bounds))
+        lo, hi = lay.bounds()
+        z = lay.join(tf, nodes, xi)
+        return np.clip(z, lo, hi)
+
+    def _node_times(self):
+        if isinstance(self.problem.control, CubicSpline):
+            return self.problem.control.nodes
+        N = self.layout.nb
+        return (np.arange(N) + 0.5) / N
+
+    # -- solve -----------------------------------------------------------------
+    def solve(self, initial_guess=None, options: IpoptOptions | None = None) -> Solution:
+        """Run Ipopt from ``initial_guess``; return a Solution (``status`` says whether it is optimal).
+
+        Raises
+        ------
+        SimulationError
+            When the initial point itself cannot be simulated.
+        """
+        options = options or IpoptOptions()
+        lay, pb = self.layout, self.problem
+        z0 = self.initial_point(initial_guess)
+        J0, _ = self.primal(z0)
+        if not np.isfinite(J0):
+            # say where it broke instead of letting Ipopt fail on nan
+            evaluate(pb, z0, layout=lay, integrator=self.settings.integrator, with_gradient=False, cost=self.cost)
+        lo, hi = lay.bounds()
+        t0 = time.perf_counter()
+        z, report, counts, mult = solve_nlp(
+            self.objective,
+            self.gradient,
+            self.constraints,
+            self.jacobian,
+            z0,
+            lo,
+            hi,
+            np.zeros(self.q),
+            np.zeros(self.q),
+            options,
+        )
+        wall = time.perf_counter() - t0
+        sol = self.to_solution(z, mult)
+        sol.status = report.status
+        sol.message = report.message
+        sol.iterations = report.iterations
+        sol.solve_seconds = wall
+        fevals = counts.function_evaluations + self.fd_function_evaluations
+        sol.info.update(
+            {
+                "function_evaluations": int(fevals),
+                "gradient_evaluations": int(counts.gradient_evaluations),
+                "ipopt_objective_calls": counts.objective,
+                "ipopt_constraint_calls": counts.constraints,
+                "ipopt_gradient_calls": counts.gradient,
+                "ipopt_jacobian_calls": counts.jacobian,
+                "simulations": int(self.simulations),
+                "gradient_seconds": self.gradient_seconds,
+                "gradient": self.method.name,
+                "ipopt_return_code": report.return_code,
+                "constraint_violation": report.constraint_violation,
+                "n_variables": lay.size,
+                "variables": lay.names,
+                "z": np.asarray(z, dtype=float).tolist(),
+            }
+        )
+        return sol
+
+    def to_solution(self, z, nu=None) -> Solution:
+        """States, controls and costates ``lambda = p + R nu`` on the output grid at ``z``.
+
+        ``nu`` are the final-constraint multipliers (Ipopt's sign, Lagrangian ``J + nu^T phi``);
+        without them the costates are ``p`` alone.
+        """
+        pb, lay = self.problem, self.layout
+        tau = np.linspace(0.0, 1.0, self.settings.output_points)
+        integ = self.settings.adjoint_integrator or self.settings.integrator
+        ev = evaluate(
+            pb, z, layout=lay, integrator=self.settings.integrator, with_gradient=False, cost=self.cost, keep_adjoint=True
+        )
+        traj = ev.trajectory
+        adj, _, _ = solve_adjoints(pb, traj, integ, gradients=False, cost=self.cost)
+        nu = np.zeros(self.q) if nu is None else np.asarray(nu, dtype=float)
+        lam = adj.costates(tau, nu)
+        tf, nodes, xi = lay.split(z)
+        return Solution(
+            tau=tau,
+            states=traj(tau),
+            controls=traj.controls(tau),
+            tf=tf,
+            objective=float(ev.J),
+            status="not_solved",
+            node_values=nodes.copy(),
+            costates=lam,
+            xi=xi,
+            state_names=list(pb.dynamics.state_names),
+            control_names=list(pb.dynamics.control_names),
+            control=pb.control.name,
+            method=f"shooting {self.method.name} {pb.control.name} nb={lay.nb}",
+            info={
+                "nu": nu.tolist(),
+                "final_defect": float(np.max(np.abs(ev.phi))) if self.q else 0.0,
+                "phi": ev.phi.tolist(),
+            },
+        )
