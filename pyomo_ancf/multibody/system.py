@@ -233,7 +233,11 @@ class FlexibleMultibodySystem(Dynamics):
 
     def _controls(self, u, N):
         U = np.asarray(u, dtype=float)
-        U = np.atleast_2d(U).reshape(-1, self.n_controls) if self.n_controls else np.zeros((N, 0))
+        if not self.n_controls:
+            return np.zeros((N, 0))
+        if U.shape[-1:] != (self.n_controls,) or U.ndim > 2:
+            raise ValueError(f"u: expected {self.n_controls} controls per state, got shape {np.shape(u)}")
+        U = np.atleast_2d(U)
         if U.shape[0] == 1 and N > 1:
             U = np.broadcast_to(U, (N, self.n_controls))
         if U.shape != (N, self.n_controls):
