@@ -340,27 +340,9 @@ def verify(
     finite = np.isfinite(lo_u) & np.isfinite(hi_u)
 
     # --- nu by least squares ---------------------------------------------------
-    rows, rhs = [], []
-    extra_c = False
-    if parameterized:
-        layout = DecisionLayout(pb, intervals=getattr(signal, "N", None))
-        gJ, jphi = _assemble(layout, grads, num, xf, tf, xi)
-        keep = np.ones(layout.size, dtype=bool)
-        if isinstance(pb.bounds, HardBounds) and pb.bounds.where == "nodes":
-            nodes = signal.nodes
-            tol = 1e-6 * np.where(finite, span, 1.0)[:, None]
-            at = (nodes <= lo_u[:, None] + tol) | (nodes >= hi_u[:, None] - tol)
-            keep[layout.nodes_slice] = ~at.reshape(-1)
-        if not layout.free_tf:
-            pass
-        if layout.n_design:
-            z_xi = xi
-            lo_x, hi_x = pb.xi_bounds
-            at_x = (z_xi <= lo_x + 1e-9) | (z_xi >= hi_x - 1e-9)
-            keep[layout.xi_slice] = ~at_x
-        rows.append(jphi.T[keep])
-        rhs.append(-gJ[keep])
-    else:
+    def pointwise_rows():
+        """Free-control conditions: H_u = 0 where unsaturated, H = const (= -E_tf for free tf)."""
+        out_r, out_b = [], []
         sq = np.sqrt(wts)
         for i in range(m):
             if finite[i]:
@@ -368,17 +350,48 @@ def verify(
             else:
                 inside = np.ones(n_points, dtype=bool)
             if np.any(inside):
-                rows.append(sq[inside, None] * h1[inside, i, :])
-                rhs.append(-sq[inside] * (Lu[inside, i] + h0[inside, i]))
-        Hrows = sq[:, None] * H1
-        if pb.free_final_time:
-            rows.append(Hrows)
-            rhs.append(-sq * (H0 + Etf))
-        else:
-            extra_c = True
-            rows = [np.hstack([r_, np.zeros((r_.shape[0], 1))]) for r_ in rows]
-            rows.append(np.hstack([Hrows, -sq[:, None]]))
-            rhs.append(-sq * H0)
+                out_r.append(sq[inside, None] * h1[inside, i, :])
+                out_b.append(-sq[inside] * (Lu[inside, i] + h0[inside, i]))
+        out_r.append(sq[:, None] * H1)
+        out_b.append(-sq * (H0 + Etf))
+        if not pb.free_final_time:
+            # H is constant but not known: fit the constant c as an extra unknown
+            out_r = [np.hstack([r_, np.zeros((r_.shape[0], 1))]) for r_ in out_r]
+            out_r[-1][:, -1] = -sq
+            out_b[-1] = -sq * H0
+        return out_r, out_b
+
+    rows, rhs = [], []
+    # Node gradients are the NLP's stationarity rows only when no hard bound along
+    # the motion adds multipliers of its own (a spline under HardBounds('points')).
+    use_kkt = parameterized and not (
+        isinstance(pb.bounds, HardBounds) and pb.bounds.where == "points" and isinstance(pb.control, CubicSpline)
+    )
+    if use_kkt:
+        layout = DecisionLayout(pb, intervals=getattr(signal, "N", None))
+        gJ, jphi = _assemble(layout, grads, num, xf, tf, xi)
+        keep = np.ones(layout.size, dtype=bool)
+        if isinstance(pb.bounds, HardBounds):
+            # nodes held at a bound have a bound multiplier: no stationarity row
+            nodes = signal.nodes
+            tol = 1e-6 * np.where(finite, span, 1.0)[:, None]
+            at = (nodes <= lo_u[:, None] + tol) | (nodes >= hi_u[:, None] - tol)
+            keep[layout.nodes_slice] = ~at.reshape(-1)
+        if layout.n_design:
+            lo_x, hi_x = pb.xi_bounds
+            keep[layout.xi_slice] = ~((xi <= lo_x + 1e-9) | (xi >= hi_x - 1e-9))
+        rows.append(jphi.T[keep])
+        rhs.append(-gJ[keep])
+        if q and np.linalg.matrix_rank(rows[0]) < q:
+            # too few free nodes to pin nu (e.g. a bang-bang at its bounds): add the
+            # pointwise conditions, which hold for the parameterized optimum too in the limit
+            r_, b_ = pointwise_rows()
+            if not pb.free_final_time:
+                rows = [np.hstack([rows[0], np.zeros((rows[0].shape[0], 1))])]
+            rows += r_
+            rhs += b_
+    else:
+        rows, rhs = pointwise_rows()
     A = np.vstack(rows) if rows else np.zeros((0, q))
     b = np.concatenate(rhs) if rhs else np.zeros(0)
     if q:

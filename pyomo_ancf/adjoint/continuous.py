@@ -233,12 +233,13 @@ class DecisionLayout:
 
     def bounds(self):
         """Variable bounds ``(lower, upper)``, each ``(size,)``: ``tf_bounds``, node bounds for
-        ``HardBounds(where='nodes')``, ``xi_bounds``."""
+        ``HardBounds(where='nodes')`` or a piecewise-constant control under ``HardBounds``, ``xi_bounds``."""
         pb = self.problem
         lo, hi = np.full(self.size, -np.inf), np.full(self.size, np.inf)
         if self.free_tf:
             lo[0], hi[0] = pb.tf_bounds
-        if isinstance(pb.bounds, HardBounds) and pb.bounds.where == "nodes":
+        # on a piecewise-constant control the values are the control: bounding them is exact
+        if isinstance(pb.bounds, HardBounds) and (pb.bounds.where == "nodes" or isinstance(pb.control, PiecewiseConstant)):
             lo[self.nodes_slice] = np.repeat(pb.u_lower, self.nb)
             hi[self.nodes_slice] = np.repeat(pb.u_upper, self.nb)
         if self.n_design:

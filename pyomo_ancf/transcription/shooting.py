@@ -3,10 +3,11 @@
 The NLP of Publication I, Sect. 2.1/3.1: variables ``z = (tf, u_bar, xi)`` (``tf``
 when free, the control's node values, ``xi`` when ``design=True``), objective
 ``J(z)`` from one forward simulation, equality constraints ``phi(z) = 0`` on the
-final state, and variable bounds (``tf_bounds``, ``xi_bounds`` and, for
-``HardBounds(where='nodes')``, the control bounds on the node values).  Bounds
-along the motion are only possible through :class:`~pyomo_ancf.controls.PenaltyBounds`
-(or on the nodes); ``HardBounds(where='points')`` needs collocation.
+final state, and variable bounds (``tf_bounds``, ``xi_bounds`` and the control bounds on the
+node values for ``HardBounds(where='nodes')`` or a piecewise-constant control,
+where bounding the values bounds the control exactly).  A spline is kept within
+its bounds along the motion only by :class:`~pyomo_ancf.controls.PenaltyBounds`;
+``HardBounds(where='points')`` on a spline needs collocation.
 
 Each new ``z`` is simulated once; the objective and constraint callbacks of
 Ipopt share it, and so do the gradient and Jacobian callbacks.  The Hessian is
@@ -110,11 +111,15 @@ class ShootingNLP:
             raise ProblemError(f"problem: expected an OptimalControlProblem, got {type(problem).__name__}")
         if problem.path_constraints:
             raise ProblemError("path_constraints: single shooting here handles final constraints only; use Collocation")
-        if isinstance(problem.bounds, HardBounds) and problem.bounds.where == "points":
+        if (
+            isinstance(problem.bounds, HardBounds)
+            and problem.bounds.where == "points"
+            and isinstance(problem.control, CubicSpline)
+        ):
             lo, hi = problem.u_lower, problem.u_upper
             if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
                 raise ProblemError(
-                    "bounds: HardBounds(where='points') cannot be imposed by single shooting; "
+                    "bounds: HardBounds(where='points') on a spline cannot be imposed by single shooting; "
                     "use PenaltyBounds(mu), HardBounds(where='nodes') or Collocation"
                 )
         self.problem = problem
@@ -125,6 +130,7 @@ class ShootingNLP:
         self.method = choose_gradient(settings.gradient, self.layout.size, 1 + self.q)
         self.simulations = 0
         self.fd_function_evaluations = 0
+        self.fd_gradients = 0
         self.gradient_seconds = 0.0
         self._primal = None
         self._grad = None
@@ -161,6 +167,7 @@ class ShootingNLP:
             self.simulations += ev.simulations
             if isinstance(self.method, FiniteDifferenceGradient):
                 self.fd_function_evaluations += 2 * (ev.simulations - 1)
+                self.fd_gradients += 1
             self._grad = (key, (ev.grad_J, ev.jac_phi))
             self._primal = (key, (ev.J, ev.phi))
         return self._grad[1]
@@ -261,6 +268,7 @@ class ShootingNLP:
                 "ipopt_gradient_calls": counts.gradient,
                 "ipopt_jacobian_calls": counts.jacobian,
                 "simulations": int(self.simulations),
+                "fd_gradients": int(self.fd_gradients),
                 "gradient_seconds": self.gradient_seconds,
                 "gradient": self.method.name,
                 "ipopt_return_code": report.return_code,
