@@ -166,3 +166,18 @@ def test_bad_decision_vectors_are_named():
         layout.join(1.9, NODES_K5.T)
     with pytest.raises(ValueError, match="intervals"):
         DecisionLayout(pb.replace(control=PiecewiseConstant()))
+
+
+def test_forward_differences_are_first_order(scara_gradients):
+    pb, layout, z, out = scara_gradients
+    ref = np.vstack([out["adjoint"].grad_J, out["adjoint"].jac_phi])
+    errs = []
+    for step in (1e-4, 1e-5):
+        ev = evaluate(pb, z, layout=layout, gradient=FiniteDifferenceGradient(step, scheme="forward"), integrator=TIGHT)
+        assert ev.simulations == 1 + layout.size
+        errs.append(np.abs(np.vstack([ev.grad_J, ev.jac_phi]) - ref).max())
+    # error ~ step: ten times smaller step, about ten times smaller error
+    assert 5 < errs[0] / errs[1] < 20
+    assert np.all(_digits(np.vstack([ev.grad_J, ev.jac_phi]), ref) > 4.5)
+    with pytest.raises(ValueError, match="scheme"):
+        FiniteDifferenceGradient(scheme="backward")

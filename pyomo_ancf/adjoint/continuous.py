@@ -98,22 +98,28 @@ class ForwardGradient:
 
 @dataclass(frozen=True)
 class FiniteDifferenceGradient:
-    """Central finite differences, ``2 nz`` extra simulations.
+    """Finite differences: ``2 nz`` (central) or ``nz`` (forward) extra simulations.
 
     Parameters
     ----------
     step : float
         Relative step: variable ``z_i`` moves by ``step * max(1, |z_i|)``.
-        With integration tolerances ``rtol ~ 1e-12`` a step near ``1e-5`` balances
-        truncation (``~step^2``) and integration noise (``~rtol / step``).
+        Central: a step near ``1e-5`` balances truncation (``~step^2``) and the
+        integration noise (``~noise / step``); forward differences (error ``~step``)
+        want a smaller one, ``~1e-7`` with ``rtol = 1e-10``.
+    scheme : {'central', 'forward'}
+        ``'forward'`` is what Publication I, Table 1 used.
     """
 
     step: float = 1e-5
+    scheme: str = "central"
     name = "fd"
 
     def __post_init__(self):
         if not (np.isfinite(self.step) and self.step > 0):
             raise ValueError(f"FiniteDifferenceGradient.step must be a positive number, got {self.step!r}")
+        if self.scheme not in ("central", "forward"):
+            raise ValueError(f"FiniteDifferenceGradient.scheme must be 'central' or 'forward', got {self.scheme!r}")
 
 
 GradientMethod = Union[AdjointGradient, ForwardGradient, FiniteDifferenceGradient]
@@ -645,22 +651,26 @@ def evaluate(
     else:
         gJ = np.zeros(layout.size)
         jphi = np.zeros((num.q, layout.size))
-        lo, hi = layout.bounds()
+        central = method.scheme == "central"
         for i in range(layout.size):
             h = method.step * max(1.0, abs(z[i]))
-            zp, zm = z.copy(), z.copy()
-            zp[i] += h
-            zm[i] -= h
             if layout.free_tf and i == 0:
-                # a central step must not push tf through zero
-                h = min(h, 0.5 * z[0])
-                zp[0], zm[0] = z[0] + h, z[0] - h
+                h = min(h, 0.5 * z[0])  # a step must not push tf through zero
+            zp = z.copy()
+            zp[i] += h
             _, _, _, _, tp, Jp, php = _primal(problem, layout, zp, integrator, cost, dense=False)
-            _, _, _, _, tm, Jm, phm = _primal(problem, layout, zm, integrator, cost, dense=False)
-            gJ[i] = (Jp - Jm) / (2 * h)
-            jphi[:, i] = (php - phm) / (2 * h)
-            ev.n_rhs += tp.n_rhs + tm.n_rhs
+            ev.n_rhs += tp.n_rhs
+            if central:
+                zm = z.copy()
+                zm[i] -= h
+                _, _, _, _, tm, Jm, phm = _primal(problem, layout, zm, integrator, cost, dense=False)
+                ev.n_rhs += tm.n_rhs
+                gJ[i] = (Jp - Jm) / (2 * h)
+                jphi[:, i] = (php - phm) / (2 * h)
+            else:
+                gJ[i] = (Jp - J) / h
+                jphi[:, i] = (php - phi) / h
         ev.grad_J, ev.jac_phi = gJ, jphi
-        ev.simulations += 2 * layout.size
+        ev.simulations += (2 if central else 1) * layout.size
     ev.seconds = time.perf_counter() - t0
     return ev
