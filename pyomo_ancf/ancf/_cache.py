@@ -20,7 +20,7 @@ import tempfile
 from pathlib import Path
 
 #: Bump whenever a derivation or the code generator changes its output.
-CODE_VERSION = "3"
+CODE_VERSION = "4"
 
 
 def cache_dir() -> Path:

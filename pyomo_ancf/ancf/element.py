@@ -39,6 +39,19 @@ def _identity(e):
     return e
 
 
+#: Batches up to this size are evaluated with Python floats, element by element.
+SMALL_BATCH = 8
+
+#: Outputs generated as their upper triangle only (symmetric by construction).
+SYMMETRIC_OUTPUTS = frozenset({"K"})
+
+
+def _stored_size(shape):
+    if shape and shape[0] == "sym":
+        return shape[1] * (shape[1] + 1) // 2
+    return int(np.prod(shape))
+
+
 def kron_identity2(Mbar):
     """``Mbar (x) I_2``: scalar shape-function integrals to the 2-D coordinate layout."""
     n = Mbar.shape[0]
@@ -235,6 +248,10 @@ class PlanarElement:
         for name, (source, outputs) in code.items():
             funcs[name] = (_codegen.compile_source(name, source), outputs)
         self._functions = funcs
+        self._sizes = {}
+        for name, (_, outputs) in funcs.items():
+            sizes = [_stored_size(s) for _, s in outputs]
+            self._sizes[name] = (sizes, sum(sizes))
         self.load_seconds = _time.perf_counter() - t0
         return self
 
@@ -263,6 +280,10 @@ class PlanarElement:
                     arr = [list(mat) for mat in val]
                     shape = (len(val),) + tuple(val[0].shape) if val else (0,)
                     flat.extend(e for mat in val for e in mat)
+                elif o in SYMMETRIC_OUTPUTS:
+                    n = val.shape[0]
+                    shape = ("sym", n)
+                    flat.extend(val[i, j] for i in range(n) for j in range(i, n))
                 else:
                     shape = tuple(val.shape)
                     flat.extend(list(val))
@@ -329,20 +350,39 @@ class PlanarElement:
             Each output with shape ``out_shape`` or ``out_shape + (N,)``.
         """
         fn, outputs = self.function(name)
+        sizes, total = self._sizes[name]
         arrays = [np.asarray(a, dtype=float) for a in args]
         batch = ()
         for a in arrays:
             if a.ndim > 1:
                 batch = np.broadcast_shapes(batch, a.shape[1:])
-        flat = fn(*arrays, _identity)
-        total = sum(int(np.prod(s)) for _, s in outputs)
         out = np.empty((total,) + batch)
-        for k, val in enumerate(flat):
-            out[k] = val
+        nb = 1
+        for b in batch:
+            nb *= b
+        if not batch:
+            out[:] = fn(*[a.tolist() for a in arrays], _identity)
+        elif nb <= SMALL_BATCH:
+            # Few evaluations: Python floats beat numpy's per-operation overhead ~10x.
+            full = [np.broadcast_to(a.reshape(a.shape + (1,) * (1 + len(batch) - a.ndim)), (a.shape[0],) + batch) for a in arrays]
+            for b in np.ndindex(batch):
+                sl = (slice(None),) + b
+                out[sl] = fn(*[a[sl].tolist() for a in full], _identity)
+        else:
+            for k, val in enumerate(fn(*arrays, _identity)):
+                out[k] = val
         result, k = {}, 0
-        for oname, shape in outputs:
-            size = int(np.prod(shape))
-            result[oname] = out[k : k + size].reshape(shape + batch)
+        for (oname, shape), size in zip(outputs, sizes):
+            block = out[k : k + size]
+            if shape and shape[0] == "sym":
+                n = shape[1]
+                full_m = np.empty((n, n) + batch)
+                iu = np.triu_indices(n)
+                full_m[iu] = block
+                full_m[(iu[1], iu[0])] = block
+                result[oname] = full_m
+            else:
+                result[oname] = block.reshape(shape + batch)
             k += size
         return result
 

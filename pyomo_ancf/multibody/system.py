@@ -297,7 +297,9 @@ class FlexibleMultibodySystem(Dynamics):
                     M[val, val] += m
                     Qg[val] += m * self.gravity[axis]
         cho = sla.cho_factor(M)
-        data = {"M": M, "cho": cho, "Qg": Qg, "Qg_full": Qg_full, "M_xi": M_xi, "Qg_xi": Qg_xi, "mass": mass}
+        # M is constant: one inverse per xi turns every solve into a mat-mat product.
+        Minv = sla.cho_solve(cho, np.eye(nq))
+        data = {"M": M, "cho": cho, "Minv": 0.5 * (Minv + Minv.T), "Qg": Qg, "Qg_full": Qg_full, "M_xi": M_xi, "Qg_xi": Qg_xi, "mass": mass}
         if len(self._mass_cache) > 32:
             self._mass_cache.clear()
         self._mass_cache[key] = data
@@ -305,19 +307,32 @@ class FlexibleMultibodySystem(Dynamics):
 
     # -- generalized forces, vectorized over states ------------------------------------------
     def _joint_gradients(self, sides, q, need_q):
-        """``c_rel`` (N, nq) and, if asked, ``dc_rel/dq`` (N, nq, nq) of one joint."""
+        """``c_rel`` (N, nq) and, if asked, ``dc_rel/dq`` (N, nq, nq) of one joint.
+
+        Both elements define the cross-section angle as the direction angle of one
+        nodal vector ``r = (rx, ry)`` (``r_x`` resp. ``r_eta``, up to a constant), so
+        ``c = (-ry, rx)/|r|^2`` on its two entries, in closed form (the generated
+        element functions ``rotation``/``rotation_q`` give the same, tested).
+        """
         N, nq = q.shape
         c = np.zeros((N, nq))
         cq = np.zeros((N, nq, nq)) if need_q else None
         for sign, g, e, local in sides:
-            qe = np.where(g.valid[e][:, None], q.T[g.idx_clip[e]], g.fixed[e][:, None])  # (nd, N)
-            ce = g.element.evaluate("rotation", qe)["c"][local]  # (nd, N)
-            v = g.valid[e]
-            ii = g.idx[e][v]
-            c[:, ii] += sign * ce[v].T
+            i_r, j_r = g.element.rotation_vector
+            nn = g.element.n_node_dofs
+            ia, ib = g.idx[e, local * nn + i_r], g.idx[e, local * nn + j_r]
+            if ia < 0 or ib < 0:
+                continue  # the rotation of a fixed cross-section does no work
+            rx, ry = q[:, ia], q[:, ib]
+            n2 = rx * rx + ry * ry
+            c[:, ia] -= sign * ry / n2
+            c[:, ib] += sign * rx / n2
             if need_q:
-                cqe = g.element.evaluate("rotation_q", qe)["c_q"][local]  # (nd, nd, N)
-                cq[:, ii[:, None], ii[None, :]] += sign * cqe[np.ix_(v, v)].transpose(2, 0, 1)
+                n4 = n2 * n2
+                cq[:, ia, ia] += sign * 2 * rx * ry / n4
+                cq[:, ia, ib] += sign * (ry * ry - rx * rx) / n4
+                cq[:, ib, ia] += sign * (ry * ry - rx * rx) / n4
+                cq[:, ib, ib] -= sign * 2 * rx * ry / n4
         return c, cq
 
     def generalized_forces(self, x, u, xi=None, jacobians=False):
@@ -367,14 +382,22 @@ class FlexibleMultibodySystem(Dynamics):
                 for k, e, l in g.design:
                     val = g.valid[e]
                     Qxi[:, g.idx[e][val], l] -= Qp[val, k, e, :].T
+        memo = {}
+
+        def joint(sides):
+            key = id(sides)
+            if key not in memo:
+                memo[key] = self._joint_gradients(sides, q, jacobians)
+            return memo[key]
+
         for k, (sides, sign) in enumerate(self._motors):
-            c, cq = self._joint_gradients(sides, q, jacobians)
+            c, cq = joint(sides)
             Q += sign * U[:, k : k + 1] * c
             if jacobians:
                 Qu[:, :, k] = sign * c
                 Qq += sign * U[:, k, None, None] * cq
         for sides, d in self._dampers:
-            c, cq = self._joint_gradients(sides, q, jacobians)
+            c, cq = joint(sides)
             rate = np.einsum("ni,ni->n", c, v)
             Q -= d * rate[:, None] * c
             if jacobians:
@@ -408,7 +431,7 @@ class FlexibleMultibodySystem(Dynamics):
         X, single = self._states(x)
         xi_v = self._xi(xi)
         Q = self.generalized_forces(X, u, xi_v)["Q"]
-        a = sla.cho_solve(self._mass_data(xi_v)["cho"], Q.T).T
+        a = Q @ self._mass_data(xi_v)["Minv"]
         f = np.hstack([X[:, self.n_coordinates :], a])
         return f[0] if single else f
 
@@ -426,11 +449,11 @@ class FlexibleMultibodySystem(Dynamics):
         md = self._mass_data(xi_v)
         N, nq, m, p = X.shape[0], self.n_coordinates, self.n_controls, self.n_parameters
         r = self.generalized_forces(X, u, xi_v, jacobians=True)
-        cho = md["cho"]
-        a = sla.cho_solve(cho, r["Q"].T).T  # (N, nq)
+        Minv = md["Minv"]
+        a = r["Q"] @ Minv  # (N, nq); Minv is symmetric
         Qxi = r["Q_xi"] - np.einsum("lij,nj->nil", md["M_xi"], a)
         rhs = np.concatenate([r["Q_q"], r["Q_v"], r["Q_u"], Qxi], axis=2)  # (N, nq, 2nq+m+p)
-        sol = sla.cho_solve(cho, rhs.transpose(1, 0, 2).reshape(nq, -1)).reshape(nq, N, -1).transpose(1, 0, 2)
+        sol = np.einsum("ij,njk->nik", Minv, rhs)
         n = 2 * nq
         f = np.hstack([X[:, nq:], a])
         fx = np.zeros((N, n, n))
