@@ -67,6 +67,7 @@ def discrete_run(k, gradient, dt, M, options, fd_central=False, log=say):
         "evaluations": sol.info["evaluations"],
         "timers": sol.info["timers"],
         "published_seconds": PUBLISHED_RUNTIME.get(k, {}).get(gradient),
+        "ipopt_message": sol.message,
     }
     log(
         f"  k = {k:2d} {row['gradient']:>8s}: {sol.status}, {sol.iterations} iterations, {sol.solve_seconds:6.1f} s, "
@@ -147,7 +148,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument("--k", type=int, nargs="+", default=None, help="spline nodes per control (default 10 20; --quick: 4)")
     ap.add_argument("--gradient", nargs="+", default=["adjoint", "fd"], choices=["adjoint", "fd", "forward", "auto"])
-    ap.add_argument("--fd-central", action="store_true", help="central instead of forward finite differences")
+    ap.add_argument(
+        "--fd", choices=["central", "forward"], default="central",
+        help="finite differences for --gradient fd (default central: with forward differences, as in the paper, "
+        "Ipopt reaches the optimum but the dual infeasibility stalls near 1e-5 and tol = 1e-8 is never met)",
+    )
+    ap.add_argument("--max-iter", type=int, default=3000, help="Ipopt max_iter")
     ap.add_argument("--collocation", action="store_true", help="also solve by Pyomo.DAE collocation")
     ap.add_argument("--nfe", type=int, default=None, help="collocation finite elements (default 100; --quick: 25)")
     ap.add_argument("--quick", action="store_true", help="k = 4, dt = 10 ms, M = 50")
@@ -158,7 +164,7 @@ def main(argv=None) -> int:
     ks = args.k or ([4] if args.quick else [10, 20])
     dt, M = (1e-2, 50) if args.quick else (DT, MACRO_INTERVALS)
     nfe = args.nfe or (25 if args.quick else 100)
-    options = IpoptOptions(tol=args.tol)
+    options = IpoptOptions(tol=args.tol, max_iter=args.max_iter)
     out = Path(args.out)
     say(f"spring pendulum, explicit Euler dt = {dt:g} s, N = {int(round(5.0 / dt))}, M = {M}, |u_hat| <= {U_MAX} N")
     runs, sols, labels, first = [], [], [], {}
@@ -168,7 +174,7 @@ def main(argv=None) -> int:
         for k in ks:
             warm = None
             for grad in args.gradient:
-                sol, row = discrete_run(k, grad, dt, M, options, args.fd_central)
+                sol, row = discrete_run(k, grad, dt, M, options, args.fd == "central")
                 runs.append(row)
                 sols.append(sol)
                 labels.append(f"k={k} {row['gradient']}")
