@@ -165,6 +165,17 @@ def test_jacobians_pass_the_taylor_test(which, scara, sizing):
         assert np.allclose(fxi, fd, rtol=1e-5, atol=1e-6 * abs(fxi).max())
 
 
+def test_state_jacobian_shortcut_equals_full_jacobians(sizing):
+    s = sizing.system
+    x = perturbed(s, 0.01)
+    x[s.n_coordinates :] = RNG.standard_normal(s.n_coordinates)
+    u = RNG.standard_normal(2)
+    f, fx, _, _ = s.jacobians(x, u)
+    g, gx = s.rhs_and_jacobian_x(x, u)
+    assert np.allclose(g, f, rtol=1e-13, atol=1e-13 * abs(f).max())
+    assert np.allclose(gx, fx, rtol=1e-12, atol=1e-12 * abs(fx).max())
+
+
 def test_batch_evaluation_equals_single_states(sizing):
     s = sizing.system
     X = np.array([perturbed(s, 0.01) for _ in range(5)])
@@ -214,8 +225,16 @@ def test_motor_torques_are_equal_and_opposite_and_do_work_on_relative_rotation(s
     v = x[nq:]
     assert Qu[:, 0] @ v == pytest.approx(rate["shoulder"], rel=1e-7)
     assert Qu[:, 1] @ v == pytest.approx(rate["elbow"], rel=1e-7)
-    # motor 2 pushes arm 2 forward and arm 1 back: each side alone carries +/- the elbow rotation rate
-    assert Qu[arm2, 1] @ v[arm2] * Qu[arm1, 1] @ v[arm1] <= 0 or abs(Qu[arm1, 1] @ v[arm1]) < 1e-12
+    # equal and opposite: a rigid rotation of the whole robot about the shoulder (every
+    # nodal vector turned, omega = 1) does no work against the internal pair of motor 2,
+    # while motor 1, reacting on the ground, does work u1 * omega.
+    v_rot = np.zeros(nq)
+    for i, name in enumerate(s.coordinate_names):
+        partner = name[:-1] + ("y" if name.endswith("x") else "x")
+        j = s.coordinate_names.index(partner)
+        v_rot[i] = -x[j] if name.endswith("x") else x[j]
+    assert Qu[:, 1] @ v_rot == pytest.approx(0.0, abs=1e-12)
+    assert Qu[:, 0] @ v_rot == pytest.approx(1.0, rel=1e-12)
 
 
 def test_joint_dampers_dissipate_d_times_rate_squared(scara):

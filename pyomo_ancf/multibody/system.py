@@ -335,7 +335,7 @@ class FlexibleMultibodySystem(Dynamics):
                 cq[:, ib, ib] -= sign * 2 * rx * ry / n4
         return c, cq
 
-    def generalized_forces(self, x, u, xi=None, jacobians=False):
+    def generalized_forces(self, x, u, xi=None, jacobians=False, design=True):
         """``Q(q, v, u, xi)`` and optionally its derivatives, for one state or many.
 
         Parameters
@@ -346,6 +346,9 @@ class FlexibleMultibodySystem(Dynamics):
         jacobians : bool
             Also return ``Q_q`` (N, nq, nq), ``Q_v`` (N, nq, nq), ``Q_u`` (N, nq, m),
             ``Q_xi`` (N, nq, p).
+        design : bool
+            With ``jacobians``: include the elastic part of ``Q_xi`` (skip it when
+            only state Jacobians are needed, e.g. Newton matrices of implicit steps).
 
         Returns
         -------
@@ -377,7 +380,7 @@ class FlexibleMultibodySystem(Dynamics):
                 r = g.element.evaluate("elastic", qe, pm)
             Qe = r["Qe"].transpose(1, 0, 2).reshape(g.n * nd, N)
             Q -= (g.P1 @ Qe).T
-            if jacobians and g.design:
+            if jacobians and design and g.design:
                 Qp = g.element.evaluate("elastic_p", qe, pm)["Qe_p"]  # (nd, np, E, N)
                 for k, e, l in g.design:
                     val = g.valid[e]
@@ -466,6 +469,21 @@ class FlexibleMultibodySystem(Dynamics):
         if single:
             return f[0], fx[0], fu[0], fxi[0]
         return f, fx, fu, fxi
+
+    def rhs_and_jacobian_x(self, x, u, xi=None):
+        """``(f, f_x)`` for one state, shapes (n,), (n, n) — cheaper than :meth:`jacobians`
+        (no design sensitivities), e.g. for the Newton matrix of implicit schemes."""
+        X, _ = self._states(np.asarray(x, dtype=float).reshape(-1))
+        xi_v = self._xi(xi)
+        Minv = self._mass_data(xi_v)["Minv"]
+        nq = self.n_coordinates
+        r = self.generalized_forces(X, u, xi_v, jacobians=True, design=False)
+        f = np.concatenate([X[0, nq:], Minv @ r["Q"][0]])
+        fx = np.zeros((2 * nq, 2 * nq))
+        fx[:nq, nq:] = np.eye(nq)
+        fx[nq:, :nq] = Minv @ r["Q_q"][0]
+        fx[nq:, nq:] = Minv @ r["Q_v"][0]
+        return f, fx
 
     def jacobians(self, x, u, xi=None):
         x = np.asarray(x, dtype=float)
