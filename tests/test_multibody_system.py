@@ -129,6 +129,8 @@ def test_pyomo_stress_expression_matches_numeric(sizing):
     e = s.add_stress_to_pyomo(mdl, mdl.T, mdl.x, mdl.xi)
     got = [pyo.value(e[0, k]) for k in range(4)]
     assert np.allclose(got, s.marker_stress(x, np.full(4, 0.015)), rtol=1e-12)
+    e2 = s.add_stress_to_pyomo(mdl, mdl.T, mdl.x, mdl.xi, squared=True)
+    assert np.allclose([pyo.value(e2[0, k]) for k in range(4)], np.square(got), rtol=1e-12)
 
 
 # -- Jacobians ---------------------------------------------------------------------------------------------

@@ -787,8 +787,13 @@ class FlexibleMultibodySystem(Dynamics):
             return sig[0], dx[0], dxi[0]
         return sig, dx, dxi
 
-    def add_stress_to_pyomo(self, block, time, x, xi):
-        """Von Mises stress at every marker and ``t`` as an ``Expression`` indexed ``(t, k)`` [Pa]."""
+    def add_stress_to_pyomo(self, block, time, x, xi, squared=False):
+        """Von Mises stress at every marker and ``t`` as an ``Expression`` indexed ``(t, k)`` [Pa].
+
+        ``squared=True`` gives ``sigma_V^2`` [Pa^2] instead: smooth also where the
+        stress vanishes (the undeformed initial state), where ``sqrt`` has an
+        unbounded derivative; constrain ``sigma_V^2 <= sigma_max^2`` there.
+        """
         import pyomo.environ as pyo
 
         wrap, params = self._pyomo_context(block, xi)
@@ -797,7 +802,7 @@ class FlexibleMultibodySystem(Dynamics):
             for i, (_, g, e, marker) in enumerate(self._markers):
                 fn, _ = g.element.function("stress")
                 out = fn(self._pyomo_element_q(g, e, x, t), params(g, e), list(marker), wrap)
-                vals[t, i] = out[4]  # (S_xx, S_yy, S_xy, vm2, vm)
+                vals[t, i] = out[3] if squared else out[4]  # (S_xx, S_yy, S_xy, vm2, vm)
         expr = pyo.Expression(list(vals), initialize=vals)
         block.add_component(sympy_bridge.unique_name(block, "ancf_stress"), expr)
         return expr
