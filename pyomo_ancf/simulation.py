@@ -511,6 +511,7 @@ def integrate_piecewise(
     tf: Optional[float] = None,
     what: str = "states",
     dense: bool = True,
+    n_controlled: Optional[int] = None,
 ) -> PiecewiseResult:
     """Integrate ``y' = fun(tau, y, i)`` over ``[0, 1]`` one interval at a time.
 
@@ -532,6 +533,12 @@ def integrate_piecewise(
     dense : bool
         Build the dense output (DOP853 spends three extra evaluations per step on
         it); without it ``result.dense`` is None and only step values are kept.
+    n_controlled : int, optional
+        Only the first ``n_controlled`` components steer the step size; the rest are
+        quadratures riding along (their integrands are smooth on each interval, so
+        the steps that resolve the ODE resolve them too).  scipy's error norm is an
+        RMS over *all* components, so ``rtol``/``atol`` are tightened by
+        ``sqrt(n_controlled / ny)`` to keep the norm of the controlled part as asked.
 
     Raises
     ------
@@ -592,6 +599,12 @@ def integrate_piecewise(
                     return out
 
                 kw = {}
+                rtol, atol = integrator.rtol, integrator.atol
+                if n_controlled is not None and n_controlled < ny:
+                    shrink = np.sqrt(n_controlled / ny)
+                    rtol = max(rtol * shrink, 1e-15)
+                    atol = np.full(ny, 1e30)
+                    atol[:n_controlled] = integrator.atol * shrink
                 if first_step is not None and integrator.method not in ("LSODA",):
                     kw["first_step"] = min(first_step, hi - lo)
                 sol = solve_ivp(
@@ -599,8 +612,8 @@ def integrate_piecewise(
                     (t0, t1),
                     y,
                     method=integrator.method,
-                    rtol=integrator.rtol,
-                    atol=integrator.atol,
+                    rtol=rtol,
+                    atol=atol,
                     max_step=integrator.max_step,
                     dense_output=dense,
                     **kw,
@@ -761,7 +774,7 @@ def simulate(
 
         def fun(tau, y, i):
             x = y[:n]
-            u = signal.value(tau, owner[i])
+            u = signal.value(tau, None if owner is None else owner[i])
             out = np.empty(n + nq)
             out[:n] = tf * dyn.rhs(x, u, xi)
             out[n:] = quadrature(tau, x, u)
@@ -770,7 +783,7 @@ def simulate(
     else:
 
         def fun(tau, y, i):
-            return tf * dyn.rhs(y, signal.value(tau, owner[i]), xi)
+            return tf * dyn.rhs(y, signal.value(tau, None if owner is None else owner[i]), xi)
 
     y0 = np.concatenate([problem.x0, np.zeros(nq)])
     res = integrate_piecewise(fun, y0, segs, integrator, tf=tf, what="states", dense=dense)

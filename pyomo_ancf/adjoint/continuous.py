@@ -475,7 +475,7 @@ def solve_adjoints(
     owner = segs.owner
 
     def fun(tau, y, i):
-        seg = owner[i]
+        seg = None if owner is None else owner[i]
         x = trajectory.state_in_segment(i, tau)
         u = signal.value(tau, seg)
         f, fx, fu, fp = dyn.jacobians(x, u, xi)
@@ -499,7 +499,9 @@ def solve_adjoints(
                 out[nW + nU + nT :] = (-tf * gp).reshape(-1)
         return out
 
-    res = integrate_piecewise(fun, y1, segs, integrator, backward=True, tf=tf, what="adjoints", dense=dense)
+    res = integrate_piecewise(
+        fun, y1, segs, integrator, backward=True, tf=tf, what="adjoints", dense=dense, n_controlled=nW
+    )
     adj = AdjointSolution(dense=res.dense, n=n, q=q) if res.dense is not None else None
     grads = None
     if want:
@@ -545,7 +547,7 @@ def _forward_sensitivities(problem, layout, z, integrator, cost):
     owner = segs.owner
 
     def fun(tau, y, i):
-        seg = owner[i]
+        seg = None if owner is None else owner[i]
         x = y[:n]
         S = y[n + 1 : n + 1 + n * nz].reshape(n, nz)
         u = signal.value(tau, seg)
