@@ -70,6 +70,10 @@ class Shooting:
     output_points : int
         Equidistant points in ``tau`` on which the returned Solution holds states,
         controls and costates.
+    lbfgs_history : int
+        Ipopt's ``limited_memory_max_history`` unless the options set it.  Ipopt's
+        default of 6 pairs is short for tens of spline nodes: on the rigid SCARA,
+        30 halves the iterations (k = 10: 144 -> 69).
     """
 
     gradient: Any = "auto"
@@ -77,6 +81,7 @@ class Shooting:
     adjoint_integrator: Any = None
     intervals: Optional[int] = None
     output_points: int = 401
+    lbfgs_history: int = 30
 
     def __post_init__(self):
         choose_gradient(self.gradient, 2, 1)  # validates the name / type
@@ -84,6 +89,8 @@ class Shooting:
             raise ValueError(f"Shooting.output_points must be an integer >= 2, got {self.output_points!r}")
         if self.intervals is not None and (not isinstance(self.intervals, (int, np.integer)) or self.intervals < 1):
             raise ValueError(f"Shooting.intervals must be a positive integer, got {self.intervals!r}")
+        if not isinstance(self.lbfgs_history, (int, np.integer)) or self.lbfgs_history < 1:
+            raise ValueError(f"Shooting.lbfgs_history must be a positive integer, got {self.lbfgs_history!r}")
 
     def transcribe(self, problem: OptimalControlProblem) -> "ShootingNLP":
         return ShootingNLP(problem, self)
@@ -232,6 +239,10 @@ class ShootingNLP:
             When the initial point itself cannot be simulated.
         """
         options = options or IpoptOptions()
+        if "limited_memory_max_history" not in options.extra:
+            options = options.replace(
+                extra={**options.extra, "limited_memory_max_history": int(self.settings.lbfgs_history)}
+            )
         lay, pb = self.layout, self.problem
         z0 = self.initial_point(initial_guess)
         J0, _ = self.primal(z0)
