@@ -21,7 +21,6 @@ New cases are added to :data:`CASES`: a name mapped to a function ``quick -> (nl
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds
+from pyomo_ancf.controls import FreeControl, HardBounds, PenaltyBounds
 from pyomo_ancf.discrete import (
     DesignOutOfBounds,
     DiscreteShooting,

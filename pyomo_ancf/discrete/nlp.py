@@ -28,12 +28,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.controls import CubicSpline, HardBounds, PenaltyBounds
+from pyomo_ancf.controls import CubicSpline, HardBounds
 from pyomo_ancf.discrete.evaluation import CompiledDynamics, _MatrixFunction
 from pyomo_ancf.discrete.grid import TimeGrid
 from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, Trapezoidal
