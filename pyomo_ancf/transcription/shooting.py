@@ -72,8 +72,10 @@ class Shooting:
         controls and costates.
     lbfgs_history : int
         Ipopt's ``limited_memory_max_history`` unless the options set it.  Ipopt's
-        default of 6 pairs is short for tens of spline nodes: on the rigid SCARA,
-        30 halves the iterations (k = 10: 144 -> 69).
+        default of 6 pairs is far too short for tens of spline nodes whose control
+        is nearly bang-bang: on the rigid SCARA, k = 10 from k = 5 takes 144
+        iterations with 6 pairs and 69 with 30; k = 20 from k = 10 stalls with 30
+        (dual infeasibility ~1e-3 after 200 iterations) and converges in 83 with 100.
     """
 
     gradient: Any = "auto"
@@ -81,7 +83,7 @@ class Shooting:
     adjoint_integrator: Any = None
     intervals: Optional[int] = None
     output_points: int = 401
-    lbfgs_history: int = 30
+    lbfgs_history: int = 100
 
     def __post_init__(self):
         choose_gradient(self.gradient, 2, 1)  # validates the name / type
