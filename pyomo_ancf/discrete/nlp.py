@@ -466,19 +466,23 @@ class DiscreteShootingNLP:
             if record:
                 MU[i] = mu
             if b == B - 1 or i == 0:
-                # fold the block's products into the spline nodes: u_i = C_i u_bar
+                # fold the block's products into the spline nodes (u_i = C_i u_bar) with one
+                # GEMM on a contiguous view.  Rows above `act` may hold values of an earlier
+                # block only where that block was active too, i.e. below its (smaller) act,
+                # and those entries were overwritten here: no zeroing is needed.
                 steps = np.arange(hi, i - 1, -1)
-                Wb = W[: b + 1, :act]
+                Wb = W[: b + 1].reshape(b + 1, nr * ncol)
                 col = 0
                 if has0:
-                    gU[:act] += np.tensordot(Wb[:, :, col : col + m], C[steps], axes=(0, 0))
+                    G = (C[steps].T @ Wb).reshape(k, nr, ncol)
+                    gU += G[:, :, col : col + m].transpose(1, 2, 0)
                     col += m
                 if has1:
-                    gU[:act] += np.tensordot(Wb[:, :, col : col + m], C[steps + 1], axes=(0, 0))
+                    G = (C[steps + 1].T @ Wb).reshape(k, nr, ncol)
+                    gU += G[:, :, col : col + m].transpose(1, 2, 0)
                     col += m
                 if nxi:
-                    gXi[:act] += Wb[:, :, col : col + p].sum(axis=0)
-                W[: b + 1] = 0.0
+                    gXi += Wb.sum(axis=0).reshape(nr, ncol)[:, col : col + p]
                 hi = i - 1
         # internal row order -> c = (g_N, h_0, ..., h_M)
         order = np.concatenate(
