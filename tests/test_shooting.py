@@ -133,3 +133,43 @@ def test_bad_problems_and_guesses_are_refused():
         Shooting(gradient="newton")
     with pytest.raises(ValueError, match="output_points"):
         Shooting(output_points=1)
+
+
+def test_case_study_quick_writes_summary_and_figures(require_ipopt, tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "quick"
+    proc = subprocess.run(
+        [sys.executable, str(root / "case_studies" / "rigid_scara_shooting.py"), "--quick", "--out", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("tf", "status", "gradient", "function_evaluations", "gradient_evaluations", "iterations",
+                "solve_seconds", "k"):
+        assert key in summary, key
+    assert summary["status"] == "optimal" and summary["k"] == 5 and summary["gradient"] == "adjoint"
+    assert summary["tf"] == pytest.approx(PUBLISHED_TF[5], rel=1e-4)
+    assert set(summary["verification"]) >= {"hamiltonian_max_abs", "switching_agreement"}
+    for png in ("controls.png", "tcp_path.png", "switching.png"):
+        assert (out / png).stat().st_size > 5000, png
+
+
+def test_case_study_exits_nonzero_when_not_optimal(require_ipopt, tmp_path):
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "case_studies"))
+    try:
+        import rigid_scara_shooting as cs
+    finally:
+        sys.path.pop(0)
+    code = cs.main(["--quick", "--max-iter", "2", "--out", str(tmp_path / "fail")])
+    assert code != 0
+    summary = json.loads((tmp_path / "fail" / "summary.json").read_text())
+    assert summary["status"] == "max_iterations" and summary["iterations"] == 2
