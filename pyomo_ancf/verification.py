@@ -17,6 +17,10 @@ shooting) result through the indirect method's eyes:
      transversality condition in its NLP form ``dJ/dtf + nu^T dphi/dtf = 0``,
      i.e. ``int_0^1 H dtau + E_tf = 0`` (eq. 39 averaged over the motion, which
      is what the NLP actually imposes);
+     If those rows cannot pin ``nu`` (rank below ``q``: e.g. every node at a
+     bound), the pointwise conditions below are added.  A spline under
+     ``HardBounds(where='points')`` uses the pointwise conditions only, since
+     its node gradients also carry the multipliers of the bounds along the motion;
    * free control (one value per collocation point): stationarity
      ``H_u = l_u + lambda^T f_u = 0`` at every point where the control is not
      at a bound, and -- since ``H`` is constant along an extremal of an
