@@ -47,8 +47,7 @@ CASES = {"spring_pendulum_k10": _pendulum(10), "spring_pendulum_k20": _pendulum(
 
 
 def _cold(nlp):
-    nlp._cache_key = None
-    nlp._cache = {}
+    nlp.clear_cache()
 
 
 def _time(fn, repeat):

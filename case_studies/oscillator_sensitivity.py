@@ -83,8 +83,7 @@ def main(argv=None) -> int:
         ("fd_central", FiniteDifference(step=1e-6, central=True)),
         ("fd_forward", FiniteDifference()),
     ):
-        nlp._cache = {}  # time each mode from the same cold start (simulation included)
-        nlp._cache_key = None
+        nlp.clear_cache()  # time each mode from the same cold start (simulation included)
         t0 = time.perf_counter()
         grads[name] = nlp.derivatives(z, mode)[1]
         timings[name] = time.perf_counter() - t0

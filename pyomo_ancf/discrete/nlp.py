@@ -245,6 +245,11 @@ class DiscreteShootingNLP:
             self._cache = {}
         return self._cache
 
+    def clear_cache(self):
+        """Forget the cached simulation and derivatives (to time an evaluation from a cold start)."""
+        self._cache_key = None
+        self._cache = {}
+
     def simulate(self, z, check: bool = True) -> Trajectory:
         """Simulate at ``z`` (cached).  ``check``: refuse design parameters outside their bounds first."""
         if check:
