@@ -69,6 +69,10 @@ class OptimalControlProblem:
     mayer : sympy expression in (x, TF, xi), default 0 (x means the final state)
     final_constraints : sequence of sympy expressions in (x, xi), each ``== 0`` at ``tau = 1``
     path_constraints : sequence of sympy expressions in (x, u, xi), each ``<= 0`` along the motion
+    path_outputs : sequence of :class:`~pyomo_ancf.outputs.PathOutput`
+        Numeric path constraints ``g <= 0`` (e.g. marker stresses); the discrete
+        shooting transcription stacks them after ``path_constraints``; for collocation
+        see :func:`pyomo_ancf.outputs.add_path_outputs`.
     design : bool
         If True the design parameters ``xi`` are optimization variables within ``xi_bounds``.
     xi_bounds : (sequence, sequence), optional
@@ -94,6 +98,7 @@ class OptimalControlProblem:
     xi_bounds: Any = None
     x_final_guess: Any = None
     name: str = "ocp"
+    path_outputs: Sequence[Any] = ()
 
     def __post_init__(self):
         dyn = self.dynamics
@@ -161,6 +166,12 @@ class OptimalControlProblem:
         self.path_constraints = tuple(
             self._check_expr(f"path_constraints[{i}]", e, xs | us | ps) for i, e in enumerate(self.path_constraints)
         )
+        from pyomo_ancf.outputs import PathOutput
+
+        self.path_outputs = tuple(self.path_outputs or ())
+        for i, out in enumerate(self.path_outputs):
+            if not isinstance(out, PathOutput):
+                raise ProblemError(f"path_outputs[{i}]: expected a pyomo_ancf.outputs.PathOutput, got {type(out).__name__}")
         if len(self.final_constraints) > n:
             raise ProblemError(f"final_constraints: {len(self.final_constraints)} constraints on only {n} states")
         self._numeric = None

@@ -14,7 +14,9 @@ A :class:`CompiledDynamics` serves both from one compile of the dynamics:
   once per value of ``xi`` and the factors are reused for every step; a
   state-dependent ``E`` is solved point by point (batched ``numpy.linalg.solve``).
 * Any other :class:`~pyomo_ancf.dynamics.Dynamics` falls back to its own
-  ``rhs`` and ``jacobians`` methods, one point at a time.
+  ``rhs`` and ``jacobians`` methods, one point at a time -- or, when it has a
+  ``jacobians_batch(X, U, xi)`` method (the assembled ANCF systems), to that
+  one vectorized call for all points.
 """
 
 from __future__ import annotations
@@ -284,6 +286,12 @@ class CompiledDynamics:
         U = np.asarray(U, dtype=float)
         K = X.shape[0]
         n, m, p = self.n, self.m, self.p
+        if not self.symbolic and hasattr(self.dynamics, "jacobians_batch"):
+            # e.g. FlexibleMultibodySystem: all K points in one vectorized call (element
+            # functions evaluated for all elements x points at once), f_xi with the
+            # mass-matrix term of Publication III, eq. 44
+            f, fx, fu, fp = self.dynamics.jacobians_batch(X, U, xi)
+            return f, fx, (fu if need_u else None), (fp if need_xi else None)
         if not self.symbolic:
             f = np.empty((K, n))
             fx = np.empty((K, n, n))

@@ -206,19 +206,35 @@ class ImplicitEuler(_OneStep):
     max_newton : int
         Newton iterations per step before :class:`NewtonConvergenceError`.
 
+    newton : {'full', 'modified'}
+        ``'full'``: a fresh Newton matrix ``I - dt f_x`` every iteration, stop on the
+        residual (above).  ``'modified'``: the LU factors of the Newton matrix are kept
+        across iterations *and steps* and refreshed only when an iteration contracts
+        by less than ``MODIFIED_NEWTON_THETA`` (or the step fails); it stops when the
+        Newton correction ``|dy| <= tol (1 + |y|)``.  For stiff systems (ANCF beams,
+        ``dt |f_x| >> 1``) the residual carries the round-off of ``dt f`` amplified by
+        the stiffness and cannot reach a small tolerance, while the correction
+        ``D^{-1} r`` measures the distance to the exact step solution; a converged step
+        is therefore exact to ``tol`` in the state, whichever matrix was iterated with.
+
     Running costs are summed by the right rectangle rule ``dt sum_{i>0} L_i``.
     """
 
     tol: float = 1e-12
     max_newton: int = 25
+    newton: str = "full"
     name = "implicit_euler"
     order = 1
     implicit = True
 
     def __post_init__(self):
         _check_newton(self.tol, self.max_newton, "ImplicitEuler")
+        if self.newton not in ("full", "modified"):
+            raise ValueError(f"ImplicitEuler.newton must be 'full' or 'modified', got {self.newton!r}")
 
     def simulate(self, cd, x0, U, xi, dt):
+        if self.newton == "modified":
+            return _modified_newton_euler(self, cd, x0, U, xi, dt)
         N = U.shape[0] - 1
         X = np.empty((N + 1, cd.n))
         X[0] = x0
@@ -261,6 +277,88 @@ class ImplicitEuler(_OneStep):
         return StepSensitivities(
             sol[:, :, :n], None, sol[:, :, n : n + m], sol[:, :, n + m :] if need_xi else None, D
         )
+
+
+#: Modified Newton refreshes its matrix when one correction shrinks by less than this factor.
+MODIFIED_NEWTON_THETA = 0.8
+
+
+def _predict(X, i):
+    """Newton start for ``x_{i+1}``: quadratic extrapolation of the last three states (free, and
+    one order closer than the linear one, which saves about one iteration per step)."""
+    if i >= 2:
+        return 3.0 * (X[i] - X[i - 1]) + X[i - 2]
+    if i == 1:
+        return 2.0 * X[1] - X[0]
+    return X[0].copy()
+
+
+def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
+    """Implicit Euler by modified Newton (see :class:`ImplicitEuler`, ``newton='modified'``).
+
+    Per iteration one ``f`` evaluation and one pair of triangular solves; the
+    Jacobian ``f_x`` and an LU factorization only when convergence slows down.
+    The counts are recorded in ``cd.stats`` (``newton_iterations``,
+    ``newton_factorizations``).
+    """
+    import scipy.linalg as sla
+
+    N = U.shape[0] - 1
+    n = cd.n
+    X = np.empty((N + 1, n))
+    X[0] = x0
+    rhs, jac = cd.rhs_function(xi), cd.jacobian_x_function(xi)
+    rows = U.tolist()
+    eye = np.eye(n)
+    tol, max_newton = scheme.tol, scheme.max_newton
+    lu = None
+    iters = facts = 0
+    for i in range(N):
+        u = rows[i + 1]
+        x_i = X[i]
+        y = _predict(X, i)
+        fresh = False
+        prev = np.inf
+        dn = rn = np.inf
+        it = 0
+        while True:
+            if lu is None:
+                lu = sla.lu_factor(eye - dt * jac(y, u), check_finite=False)
+                facts += 1
+                fresh = True
+                prev = np.inf
+            r = y - x_i - dt * rhs(y, u)
+            rn = float(np.max(np.abs(r)))
+            d = sla.lu_solve(lu, r, check_finite=False)
+            dn = float(np.max(np.abs(d)))
+            if not np.isfinite(dn):
+                break
+            y = y - d
+            it += 1
+            if dn <= tol * (1.0 + float(np.max(np.abs(y)))):
+                break
+            if it >= max_newton:
+                if fresh:
+                    break
+                # out of iterations on an old matrix: start the step over with a fresh one
+                lu, it = None, 0
+                y = _predict(X, i)
+                continue
+            if dn > MODIFIED_NEWTON_THETA * prev and not fresh:
+                lu = None  # slow contraction: the stored matrix is stale
+            elif dn > MODIFIED_NEWTON_THETA * prev:
+                fresh = False  # a fresh matrix that is slow: allow one more refresh later
+            prev = dn
+        if not (np.isfinite(dn) and dn <= tol * (1.0 + float(np.max(np.abs(y))))):
+            iters += it
+            cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
+            cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
+            raise NewtonConvergenceError(scheme.name, i, i * dt, rn, it, tol)
+        iters += it
+        X[i + 1] = y
+    cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
+    cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
+    return X
 
 
 @dataclass(frozen=True)

@@ -53,6 +53,60 @@ class DesignOutOfBounds(ProblemError):
     """Design parameters outside their bounds (refused before any simulation)."""
 
 
+class _PathRows:
+    """Sympy path constraints followed by numeric :class:`~pyomo_ancf.outputs.PathOutput` rows.
+
+    Exposes ``g, gx, gu, gp`` with the ``batch(K, *x, *u, *xi)`` interface of
+    :class:`_MatrixFunction` (shapes ``(K, r, 1)``, ``(K, r, n)``, ``(K, r, m)``,
+    ``(K, r, p)``), so the value, forward and adjoint code paths stay unchanged.
+    The output Jacobians are computed once per point set and shared by the three
+    derivative views.
+    """
+
+    def __init__(self, g, gx, gu, gp, outputs, n, m):
+        self.sym = (g, gx, gu, gp)
+        self.outputs = tuple(outputs)
+        self.n, self.m = n, m
+        self.r_numeric = sum(o.n_outputs for o in self.outputs)
+        self._memo_key, self._memo = None, None
+        self.g = _PathView(self, 0)
+        self.gx = _PathView(self, 1)
+        self.gu = _PathView(self, 2)
+        self.gp = _PathView(self, 3)
+
+    def _split(self, K, args):
+        n, m = self.n, self.m
+        X = np.broadcast_to(np.column_stack([np.broadcast_to(a, (K,)) for a in args[:n]]), (K, n))
+        U = np.column_stack([np.broadcast_to(a, (K,)) for a in args[n : n + m]]) if m else np.zeros((K, 0))
+        xi = np.asarray([float(a) for a in args[n + m :]])
+        return np.ascontiguousarray(X), U, xi
+
+    def evaluate(self, which, K, args):
+        X, U, xi = self._split(K, args)
+        sym = self.sym[which].batch(K, *args)
+        if which == 0:
+            num = np.concatenate([o.values(X, U, xi)[:, :, None] for o in self.outputs], axis=1)
+        else:
+            key = (X.tobytes(), U.tobytes(), xi.tobytes())
+            if key != self._memo_key:
+                self._memo = [o.jacobians(X, U, xi) for o in self.outputs]
+                self._memo_key = key
+            num = np.concatenate([jac[which] for jac in self._memo], axis=1)
+        return np.concatenate([sym, num.reshape(K, -1, sym.shape[2])], axis=1)
+
+
+class _PathView:
+    """One of ``g, g_x, g_u, g_xi`` of a :class:`_PathRows` (``batch`` only)."""
+
+    def __init__(self, rows, which):
+        self.rows, self.which = rows, which
+        self.is_zero = False
+        self.is_constant = False
+
+    def batch(self, K, *args):
+        return self.rows.evaluate(self.which, K, args)
+
+
 @dataclass(frozen=True)
 class DiscreteShooting:
     """Settings of the discrete single-shooting transcription.
@@ -178,6 +232,11 @@ class DiscreteShootingNLP:
         self._gx = _MatrixFunction(axu, jac(g, xs))
         self._gu = _MatrixFunction(axu, jac(g, us))
         self._gp = _MatrixFunction(axu, jac(g, ps))
+        if pb.path_outputs:
+            # numeric outputs (e.g. marker stresses) ride behind the sympy rows of every h_j
+            rows = _PathRows(self._g, self._gx, self._gu, self._gp, pb.path_outputs, len(xs), len(us))
+            self._g, self._gx, self._gu, self._gp = rows.g, rows.gx, rows.gu, rows.gp
+            self.r += rows.r_numeric
         # the objective needs a sensitivity row only if it depends on the states
         self.objective_depends_on_state = not (self._Lx.is_zero and self._Ex.is_zero)
 

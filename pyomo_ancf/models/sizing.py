@@ -1,0 +1,178 @@
+"""Problem builders for the combined optimal control and sizing of the flexible SCARA.
+
+Publication III, Sect. 5.3: the Omar–Shabana SCARA of
+:func:`~pyomo_ancf.models.flexible_scara.sizing_scara` (two elements per arm,
+heights ``h1..h4`` as design parameters) moves rest to rest in ``tf = 2 s`` from
+hanging down to the TCP at ``(1, 1) m``::
+
+    min_z  m(h) = rho w sum_e h_e l_e                                (eq. 62)
+    s.t.   0.002 <= h_e <= 0.02 m,   -5 <= u_hat <= 5 N m            (eq. 63)
+           r_TCP(tf) = (1, 1) m,  dr_TCP/dt(tf) = 0                  (eqs. 64-65)
+           sigma_V,k(t_j) / sigma_max - 1 <= 0,  j = 0..M, k = 1..4   (eq. 66)
+
+with ``z = (h, u_hat)``, two cubic splines of ``k = 21`` nodes, implicit Euler
+(eq. 67).  :func:`control_stage` is the first stage of the paper's
+initialization (heights fixed at 0.02 m, controls only, TCP constraints only).
+
+The stage-1 objective is not given in the paper (its aim is "a control that
+meets the TCP constraints"); here it is a small control-energy regularizer
+``weight * 1/2 int u^T u dt`` (``weight = 1e-3`` by default), which picks one
+control out of the many feasible ones and keeps it smooth and small, so that the
+stress (not constrained in stage 1) starts low for stage 2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from pyomo_ancf.controls import CubicSpline, HardBounds
+from pyomo_ancf.models.flexible_scara import FlexibleScara, sizing_scara
+from pyomo_ancf.outputs import MarkerStressRatio
+from pyomo_ancf.problem import OptimalControlProblem
+
+#: Publication III, Sect. 5.3.
+TF = 2.0
+TARGET = (1.0, 1.0)
+U_MAX = 5.0
+SIGMA_MAX = 1.1e7
+H_BOUNDS = (0.002, 0.02)
+H_INITIAL = 0.02
+K_NODES = 21
+
+
+@dataclass
+class SizingCase:
+    """A built sizing problem with the robot it lives on.
+
+    Attributes
+    ----------
+    scara : FlexibleScara
+    problem : OptimalControlProblem
+    stress : MarkerStressRatio or None
+        The stress output (None in stage 1).
+    """
+
+    scara: FlexibleScara
+    problem: OptimalControlProblem
+    stress: MarkerStressRatio | None
+
+    def mass(self, heights) -> float:
+        """Beam mass ``rho w sum h_e l_e`` [kg] (without the 1 kg TCP mass)."""
+        return beam_mass(self.scara, heights)
+
+
+def beam_mass(scara: FlexibleScara, heights) -> float:
+    """Beam mass ``rho w sum_e h_e l_e`` [kg] at ``heights (4,)`` [m] (the TCP mass excluded)."""
+    slopes = _mass_slopes(scara)
+    return float(slopes @ np.asarray(heights, dtype=float))
+
+
+def _mass_slopes(scara: FlexibleScara) -> np.ndarray:
+    """``dm/dh_e = rho w l_e`` [kg/m] per height, read off the assembled system.
+
+    The beams are prismatic, so the mass is linear in each height; doubling one
+    height measures its slope exactly (a zero height would make ``M`` singular).
+    """
+    sysm = scara.system
+    h = np.asarray(sysm.parameter_values, dtype=float)
+    m0 = sysm.total_mass(h)
+    slopes = np.empty(h.size)
+    for l in range(h.size):
+        e = h.copy()
+        e[l] *= 2.0
+        slopes[l] = (sysm.total_mass(e) - m0) / h[l]
+    return slopes
+
+
+def _mass_expression(scara: FlexibleScara):
+    """The beam mass as a sympy expression in the height symbols [kg]."""
+    return sum(sp.Float(s) * sym for s, sym in zip(_mass_slopes(scara), scara.system.parameter_symbols))
+
+
+def _tcp_constraints(scara: FlexibleScara, target):
+    (px, py), (vx, vy) = scara.tcp_position, scara.tcp_velocity
+    return [px - target[0], py - target[1], vx, vy]
+
+
+def control_stage(
+    scara: FlexibleScara | None = None,
+    k: int = K_NODES,
+    tf: float = TF,
+    target=TARGET,
+    u_max: float = U_MAX,
+    weight: float = 1e-3,
+    heights=H_INITIAL,
+) -> SizingCase:
+    """Stage 1: controls only (heights fixed), TCP at ``target`` and at rest at ``tf``.
+
+    Parameters
+    ----------
+    scara : FlexibleScara, optional
+        Default ``sizing_scara(heights)``.
+    k : int
+        Spline nodes per control.
+    weight : float
+        Weight of the regularizer ``weight * 1/2 int u^T u dt`` [1/(N m)^2 s].
+    """
+    scara = scara or sizing_scara(heights=heights)
+    sysm = scara.system
+    u1, u2 = sysm.control_symbols
+    pb = OptimalControlProblem(
+        dynamics=sysm,
+        x0=scara.x0,
+        u_lower=-u_max,
+        u_upper=u_max,
+        control=CubicSpline(k),
+        bounds=HardBounds("nodes"),
+        tf=tf,
+        lagrange=sp.Float(0.5 * weight) * (u1**2 + u2**2),
+        final_constraints=_tcp_constraints(scara, target),
+        name="flexible SCARA sizing, stage 1 (control)",
+    )
+    return SizingCase(scara, pb, None)
+
+
+def sizing_problem(
+    scara: FlexibleScara | None = None,
+    k: int = K_NODES,
+    tf: float = TF,
+    target=TARGET,
+    u_max: float = U_MAX,
+    sigma_max: float = SIGMA_MAX,
+    h_bounds=H_BOUNDS,
+    heights=H_INITIAL,
+    mass_scale: float = 10.0,
+) -> SizingCase:
+    """Stage 2: the combined problem, eqs. 62-67 (design ``h1..h4`` and 2 x ``k`` nodes).
+
+    Parameters
+    ----------
+    heights : float or (4,)
+        Nominal heights [m] (the start of the design variables).
+    mass_scale : float
+        The objective is ``mass_scale * m`` [kg] (Ipopt sees an O(1) objective;
+        the optimum does not change).  Reported masses are unscaled.
+    """
+    scara = scara or sizing_scara(heights=heights)
+    sysm = scara.system
+    stress = MarkerStressRatio(sysm, sigma_max)
+    p = sysm.n_parameters
+    pb = OptimalControlProblem(
+        dynamics=sysm,
+        x0=scara.x0,
+        u_lower=-u_max,
+        u_upper=u_max,
+        control=CubicSpline(k),
+        bounds=HardBounds("nodes"),
+        tf=tf,
+        mayer=sp.Float(mass_scale) * _mass_expression(scara),
+        final_constraints=_tcp_constraints(scara, target),
+        path_outputs=[stress],
+        design=True,
+        xi_bounds=(np.full(p, h_bounds[0]), np.full(p, h_bounds[1])),
+        name="flexible SCARA sizing, stage 2 (combined)",
+    )
+    return SizingCase(scara, pb, stress)
