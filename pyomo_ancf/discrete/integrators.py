@@ -298,6 +298,8 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
 
     Per iteration one ``f`` evaluation and one pair of triangular solves; the
     Jacobian ``f_x`` and an LU factorization only when convergence slows down.
+    A step that does not converge this way is redone by full Newton from the same
+    start before :class:`NewtonConvergenceError` is raised.
     The counts are recorded in ``cd.stats`` (``newton_iterations``,
     ``newton_factorizations``).
     """
@@ -316,45 +318,42 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
     for i in range(N):
         u = rows[i + 1]
         x_i = X[i]
-        y = _predict(X, i)
-        fresh = False
-        prev = np.inf
-        dn = rn = np.inf
-        it = 0
-        while True:
-            if lu is None:
-                lu = sla.lu_factor(eye - dt * jac(y, u), check_finite=False)
-                facts += 1
-                fresh = True
-                prev = np.inf
-            r = y - x_i - dt * rhs(y, u)
-            rn = float(np.max(np.abs(r)))
-            d = sla.lu_solve(lu, r, check_finite=False)
-            dn = float(np.max(np.abs(d)))
-            if not np.isfinite(dn):
-                break
-            y = y - d
-            it += 1
-            if dn <= tol * (1.0 + float(np.max(np.abs(y)))):
-                break
-            if it >= max_newton:
-                if fresh:
+        # first the modified iteration; if it fails, the step again by full Newton
+        # (a fresh matrix every iteration) from the same predictor
+        for full in (False, True):
+            y = _predict(X, i)
+            fresh = False
+            prev = np.inf
+            dn = rn = np.inf
+            it = 0
+            while it < max_newton:
+                if lu is None or full:
+                    lu = sla.lu_factor(eye - dt * jac(y, u), check_finite=False)
+                    facts += 1
+                    fresh = True
+                r = y - x_i - dt * rhs(y, u)
+                rn = float(np.max(np.abs(r)))
+                d = sla.lu_solve(lu, r, check_finite=False)
+                dn = float(np.max(np.abs(d)))
+                it += 1
+                if not np.isfinite(dn):
                     break
-                # out of iterations on an old matrix: start the step over with a fresh one
-                lu, it = None, 0
-                y = _predict(X, i)
-                continue
-            if dn > MODIFIED_NEWTON_THETA * prev and not fresh:
-                lu = None  # slow contraction: the stored matrix is stale
-            elif dn > MODIFIED_NEWTON_THETA * prev:
-                fresh = False  # a fresh matrix that is slow: allow one more refresh later
-            prev = dn
-        if not (np.isfinite(dn) and dn <= tol * (1.0 + float(np.max(np.abs(y))))):
+                y = y - d
+                if dn <= tol * (1.0 + float(np.max(np.abs(y)))):
+                    break
+                if not fresh and dn > MODIFIED_NEWTON_THETA * prev:
+                    lu = None  # slow contraction: the stored matrix is stale, refresh it at this iterate
+                fresh = False
+                prev = dn
             iters += it
+            converged = np.isfinite(dn) and dn <= tol * (1.0 + float(np.max(np.abs(y))))
+            if converged:
+                break
+            lu = None
+        if not converged:
             cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
             cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
             raise NewtonConvergenceError(scheme.name, i, i * dt, rn, it, tol)
-        iters += it
         X[i + 1] = y
     cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
     cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts

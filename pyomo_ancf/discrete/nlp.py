@@ -36,7 +36,7 @@ import sympy as sp
 from pyomo_ancf.controls import CubicSpline, HardBounds
 from pyomo_ancf.discrete.evaluation import CompiledDynamics, _MatrixFunction
 from pyomo_ancf.discrete.grid import TimeGrid
-from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, Trapezoidal
+from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, NewtonConvergenceError, Trapezoidal
 from pyomo_ancf.discrete.modes import Adjoint, Auto, FiniteDifference, Forward, gradient_mode
 from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
 from pyomo_ancf.solution import Solution
@@ -652,11 +652,22 @@ class DiscreteShootingNLP:
         for key in self.timers:
             self.timers[key] = [0, 0.0]
 
+        failed = []
+
+        def safe_values(z):
+            # A trial point whose simulation fails (Newton does not converge) is an
+            # evaluation error for Ipopt: non-finite values make it cut the step back.
+            try:
+                return self.values(z, check=False)
+            except NewtonConvergenceError as err:
+                failed.append(str(err))
+                return float("nan"), np.full(self.nc, np.nan)
+
         def f(z):
-            return self.values(z, check=False)[0]
+            return safe_values(z)[0]
 
         def c(z):
-            return self.values(z, check=False)[1]
+            return safe_values(z)[1]
 
         def df(z):
             return self.derivatives(z, mode, check=False)[0]
@@ -672,6 +683,8 @@ class DiscreteShootingNLP:
         sol.solve_seconds = report.solve_seconds
         sol.objective = self.objective(z)
         info.update(
+            evaluation_errors=len(failed),
+            last_evaluation_error=failed[-1] if failed else None,
             constraint_violation=report.constraint_violation,
             ipopt_return_code=report.return_code,
             evaluations={

@@ -1,0 +1,306 @@
+"""Combined optimal control and sizing of the flexible SCARA (Publication III, Sect. 5.3).
+
+Omar–Shabana beams (two per arm), implicit Euler, discrete single shooting with
+exact discrete gradients (adjoint or forward, chosen by ``Auto``), Ipopt with a
+limited-memory Hessian.  Two stages as in the paper:
+
+1. controls only, all heights 0.02 m, from ``u = 0``: TCP at (1, 1) m and at
+   rest at ``tf = 2 s``; objective ``1e-3 * 1/2 int u^T u dt`` (the paper leaves it open);
+2. the combined problem: ``min rho w sum h l`` over the 4 heights and 2 x 21
+   nodes, TCP constraints, ``sigma_V / 1.1e7 <= 1`` at the 4 markers on the
+   macro mesh (``M + 1`` points).
+
+At the optimum one constraint gradient is timed by discrete adjoint, forward
+mode and forward finite differences, side by side (the paper: FD 592.4 s,
+adjoint 52.2 s).  Optionally (``--collocation NFE``) the combined problem is
+also solved by Pyomo.DAE collocation from the shooting result.
+
+Writes ``summary.json`` and figures to ``--out``; exits 1 when a solve is not optimal.
+
+    python case_studies/flexible_scara_sizing.py --out results/sizing            # full (dt = 1 ms, M = 100)
+    python case_studies/flexible_scara_sizing.py --out results/sizing_q --quick  # < 1 min
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pyomo_ancf.case_study import Stopwatch, format_table, say, write_summary
+from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
+from pyomo_ancf.models.flexible_scara import sizing_scara
+from pyomo_ancf.models.sizing import SIGMA_MAX, TARGET, beam_mass, control_stage, sizing_problem
+from pyomo_ancf.solver import IpoptOptions
+
+PAPER = {"mass_initial": 0.1040, "mass_final": 0.0450, "reduction_percent": 56.7, "fd_seconds": 592.4, "adjoint_seconds": 52.2}
+
+#: Newton settings of implicit Euler: modified Newton, converged when the correction
+#: is below 1e-10 (1 + |x|) (the residual of this stiff system cannot get below ~1e-8).
+SCHEME = ImplicitEuler(tol=1e-10, max_newton=30, newton="modified")
+
+
+def settings(quick: bool, args) -> dict:
+    if quick:
+        base = dict(dt=0.02, macro=20, k=7, iter1=40, iter2=40, tol=1e-6)
+    else:
+        base = dict(dt=0.001, macro=100, k=21, iter1=200, iter2=300, tol=1e-6)
+    for key in ("dt", "macro", "k", "iter1", "iter2"):
+        v = getattr(args, key, None)
+        if v is not None:
+            base[key] = v
+    return base
+
+
+def ipopt(max_iter, tol):
+    return IpoptOptions(
+        tol=tol,
+        acceptable_tol=1e-4,
+        max_iter=max_iter,
+        hessian_approximation="limited-memory",
+        progress=True,
+        progress_every=10,
+        extra={"limited_memory_max_history": 30, "nlp_scaling_method": "gradient-based"},
+    )
+
+
+def time_gradients(nlp, z, repeat: int = 1) -> dict:
+    """Wall time [s] of one constraint-gradient evaluation at ``z`` per mode, from a cold cache.
+
+    Each exact mode includes its simulation and the batched step Jacobians; FD
+    (forward differences, one simulation per variable plus the base point) too.
+    """
+    out = {}
+    t0 = time.perf_counter()
+    nlp.clear_cache()
+    nlp.values(z)
+    out["simulation"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    nlp._sensitivities(nlp.simulate(z), nlp._point(z))
+    out["step_jacobians"] = time.perf_counter() - t0
+    results = {}
+    for name, mode in (("adjoint", Adjoint()), ("forward", Forward()), ("fd", FiniteDifference())):
+        best = np.inf
+        for _ in range(repeat if name != "fd" else 1):
+            nlp.clear_cache()
+            t0 = time.perf_counter()
+            results[name] = nlp.derivatives(z, mode)[1]
+            best = min(best, time.perf_counter() - t0)
+        out[name] = best
+    # sweeps alone (simulation and step Jacobians cached)
+    sweeps = nlp.time_modes(z)
+    out["adjoint_sweep"], out["forward_sweep"] = sweeps["adjoint"], sweeps["forward"]
+    ref = np.max(np.abs(results["forward"]))
+    out["adjoint_vs_forward"] = float(np.max(np.abs(results["adjoint"] - results["forward"])) / ref)
+    out["fd_vs_forward"] = float(np.max(np.abs(results["fd"] - results["forward"])) / ref)
+    return out
+
+
+def stress_ratio(scara, X, xi):
+    return np.asarray(scara.system.marker_stress(X, xi)) / SIGMA_MAX
+
+
+def figures(out: Path, scara, sol1, sol2, nlp2):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pyomo_ancf.plots import plot_controls, plot_snapshots
+
+    files = {}
+    files["controls"] = str(plot_controls([sol1, sol2], out / "controls.png", u_lower=[-5, -5], u_upper=[5, 5],
+                                          labels=["stage 1 (h = 0.02 m)", "stage 2 (sized)"], title="Optimal controls (cf. Fig. 8)"))
+    t = sol2.t
+    X, xi = sol2.states, sol2.xi
+    P, V = scara.tcp(X), scara.tcp_dot(X)
+    fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    ax[0].plot(t, P[:, 0], label="x")
+    ax[0].plot(t, P[:, 1], label="y")
+    ax[0].axhline(TARGET[0], color="k", lw=0.6, ls=":")
+    ax[0].set_ylabel("TCP position [m]")
+    ax[0].legend()
+    ax[1].plot(t, V[:, 0], label="vx")
+    ax[1].plot(t, V[:, 1], label="vy")
+    ax[1].axhline(0, color="k", lw=0.6, ls=":")
+    ax[1].set_ylabel("TCP velocity [m/s]")
+    ax[1].legend()
+    S = stress_ratio(scara, X, xi)
+    for k in range(S.shape[1]):
+        ax[2].plot(t, S[:, k], label=f"marker {k + 1}")
+    ax[2].axhline(1.0, color="r", lw=0.8, ls="--")
+    ax[2].set_ylabel("sigma_V / sigma_max")
+    ax[2].set_xlabel("t [s]")
+    ax[2].legend(fontsize=7)
+    ax[0].set_title("TCP and marker stress, sized robot (cf. Fig. 9)")
+    fig.savefig(out / "tcp.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    files["tcp"] = str(out / "tcp.png")
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    h0, h = sol1.xi, sol2.xi
+    idx = np.arange(h.size)
+    ax[0].bar(idx - 0.2, 1e3 * h0, 0.4, label="initial")
+    ax[0].bar(idx + 0.2, 1e3 * h, 0.4, label="optimal")
+    ax[0].set_xticks(idx, [f"h{i + 1}" for i in idx])
+    ax[0].set_ylabel("height [mm]")
+    ax[0].legend()
+    # drawn beams, straight reference configuration, thickness proportional to h
+    x0 = sizing_scara(heights=h, poisson="centerline").x0
+    lines = sizing_scara(heights=h).system.centerlines(x0, 11)
+    xs = np.concatenate([lines["arm1"][:, 1] * 0 + np.linspace(0, 1, lines["arm1"].shape[0]),
+                         1 + np.linspace(0, 1, lines["arm2"].shape[0])])
+    del xs
+    for e in range(h.size):
+        a, b = 0.5 * e, 0.5 * (e + 1)
+        ax[1].fill_between([a, b], -0.5e3 * h[e], 0.5e3 * h[e], color="C0", alpha=0.7)
+        ax[1].fill_between([a, b], -0.5e3 * h0[e], 0.5e3 * h0[e], color="C1", alpha=0.2)
+    ax[1].plot(2.0, 0.0, "ko", ms=8)
+    ax[1].set_xlabel("arc length from the shoulder [m]")
+    ax[1].set_ylabel("height [mm]")
+    ax[1].set_title("final sizing (blue) vs initial (orange) (cf. Fig. 10)")
+    fig.savefig(out / "sizing.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    files["sizing"] = str(out / "sizing.png")
+
+    picks = np.linspace(0, X.shape[0] - 1, 9).astype(int)
+    frames = [scara.system.centerlines(X[i], 11) for i in picks]
+    files["snapshots"] = str(plot_snapshots(frames, out / "snapshots.png", target=TARGET,
+                                            title="Motion of the sized robot (cf. Fig. 11)", times=list(t[picks])))
+    return files
+
+
+def run_collocation(case, sol2, nfe, ncp, max_iter):
+    """The combined problem by Pyomo.DAE collocation, warm-started from the shooting optimum."""
+    from pyomo_ancf.outputs import add_path_outputs
+    from pyomo_ancf.transcription.collocation import Collocation
+
+    t0 = time.perf_counter()
+    cm = Collocation(nfe=nfe, ncp=ncp).transcribe(case.problem, sol2)
+    add_path_outputs(cm)
+    build = time.perf_counter() - t0
+    sol = cm.solve(IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=20))
+    return cm, sol, build
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="results/flexible_scara_sizing")
+    ap.add_argument("--quick", action="store_true", help="coarse: dt = 0.02 s, M = 20, k = 7 (about a minute)")
+    ap.add_argument("--dt", type=float)
+    ap.add_argument("--macro", type=int, help="macro intervals M of the stress constraints")
+    ap.add_argument("--k", type=int, help="spline nodes per control")
+    ap.add_argument("--iter1", type=int, help="Ipopt iterations, stage 1")
+    ap.add_argument("--iter2", type=int, help="Ipopt iterations, stage 2")
+    ap.add_argument("--repeat", type=int, default=1, help="repetitions of the exact-gradient timings (best of)")
+    ap.add_argument("--collocation", type=int, default=0, metavar="NFE", help="also solve by collocation with NFE elements (0: skip)")
+    ap.add_argument("--ncp", type=int, default=2)
+    ap.add_argument("--no-figures", action="store_true")
+    args = ap.parse_args(argv)
+    cfg = settings(args.quick, args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    clock = Stopwatch()
+    shooting = DiscreteShooting(SCHEME, dt=cfg["dt"], macro_intervals=cfg["macro"], gradient="auto")
+    summary = {"case": "flexible SCARA sizing (Publication III, Sect. 5.3)", "settings": cfg, "paper": PAPER, "status": "running"}
+
+    # -- stage 1 -----------------------------------------------------------------------
+    s1 = control_stage(k=cfg["k"])
+    nlp1 = shooting.transcribe(s1.problem)
+    say(f"stage 1: controls only, {nlp1.nz} variables, {nlp1.nc} constraints, N = {nlp1.grid.steps}")
+    sol1 = nlp1.solve(None, ipopt(cfg["iter1"], cfg["tol"]))
+    say(f"stage 1: {sol1.status} after {sol1.iterations} iterations, {sol1.solve_seconds:.1f} s, "
+        f"final defect {sol1.info['final_defect']:.2e}")
+
+    # -- stage 2 -----------------------------------------------------------------------
+    case = sizing_problem(k=cfg["k"])
+    nlp2 = shooting.transcribe(case.problem)
+    mode = nlp2.resolve_auto(None, nlp2.settings.gradient) if False else None
+    z0 = nlp2.join(sol1.node_values, np.full(4, 0.02))
+    J0, c0 = nlp2.values(z0)
+    say(f"stage 2: combined, {nlp2.nz} variables, {nlp2.nc} constraints; start: mass {beam_mass(case.scara, z0[:4]):.4f} kg, "
+        f"max stress ratio {1 + c0[4:].max():.3f}")
+    sol2 = nlp2.solve(z0, ipopt(cfg["iter2"], cfg["tol"]))
+    h = np.asarray(sol2.xi, dtype=float)
+    _, cf = nlp2.values(nlp2.join(sol2.node_values, h))
+    m_init, m_final = beam_mass(case.scara, np.full(4, 0.02)), beam_mass(case.scara, h)
+    ratio_macro = 1.0 + float(cf[4:].max())
+    ratio_all = float(stress_ratio(case.scara, sol2.states, h).max())
+    say(f"stage 2: {sol2.status} after {sol2.iterations} iterations, {sol2.solve_seconds:.1f} s")
+
+    summary.update(
+        status=sol2.status,
+        stage1={"status": sol1.status, "iterations": sol1.iterations, "solve_seconds": sol1.solve_seconds,
+                "final_defect": sol1.info["final_defect"], "objective": sol1.objective,
+                "max_stress_ratio": float(stress_ratio(case.scara, sol1.states, sol1.xi).max())},
+        mass_initial=m_init,
+        mass_final=m_final,
+        mass_reduction_percent=100 * (1 - m_final / m_init),
+        heights=h.tolist(),
+        max_stress_ratio=ratio_macro,
+        max_stress_ratio_all_steps=ratio_all,
+        final_defect=sol2.info["final_defect"],
+        iterations=sol2.iterations,
+        solve_seconds=sol2.solve_seconds,
+        gradient_mode=sol2.info.get("gradient"),
+        n_variables=nlp2.nz,
+        n_constraints=nlp2.nc,
+        timers=sol2.info.get("timers"),
+        newton=dict(SCHEME.__dict__) | {"name": SCHEME.name},
+    )
+    sol1.save(out / "stage1.json")
+    sol2.save(out / "stage2.json")
+    write_summary(out, summary)
+
+    # -- gradient timings at the optimum -------------------------------------------------------
+    zs = nlp2.join(sol2.node_values, h)
+    say("timing one constraint gradient per mode at the optimum ...")
+    gt = time_gradients(nlp2, zs, repeat=args.repeat)
+    summary["gradient_seconds"] = {k: gt[k] for k in ("adjoint", "forward", "fd")}
+    summary["gradient_detail"] = gt
+    summary["gradient_winner"] = min(("adjoint", "forward"), key=lambda k: gt[k])
+    write_summary(out, summary)
+
+    # -- collocation ---------------------------------------------------------------------------------
+    if args.collocation:
+        say(f"collocation: nfe = {args.collocation}, ncp = {args.ncp}")
+        try:
+            cm, solc, build = run_collocation(case, sol2, args.collocation, args.ncp, 500)
+            hc = np.asarray(solc.xi, dtype=float)
+            summary["collocation"] = {
+                "nfe": args.collocation, "ncp": args.ncp, "status": solc.status, "iterations": solc.iterations,
+                "solve_seconds": solc.solve_seconds, "build_seconds": build, "heights": hc.tolist(),
+                "mass_final": beam_mass(case.scara, hc),
+                "max_stress_ratio": float(stress_ratio(case.scara, solc.states, hc).max()),
+                "final_tcp": case.scara.tcp(solc.states[-1]).tolist(),
+            }
+        except Exception as err:  # report, keep the shooting results
+            summary["collocation"] = {"status": "error", "message": repr(err)}
+        write_summary(out, summary)
+
+    if not args.no_figures:
+        summary["figures"] = figures(out, case.scara, sol1, sol2, nlp2)
+    summary["total_seconds"] = clock()
+    write_summary(out, summary)
+
+    rows = [
+        {"quantity": "beam mass initial [kg]", "paper": PAPER["mass_initial"], "here": m_init},
+        {"quantity": "beam mass final [kg]", "paper": PAPER["mass_final"], "here": m_final},
+        {"quantity": "reduction [%]", "paper": PAPER["reduction_percent"], "here": summary["mass_reduction_percent"]},
+        {"quantity": "max sigma_V/sigma_max (macro mesh)", "paper": 1.0, "here": ratio_macro},
+        {"quantity": "final TCP defect [m, m/s]", "paper": None, "here": summary["final_defect"]},
+        {"quantity": "gradient, FD [s]", "paper": PAPER["fd_seconds"], "here": gt["fd"]},
+        {"quantity": "gradient, adjoint [s]", "paper": PAPER["adjoint_seconds"], "here": gt["adjoint"]},
+        {"quantity": "gradient, forward [s]", "paper": None, "here": gt["forward"]},
+        {"quantity": "simulation alone [s]", "paper": None, "here": gt["simulation"]},
+    ]
+    say(format_table(rows, ["quantity", "paper", "here"]))
+    say("heights [mm]:", np.round(1e3 * h, 3).tolist(), f"status {sol2.status}, {summary['total_seconds']:.0f} s in total")
+    return 0 if (sol1.status == "optimal" and sol2.status == "optimal") else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
