@@ -45,7 +45,7 @@ SCHEME = ImplicitEuler(tol=1e-10, max_newton=30, newton="modified")
 
 def settings(quick: bool, args) -> dict:
     if quick:
-        base = dict(dt=0.02, macro=20, k=7, iter1=40, iter2=40, tol=1e-6)
+        base = dict(dt=0.01, macro=10, k=4, iter1=8, iter2=5, tol=1e-6)
     else:
         base = dict(dt=0.001, macro=100, k=21, iter1=200, iter2=300, tol=1e-6)
     for key in ("dt", "macro", "k", "iter1", "iter2"):
@@ -189,7 +189,7 @@ def run_collocation(case, sol2, nfe, ncp, max_iter):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="results/flexible_scara_sizing")
-    ap.add_argument("--quick", action="store_true", help="coarse: dt = 0.02 s, M = 20, k = 7 (about a minute)")
+    ap.add_argument("--quick", action="store_true", help="coarse: dt = 0.01 s, M = 10, k = 4, 8 + 5 Ipopt iterations (about a minute; not converged)")
     ap.add_argument("--dt", type=float)
     ap.add_argument("--macro", type=int, help="macro intervals M of the stress constraints")
     ap.add_argument("--k", type=int, help="spline nodes per control")

@@ -1,0 +1,77 @@
+#!/usr/bin/env python
+"""One constraint gradient of the flexible-SCARA sizing problem (Publication III, Sect. 5.3) by each mode.
+
+At one point ``z = (h, u_hat)`` (heights tapering 20 -> 8 mm, a smooth swing of the
+nodes within +-5 N m) the script times from a cold cache, side by side:
+
+* ``simulation``: the implicit-Euler forward simulation alone (modified Newton);
+* ``adjoint`` / ``forward``: simulation + all step Jacobians in one batched call + the sweep;
+* ``fd``: forward finite differences, nz + 1 simulations (the paper's baseline);
+
+and the choice of ``Auto()`` (counting rule) for this shape (46 variables vs 408 constraints
+in the full problem).  Target: the cheaper exact mode costs <= 3 simulations.
+
+    python benchmarks/sizing_gradients.py            # full: dt = 1 ms, M = 100, k = 21 (FD takes minutes)
+    python benchmarks/sizing_gradients.py --quick    # dt = 10 ms, M = 10, k = 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pyomo_ancf.discrete import Adjoint, Auto, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
+from pyomo_ancf.models.sizing import sizing_problem
+
+
+def build(quick: bool):
+    dt, M, k = (0.01, 10, 4) if quick else (0.001, 100, 21)
+    case = sizing_problem(k=k)
+    nlp = DiscreteShooting(ImplicitEuler(tol=1e-10, max_newton=30, newton="modified"), dt=dt, macro_intervals=M).transcribe(case.problem)
+    tau = np.linspace(0, 1, k)
+    nodes = np.vstack([2.0 * np.sin(np.pi * tau), -1.0 * np.sin(2 * np.pi * tau)])
+    z = nlp.join(nodes, [0.02, 0.016, 0.012, 0.008])
+    return nlp, z
+
+
+def run(quick: bool, skip_fd: bool = False) -> dict:
+    nlp, z = build(quick)
+    out = {"nz": nlp.nz, "nc": nlp.nc, "N": nlp.grid.steps}
+    nlp.clear_cache()
+    t0 = time.perf_counter()
+    nlp.values(z)
+    out["simulation"] = time.perf_counter() - t0
+    modes = [("adjoint", Adjoint()), ("forward", Forward())] + ([] if skip_fd else [("fd", FiniteDifference())])
+    for name, mode in modes:
+        nlp.clear_cache()
+        t0 = time.perf_counter()
+        nlp.derivatives(z, mode)
+        out[name] = time.perf_counter() - t0
+    out["auto"] = Auto().choose_by_count(nlp.nz, nlp.adjoint_rows()).name
+    out["newton"] = dict(nlp.cd.stats)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--skip-fd", action="store_true")
+    args = ap.parse_args(argv)
+    r = run(args.quick, args.skip_fd)
+    sim = r["simulation"]
+    print(f"sizing SCARA: nz = {r['nz']}, nc = {r['nc']}, N = {r['N']} steps; Auto (count) picks {r['auto']}")
+    print(f"{'mode':>12}  {'seconds':>9}  {'/ simulation':>12}")
+    for name in ("simulation", "adjoint", "forward", "fd"):
+        if name in r:
+            print(f"{name:>12}  {r[name]:9.3f}  {r[name] / sim:12.2f}")
+    best = min(r["adjoint"], r["forward"])
+    print(f"cheaper exact mode = {best / sim:.2f} simulations (target <= 3): {'met' if best <= 3 * sim else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
