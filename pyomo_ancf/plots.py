@@ -84,3 +84,69 @@ def plot_path(paths, path, target=None, labels=None, title="TCP path", base=(0.0
         ax.legend(fontsize=8)
     ax.set_title(title)
     return _save(fig, path)
+
+
+def plot_snapshots(frames, path, target=None, title="Motion snapshots", times=None):
+    """Deformed bodies at several instants.
+
+    Parameters
+    ----------
+    frames : list of dict
+        One ``{body_name: (P, 2) centerline points}`` per instant (from
+        ``FlexibleMultibodySystem.centerlines``).
+    times : list of float, optional; labels [s]
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 6))
+    cmap = plt.get_cmap("viridis")
+    for i, frame in enumerate(frames):
+        color = cmap(i / max(1, len(frames) - 1))
+        for j, (name, pts) in enumerate(frame.items()):
+            ax.plot(pts[:, 0], pts[:, 1], "-", color=color, lw=1.5,
+                    label=(f"t = {times[i]:.2f} s" if times is not None and j == 0 else None))
+            ax.plot(pts[[0, -1], 0], pts[[0, -1], 1], "o", color=color, ms=3)
+    if target is not None:
+        ax.plot(target[0], target[1], "r*", ms=10)
+    ax.plot(0, 0, "ks", ms=6)
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    if times is not None:
+        ax.legend(fontsize=7, loc="best")
+    return _save(fig, path)
+
+
+def animate_frames(frames, path, target=None, fps=20, times=None):
+    """A GIF of the deformed bodies (``frames`` as in :func:`plot_snapshots`)."""
+    plt = _plt()
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    allpts = np.vstack([p for f in frames for p in f.values()])
+    lo, hi = allpts.min(axis=0) - 0.2, allpts.max(axis=0) + 0.2
+    fig, ax = plt.subplots(figsize=(5, 5))
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    if target is not None:
+        ax.plot(target[0], target[1], "r*", ms=10)
+    lines = [ax.plot([], [], "-o", lw=2, ms=3)[0] for _ in frames[0]]
+    label = ax.set_title("")
+
+    def draw(i):
+        for line, pts in zip(lines, frames[i].values()):
+            line.set_data(pts[:, 0], pts[:, 1])
+        if times is not None:
+            label.set_text(f"t = {times[i]:.2f} s")
+        return lines
+
+    anim = FuncAnimation(fig, draw, frames=len(frames), blit=False)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.gif")
+    anim.save(tmp, writer=PillowWriter(fps=fps))
+    tmp.replace(path)
+    plt.close(fig)
+    return path

@@ -110,9 +110,21 @@ class Solution:
             return CubicSpline(self.node_values.shape[1]).evaluate(tau, self.node_values)
         return np.column_stack([np.interp(tau, self.tau, self.controls[:, j]) for j in range(self.controls.shape[1])])
 
-    def state_at(self, tau) -> np.ndarray:
+    def state_at(self, tau, derivative: int = 0) -> np.ndarray:
+        """States (or their ``tau``-derivatives) at normalized times ``tau``, shape ``(len(tau), n)``.
+
+        A cubic spline through the stored points: collocation states are smooth
+        polynomials, and a linear interpolant would put kinks into stiff elastic
+        coordinates (large spurious forces when the result warm-starts a finer mesh).
+        """
+        from scipy.interpolate import CubicSpline as _Cubic
+
         tau = np.atleast_1d(np.asarray(tau, dtype=float))
-        return np.column_stack([np.interp(tau, self.tau, self.states[:, i]) for i in range(self.states.shape[1])])
+        if self.tau.size < 4:
+            if derivative:
+                return np.gradient(self.states, self.tau, axis=0)[np.searchsorted(self.tau, tau).clip(0, self.tau.size - 1)]
+            return np.column_stack([np.interp(tau, self.tau, self.states[:, i]) for i in range(self.states.shape[1])])
+        return _Cubic(self.tau, self.states, axis=0)(np.clip(tau, self.tau[0], self.tau[-1]), derivative)
 
     # -- persistence ------------------------------------------------------
     def summary(self) -> dict:

@@ -163,6 +163,8 @@ class SolveReport:
     handover_seconds: float
     solve_seconds: float
     constraint_violation: float = float("nan")
+    n_variables: int = 0
+    n_constraints: int = 0
 
 
 class _Progress:
@@ -240,6 +242,8 @@ def solve_pyomo(model, options: IpoptOptions | None = None) -> SolveReport:
         handover_seconds=handover,
         solve_seconds=solve_seconds,
         constraint_violation=viol,
+        n_variables=int(nlp.n_primals()),
+        n_constraints=int(nlp.n_constraints()),
     )
 
 
@@ -359,5 +363,7 @@ def solve_nlp(
         handover_seconds=0.0,
         solve_seconds=seconds,
         constraint_violation=viol,
+        n_variables=nz,
+        n_constraints=nc,
     )
     return z, report, counts, np.asarray(info["mult_g"], dtype=float)

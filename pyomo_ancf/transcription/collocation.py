@@ -292,7 +292,10 @@ class CollocationModel:
             for l in range(p):
                 m.xi[l].set_value(float(g.xi[l]))
         tau = self.tau
-        dx = np.gradient(g.states, tau, axis=0) if tau.size > 1 else np.zeros_like(g.states)
+        if g.state_derivatives is not None:
+            dx = g.state_derivatives
+        else:
+            dx = np.gradient(g.states, tau, axis=0) if tau.size > 1 else np.zeros_like(g.states)
         for r, t in enumerate(tau):
             t = float(t)
             for i in range(n):
@@ -351,6 +354,8 @@ class CollocationModel:
         sol.solve_seconds = report.solve_seconds
         sol.info["constraint_violation"] = report.constraint_violation
         sol.info["ipopt_return_code"] = report.return_code
+        sol.info["nl_variables"] = report.n_variables
+        sol.info["nl_constraints"] = report.n_constraints
         return sol
 
     def to_solution(self) -> Solution:
@@ -386,7 +391,7 @@ class CollocationModel:
             control_names=list(pb.dynamics.control_names),
             control=pb.control.name,
             method=f"collocation {col.scheme} nfe={col.nfe} ncp={col.ncp}",
-            info={"n_variables": None},
+            info={},
         )
 
     def costates(self, X=None, xi=None) -> np.ndarray:
