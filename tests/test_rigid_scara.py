@@ -78,3 +78,20 @@ def test_case_study_exits_nonzero_when_not_optimal(require_ipopt, tmp_path, monk
     assert code != 0
     summary = json.loads((tmp_path / "fail" / "summary.json").read_text())
     assert summary["status"] == "max_iterations"
+
+
+def test_case_study_verify_writes_pontryagin_figures(require_ipopt, tmp_path):
+    """--verify judges the free-control, hard-bound collocation solution by the minimum principle."""
+    out = tmp_path / "verify"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "case_studies" / "rigid_scara_time_optimal.py"), "--quick", "--control", "free",
+         "--bounds", "hard", "--nfe", "40", "--verify", "--out", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    ver = json.loads((out / "summary.json").read_text())["verification"]
+    assert set(ver) >= {"hamiltonian_max_abs", "hamiltonian_spread", "switching_agreement", "switch_time_error",
+                        "resimulated_final_defect"}
+    assert min(ver["switching_agreement"]) >= 0.98
+    assert ver["hamiltonian_max_abs"] < 0.05
+    assert (out / "verification.png").stat().st_size > 1000

@@ -1,6 +1,7 @@
 """Transcriptions of an optimal control problem into a finite-dimensional NLP."""
 
 from pyomo_ancf.transcription.collocation import Collocation, CollocationModel
+from pyomo_ancf.transcription.shooting import Shooting
 from pyomo_ancf.transcription.initial_guess import (
     ConstantGuess,
     LinearGuess,
@@ -8,4 +9,4 @@ from pyomo_ancf.transcription.initial_guess import (
     WarmStart,
 )
 
-__all__ = ["Collocation", "CollocationModel", "ConstantGuess", "LinearGuess", "SimulationGuess", "WarmStart"]
+__all__ = ["Collocation", "CollocationModel", "Shooting", "ConstantGuess", "LinearGuess", "SimulationGuess", "WarmStart"]
