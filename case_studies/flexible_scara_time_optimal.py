@@ -91,9 +91,10 @@ def main(argv=None) -> int:
     ap.add_argument("--k", type=int, default=10)
     ap.add_argument("--control", choices=("spline", "free"), default="spline")
     ap.add_argument("--bounds", choices=("penalty", "hard"), default="penalty")
-    ap.add_argument("--nfe", type=int, default=12, help="finite elements (default 12; finer meshes stall, see docs)")
+    ap.add_argument("--nfe", type=int, default=12, help="finite elements (default 12; finer meshes stall, see README)")
     ap.add_argument("--ncp", type=int, default=3)
-    ap.add_argument("--guesses", nargs="+", choices=sorted(GUESSES), default=["elbow-right", "elbow-up", "zero"])
+    ap.add_argument("--guesses", nargs="+", choices=sorted(GUESSES), default=["elbow-right", "elbow-up"],
+                    help="initial guesses (default elbow-right elbow-up; 'zero' is the paper's u = 0 guess, which stalls here)")
     ap.add_argument("--max-iter", type=int, default=1000, help="Ipopt iterations per solve (default 1000)")
     ap.add_argument("--out", type=Path, default=Path("results/flexible_scara_time_optimal"))
     ap.add_argument("--quick", action="store_true", help="nfe = 12, one guess")
