@@ -120,10 +120,9 @@ class Solution:
         from scipy.interpolate import CubicSpline as _Cubic
 
         tau = np.atleast_1d(np.asarray(tau, dtype=float))
-        if self.tau.size < 4:
-            if derivative:
-                return np.gradient(self.states, self.tau, axis=0)[np.searchsorted(self.tau, tau).clip(0, self.tau.size - 1)]
-            return np.column_stack([np.interp(tau, self.tau, self.states[:, i]) for i in range(self.states.shape[1])])
+        if self.tau.size < 4:  # too few points for a cubic: piecewise linear
+            values = np.gradient(self.states, self.tau, axis=0) if derivative else self.states
+            return np.column_stack([np.interp(tau, self.tau, values[:, i]) for i in range(values.shape[1])])
         return _Cubic(self.tau, self.states, axis=0)(np.clip(tau, self.tau[0], self.tau[-1]), derivative)
 
     # -- persistence ------------------------------------------------------
