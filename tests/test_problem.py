@@ -126,3 +126,16 @@ def test_symbolic_jacobians_match_finite_differences():
     eps = np.array([1e-1, 5e-2, 2.5e-2, 1.25e-2])
     rem = [np.linalg.norm(dyn.rhs(xs + e * d, us) - f - e * fx @ d) for e in eps]
     assert np.polyfit(np.log(eps), np.log(rem), 1)[0] == pytest.approx(2.0, abs=0.1)
+
+
+def test_state_interpolation_and_its_derivative():
+    """Warm starts use a cubic spline through the stored states and its tau-derivative."""
+    tau = np.linspace(0, 1, 21)
+    X = np.column_stack([np.sin(3 * tau), tau**3])
+    sol = Solution(tau=tau, states=X, controls=np.zeros((21, 1)), tf=2.0, objective=0.0, status="optimal")
+    s = np.linspace(0.05, 0.95, 13)
+    np.testing.assert_allclose(sol.state_at(s), np.column_stack([np.sin(3 * s), s**3]), atol=2e-5)
+    h = 1e-6
+    fd = (sol.state_at(s + h) - sol.state_at(s - h)) / (2 * h)
+    np.testing.assert_allclose(sol.state_at(s, derivative=1), fd, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(sol.state_at(s, derivative=1)[:, 1], 3 * s**2, atol=2e-3)
