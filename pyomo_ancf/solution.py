@@ -113,17 +113,44 @@ class Solution:
     def state_at(self, tau, derivative: int = 0) -> np.ndarray:
         """States (or their ``tau``-derivatives) at normalized times ``tau``, shape ``(len(tau), n)``.
 
-        A cubic spline through the stored points: collocation states are smooth
-        polynomials, and a linear interpolant would put kinks into stiff elastic
-        coordinates (large spurious forces when the result warm-starts a finer mesh).
+        A collocation solution (``info["finite_elements"]`` holds its mesh) is
+        evaluated with its own collocation polynomials, element by element, so
+        that a finer mesh warm-started from it inherits the coarse solution's
+        small ODE defect.  Any other solution: a cubic spline through the stored
+        points (a linear interpolant would put kinks into stiff elastic
+        coordinates, which show up as large spurious forces).
         """
+        tau = np.atleast_1d(np.asarray(tau, dtype=float))
+        fe = self.info.get("finite_elements") if isinstance(self.info, dict) else None
+        if fe is not None and len(fe) >= 2:
+            return self._collocation_polynomials(np.asarray(fe, dtype=float), tau, derivative)
         from scipy.interpolate import CubicSpline as _Cubic
 
-        tau = np.atleast_1d(np.asarray(tau, dtype=float))
         if self.tau.size < 4:  # too few points for a cubic: piecewise linear
             values = np.gradient(self.states, self.tau, axis=0) if derivative else self.states
             return np.column_stack([np.interp(tau, self.tau, values[:, i]) for i in range(values.shape[1])])
         return _Cubic(self.tau, self.states, axis=0)(np.clip(tau, self.tau[0], self.tau[-1]), derivative)
+
+    def _collocation_polynomials(self, fe, tau, derivative):
+        tau = np.clip(tau, fe[0], fe[-1])
+        out = np.empty((tau.size, self.states.shape[1]))
+        # a mesh point belongs to the element on its left (Radau's (t_e, t_e+1]): that is
+        # the polynomial whose derivative collocation imposes there
+        which = np.clip(np.searchsorted(fe, tau, side="left") - 1, 0, fe.size - 2)
+        tol = 1e-9 * (fe[-1] - fe[0])
+        for e in np.unique(which):
+            a, b = fe[e], fe[e + 1]
+            pts = (self.tau >= a - tol) & (self.tau <= b + tol)
+            s_pts = (self.tau[pts] - a) / (b - a)
+            # the element's polynomial through its stored points, in local s in [0, 1]
+            V = np.vander(s_pts, increasing=True)
+            coef = np.linalg.solve(V, self.states[pts])
+            poly = np.polynomial.polynomial
+            if derivative:
+                coef = poly.polyder(coef, derivative, axis=0) / (b - a) ** derivative
+            sel = which == e
+            out[sel] = poly.polyval((tau[sel] - a) / (b - a), coef).T
+        return out
 
     # -- persistence ------------------------------------------------------
     def summary(self) -> dict:

@@ -155,3 +155,55 @@ def test_hard_bounds_on_spline_nodes_only(require_ipopt):
     assert np.abs(points.controls[:, 0]).max() <= 4.0 + 1e-7 and np.abs(points.controls[:, 1]).max() <= 2.0 + 1e-7
     # bounding only the nodes is a relaxation of bounding every point
     assert nodes.tf <= points.tf + 1e-9
+
+
+def _worst_residual(model):
+    import pyomo.environ as pyo
+
+    worst = 0.0
+    for c in model.component_data_objects(pyo.Constraint, active=True):
+        body = pyo.value(c.body)
+        lo = pyo.value(c.lower) if c.lower is not None else None
+        up = pyo.value(c.upper) if c.upper is not None else None
+        worst = max(worst, (lo - body) if lo is not None else 0.0, (body - up) if up is not None else 0.0)
+    return worst
+
+
+@pytest.mark.parametrize("scheme", ["radau", "legendre"])
+def test_warm_start_on_the_same_mesh_reproduces_the_solution_exactly(require_ipopt, scheme):
+    """Derivative Vars and the cost state are set from the collocation equations, not from the guess.
+
+    A solved model read back into a Solution and transcribed again on the same mesh
+    satisfies every constraint to round-off; the previous implementation took the
+    derivatives from a spline and started a fine-mesh flexible SCARA with primal
+    infeasibility ~8, which Ipopt never recovered from.
+    """
+    from pyomo_ancf.controls import PenaltyBounds
+    from pyomo_ancf.models.rigid_scara import time_optimal_problem
+
+    pb = time_optimal_problem(CubicSpline(5), PenaltyBounds(10.0))
+    col = Collocation(nfe=20, ncp=3, scheme=scheme)
+    sol = col.solve(pb, LinearGuess())
+    assert sol.optimal
+    again = col.transcribe(pb, sol)
+    assert _worst_residual(again.model) < 1e-9
+
+
+def test_collocation_solution_interpolates_with_its_own_polynomials(require_ipopt):
+    """Between its points a collocation Solution is its element polynomials, not a global spline.
+
+    For x' = 4 t^3 (Radau, ncp = 3, not exact for a quartic) the collocation
+    polynomials satisfy the ODE at the collocation points; the interpolant's
+    derivative must do the same.  The residual left (~3e-5) comes from Pyomo
+    rounding the collocation points to six digits; a cubic spline through the same
+    points misses by ~3e-3.
+    """
+    t, x, u = sp.symbols("t x u")
+    dyn = SymbolicDynamics([t, x], [u], [1, 4 * t**3 + 0 * u])
+    pb = OptimalControlProblem(dyn, x0=[0.0, 0.0], u_lower=-1.0, u_upper=1.0, control=FreeControl(),
+                               bounds=HardBounds(), tf=1.0, lagrange=u**2)
+    sol = Collocation(nfe=4, ncp=3).solve(pb, LinearGuess(x_final=[1.0, 1.0]))
+    assert sol.optimal
+    np.testing.assert_allclose(sol.state_at(sol.tau), sol.states, atol=1e-14)
+    points = sol.tau[1:]
+    np.testing.assert_allclose(sol.state_at(points, derivative=1)[:, 1], 4 * points**3, atol=1e-4)

@@ -323,18 +323,23 @@ class CollocationModel:
                 pts = self.element_of_point == e
                 for j in range(mc):
                     m.u_elem[e, j].set_value(float(np.mean(g.controls[pts, j])))
+        # Derivative Vars from the discretization itself, not from the guess: a guess's own
+        # derivative (a spline's, a finite difference) leaves every collocation equation
+        # violated, and Ipopt's first steps then throw a good warm start away.
+        _assign_from_equations(getattr(m, "x_tau_cont_eq", None))
+        _assign_from_equations(m.dx_disc_eq)
         # consistent cost state and slacks
         u_now = np.array([[pyo.value(m.u[float(t), j]) for j in range(mc)] for t in tau]) if mc else np.zeros((tau.size, 0))
         if hasattr(m, "cost"):
             num = pb.numeric()
+            X_now = np.array([[pyo.value(m.x[float(t), i]) for i in range(n)] for t in tau])
             integrand = np.array(
-                [num.lagrange(g.states[r], u_now[r], g.xi) for r in range(tau.size)]
+                [num.lagrange(X_now[r], u_now[r], g.xi) for r in range(tau.size)]
             ) + pb.penalty(u_now)
-            cost = np.concatenate([[0.0], np.cumsum(0.5 * (integrand[1:] + integrand[:-1]) * np.diff(tau))]) * tf
             for r, t in enumerate(tau):
-                if r > 0:
-                    m.cost[float(t)].set_value(float(cost[r]))
                 m.dcost[float(t)].set_value(float(tf * integrand[r]))
+            # the cost state is linear in its derivative: solve its collocation equations exactly
+            _solve_linear([m.dcost_disc_eq, getattr(m, "cost_tau_cont_eq", None)], [m.cost[t] for t in m.tau if not m.cost[t].fixed])
         if hasattr(m, "slack_up"):
             for (t, j) in m.slack_up:
                 m.slack_up[t, j].set_value(max(0.0, pyo.value(m.u[t, j]) - pb.u_upper[j]))
@@ -391,7 +396,7 @@ class CollocationModel:
             control_names=list(pb.dynamics.control_names),
             control=pb.control.name,
             method=f"collocation {col.scheme} nfe={col.nfe} ncp={col.ncp}",
-            info={},
+            info={"finite_elements": self.finite_elements.tolist()},
         )
 
     def costates(self, X=None, xi=None) -> np.ndarray:
@@ -422,6 +427,60 @@ class CollocationModel:
             E = pb.dynamics.mass_matrix(X[r], xi)
             lam[r] = -(E.T @ mu) / self._weights[t]
         return lam
+
+
+def _assign_from_equations(con) -> None:
+    """Set the left-hand Var of each ``var == expression`` row of ``con`` to the expression's value.
+
+    Rows are taken in the order of their index, so that a row may use a Var set by an
+    earlier one (Legendre's element-end states chain along the mesh).
+    """
+    import pyomo.environ as pyo
+
+    if con is None:
+        return
+    for k in sorted(con.keys()):
+        lhs, rhs = con[k].expr.args
+        if not lhs.fixed:
+            lhs.set_value(float(pyo.value(rhs)))
+
+
+def _solve_linear(constraints, unknowns) -> None:
+    """Set ``unknowns`` so that the linear equality rows in ``constraints`` hold (sparse solve).
+
+    Every other Var in the rows keeps its current value; the rows must determine the
+    unknowns uniquely (square and nonsingular), as the collocation equations of one
+    state with its derivative given do.
+    """
+    import pyomo.environ as pyo
+    from pyomo.repn import generate_standard_repn
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.linalg import spsolve
+
+    col = {id(v): c for c, v in enumerate(unknowns)}
+    rows, cols, vals, rhs = [], [], [], []
+    r = 0
+    for con in constraints:
+        if con is None:
+            continue
+        for k in con:
+            repn = generate_standard_repn(con[k].body, compute_values=True)
+            b = float(pyo.value(con[k].upper)) - float(repn.constant)
+            for v, a in zip(repn.linear_vars, repn.linear_coefs):
+                if id(v) in col:
+                    rows.append(r)
+                    cols.append(col[id(v)])
+                    vals.append(float(a))
+                else:
+                    b -= float(a) * float(pyo.value(v))
+            rhs.append(b)
+            r += 1
+    if r != len(unknowns):
+        raise RuntimeError(f"_solve_linear: {r} equations for {len(unknowns)} unknowns")
+    A = coo_matrix((vals, (rows, cols)), shape=(r, r)).tocsc()
+    sol = np.atleast_1d(spsolve(A, np.array(rhs)))
+    for v, value in zip(unknowns, sol):
+        v.set_value(float(value))
 
 
 def sp_nonzero(expr) -> bool:
