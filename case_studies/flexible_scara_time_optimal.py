@@ -68,11 +68,40 @@ def build_guess(name, elements_per_arm, tf=5.0):
     return rigid_motion_guess(flexible_scara, PHI0, target, tf, elements_per_arm=elements_per_arm)
 
 
-def solve_from(problem, guess, meshes, ncp, options, log):
+def solver_options(max_iter=1000, progress=False, refine=False) -> IpoptOptions:
+    """Ipopt settings for the flexible SCARA.
+
+    The barrier parameter adapts (with the monotone rule Ipopt crawls on this
+    problem).  On a refined mesh (``refine=True``, warm-started from a coarser
+    solution) MUMPS' default pivot tolerance (1e-6) factors the KKT system
+    inaccurately once the mesh resolves the arms' elastic modes (nfe >= 48): the
+    inertia comes out wrong, Ipopt regularizes the Hessian by 1e17 and more and
+    stalls.  A pivot tolerance of 0.1 converges there in 15-40 iterations per mesh.
+    On the first, coarse mesh from a rigid-motion guess the default tolerance is
+    kept: there the stricter pivoting sends the elbow-up start astray (measured).
+    """
+    extra = {"mu_strategy": "adaptive"}
+    if refine:
+        extra.update(mumps_pivtol=0.1, mumps_pivtolmax=0.5)
+    return IpoptOptions(progress=progress, max_iter=max_iter, extra=extra)
+
+
+def mesh_sequence(nfe, coarsest=12):
+    """Meshes solved in turn: ``coarsest``, doubled while below ``nfe``, then ``nfe``."""
+    meshes = [min(coarsest, nfe)]
+    while meshes[-1] * 2 <= nfe:
+        meshes.append(meshes[-1] * 2)
+    if meshes[-1] != nfe:
+        meshes.append(nfe)
+    return meshes
+
+
+def solve_from(problem, guess, meshes, ncp, max_iter, progress, log, refine_first=False):
     """Solve on each mesh in turn, warm-starting from the previous one."""
     sol = None
     for nfe in meshes:
-        sol = Collocation(nfe=nfe, ncp=ncp).solve(problem, guess if sol is None else sol, options)
+        opts = solver_options(max_iter, progress, refine=refine_first or sol is not None)
+        sol = Collocation(nfe=nfe, ncp=ncp).solve(problem, guess if sol is None else sol, opts)
         log(f"    nfe = {nfe:3d}: tf = {sol.tf:.5f} s ({sol.status}, {sol.iterations} iterations, {sol.solve_seconds:.1f} s)")
         if not sol.optimal:
             break
@@ -91,7 +120,8 @@ def main(argv=None) -> int:
     ap.add_argument("--k", type=int, default=10)
     ap.add_argument("--control", choices=("spline", "free"), default="spline")
     ap.add_argument("--bounds", choices=("penalty", "hard"), default="penalty")
-    ap.add_argument("--nfe", type=int, default=12, help="finite elements (default 12; finer meshes stall, see README)")
+    ap.add_argument("--nfe", type=int, default=96,
+                    help="finite elements of the final mesh (default 96, reached by doubling from 12)")
     ap.add_argument("--ncp", type=int, default=3)
     ap.add_argument("--guesses", nargs="+", choices=sorted(GUESSES), default=["elbow-right", "elbow-up"],
                     help="initial guesses (default elbow-right elbow-up; 'zero' is the paper's u = 0 guess, which stalls here)")
@@ -114,9 +144,7 @@ def main(argv=None) -> int:
     scara = flexible_scara(elements_per_arm=args.elements_per_arm)
     spline_problem = make_problem(scara, "spline", "penalty", args.k)
     problem = make_problem(scara, args.control, args.bounds, args.k)
-    # The barrier parameter adapts: with the monotone rule Ipopt crawls on this problem.
-    opts = IpoptOptions(progress=args.progress, max_iter=args.max_iter, extra={"mu_strategy": "adaptive"})
-    meshes = sorted({min(12, args.nfe), args.nfe})
+    meshes = mesh_sequence(args.nfe)
     say(f"flexible SCARA time-optimal: {args.elements_per_arm} element(s) per arm, {scara.system.n_states} states, "
         f"{args.control} control, {args.bounds} bounds, Radau nfe = {args.nfe}, ncp = {args.ncp}")
 
@@ -124,10 +152,12 @@ def main(argv=None) -> int:
     for name in args.guesses:
         say(f"  guess {name!r}: {GUESSES[name]}")
         t0 = time.perf_counter()
-        sol = solve_from(spline_problem, build_guess(name, args.elements_per_arm), meshes, args.ncp, opts, say)
+        sol = solve_from(spline_problem, build_guess(name, args.elements_per_arm), meshes, args.ncp,
+                         args.max_iter, args.progress, say)
         if args.control == "free" or args.bounds == "hard":
             if sol.optimal:
-                sol = solve_from(problem, sol, [args.nfe], args.ncp, opts, say)
+                say(f"    {args.control} control, {args.bounds} bounds, from the spline solution:")
+                sol = solve_from(problem, sol, [args.nfe], args.ncp, args.max_iter, args.progress, say, refine_first=True)
         sols[name] = sol
         runs.append({
             "guess": name, "tf": sol.tf, "status": sol.status, "iterations": sol.iterations,

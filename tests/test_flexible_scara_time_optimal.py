@@ -41,3 +41,28 @@ def test_quick_case_study_reaches_a_local_optimum_near_the_published_time(requir
     assert s["tf"] == pytest.approx(3.7289, rel=0.015)
     for name in ("controls.png", "tcp_path.png", "snapshots.png", "motion.gif"):
         assert (out / name).stat().st_size > 1000, name
+
+
+def test_mesh_refinement_converges_to_the_better_local_optimum(require_ipopt):
+    """Refining 12 -> 24 -> 48 finite elements warm-starts each mesh from the last and stays fast.
+
+    Before the warm start set the derivative Vars from the collocation equations and
+    the refined meshes used a pivot tolerance of 0.1 in MUMPS, nfe >= 20 stalled
+    (dual infeasibility stuck at 1e-2, regularization 1e17+).  Measured with one
+    element per arm: tf = 3.69177 (nfe 12), 3.69661 (24), 3.66072 (48), 3.63590 (96),
+    3.63740 s (192): the mesh-converged optimum lies 2.45 % below the published
+    3.7289 s, the "better local optimum about 2.5 % below" of the issue.
+    """
+    sys.path.insert(0, str(ROOT / "case_studies"))
+    from flexible_scara_time_optimal import build_guess, make_problem, solve_from
+
+    from pyomo_ancf.models.flexible_scara import flexible_scara
+
+    scara = flexible_scara(elements_per_arm=1)
+    problem = make_problem(scara, "spline", "penalty", 10)
+    log = []
+    sol = solve_from(problem, build_guess("elbow-right", 1), [12, 24, 48], 3, 1000, False, log.append)
+    assert sol.optimal, log
+    assert len(log) == 3, log
+    assert sol.iterations < 80, log
+    assert sol.tf == pytest.approx(3.66072, rel=1e-3)
