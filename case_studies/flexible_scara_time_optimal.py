@@ -6,11 +6,14 @@ Two Berzeri-Shabana ANCF arms (2 kg, 1 m, EA = 300 N, EI = 3 N m^2), joint dampe
 with mu = 50; from the undeformed pose phi = (-pi/4, 0) at rest to the TCP at
 (1, 1) m with zero TCP velocity.  Published: tf* = 3.7289 s (spline, k = 10).
 
-The problem has several local optima.  The script starts from several initial
-guesses (the paper's u = 0 at tf = 5 s, and rigid motions of the undeformed arms
-into either elbow configuration), solves each on a coarse mesh first and refines,
-reports every local optimum it reaches with its guess, and keeps the best
-optimal one as its answer.
+The problem has several local optima.  The script starts from rigid motions of
+the undeformed arms into either elbow configuration (the paper's u = 0 guess is
+offered but diverges in collocation), solves each on nfe = 12 and refines by
+doubling up to --nfe (default 96), each mesh warm-started from the last; it
+reports every local optimum it reaches with its guess and keeps the best
+optimal one as its answer.  Measured with one element per arm: elbow-right
+3.6359 s at nfe = 96 (3.6374 s at 192; -2.45 % of the published value),
+elbow-up 4.3034 s; the coarse nfe = 12 mesh gives 3.6918 s.
 
     python case_studies/flexible_scara_time_optimal.py --elements-per-arm 1 --out results/flex
 """
@@ -124,7 +127,7 @@ def main(argv=None) -> int:
                     help="finite elements of the final mesh (default 96, reached by doubling from 12)")
     ap.add_argument("--ncp", type=int, default=3)
     ap.add_argument("--guesses", nargs="+", choices=sorted(GUESSES), default=["elbow-right", "elbow-up"],
-                    help="initial guesses (default elbow-right elbow-up; 'zero' is the paper's u = 0 guess, which stalls here)")
+                    help="initial guesses (default elbow-right elbow-up; 'zero' is the paper's u = 0 guess, which diverges in collocation)")
     ap.add_argument("--max-iter", type=int, default=1000, help="Ipopt iterations per solve (default 1000)")
     ap.add_argument("--out", type=Path, default=Path("results/flexible_scara_time_optimal"))
     ap.add_argument("--quick", action="store_true", help="nfe = 12, one guess")

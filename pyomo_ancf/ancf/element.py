@@ -23,12 +23,13 @@ Generated functions (all plain arithmetic, see :mod:`._codegen`):
 
 from __future__ import annotations
 
+import functools
 import time as _time
 
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.ancf import _cache, _codegen
+from pyomo_ancf.ancf import _cache, _ccompile, _codegen
 
 
 class NotDerivedError(RuntimeError):
@@ -44,6 +45,12 @@ SMALL_BATCH = 8
 
 #: Outputs generated as their upper triangle only (symmetric by construction).
 SYMMETRIC_OUTPUTS = frozenset({"K"})
+
+
+@functools.lru_cache(maxsize=None)
+def _triu_indices(n):
+    iu = np.triu_indices(n)
+    return iu, (iu[1], iu[0])
 
 
 def _stored_size(shape):
@@ -157,6 +164,8 @@ class PlanarElement:
         self.derivation_seconds = None
         self.load_seconds = None
         self.loaded_from_cache = None
+        self._sources = {}
+        self._kernels = {}
 
     # -- sizes ---------------------------------------------------------------
     @property
@@ -248,6 +257,8 @@ class PlanarElement:
         for name, (source, outputs) in code.items():
             funcs[name] = (_codegen.compile_source(name, source), outputs)
         self._functions = funcs
+        self._sources = {name: source for name, (source, _) in code.items()}
+        self._kernels = {}
         self._sizes = {}
         for name, (_, outputs) in funcs.items():
             sizes = [_stored_size(s) for _, s in outputs]
@@ -333,7 +344,22 @@ class PlanarElement:
             )
         return self._functions[name]
 
-    def evaluate(self, name: str, *args):
+    def kernel(self, name: str):
+        """Compiled C kernel of function ``name`` (compiled or loaded on first use), or ``None``.
+
+        ``None`` means the numpy path is used: no C compiler, compilation failed,
+        or ``PYOMO_ANCF_NO_C=1`` was set when the kernel was first requested.
+        """
+        self.function(name)
+        if name not in self._kernels:
+            self._kernels[name] = _ccompile.compile_function(name, self._sources[name])
+        return self._kernels[name]
+
+    def backend(self, name: str) -> str:
+        """``"c"`` if :meth:`evaluate` runs function ``name`` compiled, else ``"numpy"``."""
+        return "numpy" if self.kernel(name) is None else "c"
+
+    def evaluate(self, name: str, *args, backend: str = "auto"):
         """Evaluate generated function ``name`` on numpy arrays, vectorized.
 
         Parameters
@@ -343,6 +369,10 @@ class PlanarElement:
         *args : array_like
             One per argument group, shape ``(group_size,)`` or ``(group_size, N)``
             for ``N`` evaluations at once (elements x time points).
+        backend : {"auto", "c", "numpy"}
+            ``"auto"`` uses the compiled C kernel when available (see
+            :meth:`kernel`), ``"numpy"`` forces the Python/numpy path, ``"c"``
+            requires the kernel (``RuntimeError`` if unavailable).
 
         Returns
         -------
@@ -352,39 +382,63 @@ class PlanarElement:
         fn, outputs = self.function(name)
         sizes, total = self._sizes[name]
         arrays = [np.asarray(a, dtype=float) for a in args]
-        batch = ()
+        batch = None
         for a in arrays:
             if a.ndim > 1:
-                batch = np.broadcast_shapes(batch, a.shape[1:])
-        out = np.empty((total,) + batch)
+                rest = a.shape[1:]
+                if batch is None:
+                    batch = rest
+                elif rest != batch:
+                    batch = np.broadcast_shapes(batch, rest)
+        batch = tuple(batch) if batch is not None else ()
         nb = 1
         for b in batch:
             nb *= b
-        if not batch:
-            out[:] = fn(*[a.tolist() for a in arrays], _identity)
-        elif nb <= SMALL_BATCH:
-            # Few evaluations: Python floats beat numpy's per-operation overhead ~10x.
-            full = [np.broadcast_to(a.reshape(a.shape + (1,) * (1 + len(batch) - a.ndim)), (a.shape[0],) + batch) for a in arrays]
-            for b in np.ndindex(batch):
-                sl = (slice(None),) + b
-                out[sl] = fn(*[a[sl].tolist() for a in full], _identity)
+        kern = None if backend == "numpy" else self.kernel(name)
+        if backend == "c" and kern is None:
+            raise RuntimeError(f"no compiled kernel for {name!r} (no C compiler, failed, or PYOMO_ANCF_NO_C set)")
+        if kern is not None:
+            out = self._evaluate_kernel(kern, name, arrays, batch, nb, total)
         else:
-            for k, val in enumerate(fn(*arrays, _identity)):
-                out[k] = val
+            out = np.empty((total,) + batch)
+            if not batch:
+                out[:] = fn(*[a.tolist() for a in arrays], _identity)
+            elif nb <= SMALL_BATCH:
+                # Few evaluations: Python floats beat numpy's per-operation overhead ~10x.
+                full = [np.broadcast_to(a.reshape(a.shape + (1,) * (1 + len(batch) - a.ndim)), (a.shape[0],) + batch) for a in arrays]
+                for b in np.ndindex(batch):
+                    sl = (slice(None),) + b
+                    out[sl] = fn(*[a[sl].tolist() for a in full], _identity)
+            else:
+                for k, val in enumerate(fn(*arrays, _identity)):
+                    out[k] = val
         result, k = {}, 0
         for (oname, shape), size in zip(outputs, sizes):
             block = out[k : k + size]
             if shape and shape[0] == "sym":
                 n = shape[1]
                 full_m = np.empty((n, n) + batch)
-                iu = np.triu_indices(n)
+                iu, il = _triu_indices(n)
                 full_m[iu] = block
-                full_m[(iu[1], iu[0])] = block
+                full_m[il] = block
                 result[oname] = full_m
             else:
                 result[oname] = block.reshape(shape + batch)
             k += size
         return result
+
+    @staticmethod
+    def _evaluate_kernel(kern, name, arrays, batch, nb, total):
+        """Run compiled ``kern``: ``(total,) + batch`` output array (see :mod:`._ccompile`)."""
+        if len(arrays) != len(kern.groups):
+            raise TypeError(f"{name}() takes {len(kern.groups)} argument groups ({', '.join(kern.groups)}), got {len(arrays)}")
+        if total != kern.n_outputs:
+            raise RuntimeError(f"{name}: compiled kernel has {kern.n_outputs} outputs, expected {total}")
+        for a, need, gname in zip(arrays, kern.min_sizes, kern.groups):
+            if a.ndim == 0 or a.shape[0] < need:
+                raise IndexError(f"{name}: argument group {gname!r} needs at least {need} entries, got shape {a.shape}")
+        out = kern.run(arrays, batch, nb)
+        return out.reshape((total,) + batch)
 
     # -- conveniences ---------------------------------------------------------------
     def parameter_vector(self, **values) -> np.ndarray:
