@@ -32,15 +32,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "case_studies"))
 def model_size(scara, nfe, ncp=3):
     import pyomo.environ as pyo
 
-    from pyomo_ancf.controls import CubicSpline, PenaltyBounds
-    from pyomo_ancf.problem import OptimalControlProblem
+    from flexible_scara_time_optimal import make_problem
+
     from pyomo_ancf.transcription import Collocation, ConstantGuess
 
-    x, y = scara.tcp_position
-    pb = OptimalControlProblem(
-        dynamics=scara.system, x0=scara.x0, u_lower=-1.0, u_upper=1.0, control=CubicSpline(10),
-        bounds=PenaltyBounds(50.0), tf=3.0, free_final_time=True, lagrange=1, final_constraints=[x - 1.0, y - 1.0],
-    )
+    pb = make_problem(scara, "spline", "penalty", 10)
     t0 = time.perf_counter()
     cm = Collocation(nfe=nfe, ncp=ncp).transcribe(pb, ConstantGuess(0.0))
     build = time.perf_counter() - t0

@@ -138,6 +138,7 @@ class Solution:
         # the polynomial whose derivative collocation imposes there
         which = np.clip(np.searchsorted(fe, tau, side="left") - 1, 0, fe.size - 2)
         tol = 1e-9 * (fe[-1] - fe[0])
+        poly = np.polynomial.polynomial
         for e in np.unique(which):
             a, b = fe[e], fe[e + 1]
             pts = (self.tau >= a - tol) & (self.tau <= b + tol)
@@ -145,7 +146,6 @@ class Solution:
             # the element's polynomial through its stored points, in local s in [0, 1]
             V = np.vander(s_pts, increasing=True)
             coef = np.linalg.solve(V, self.states[pts])
-            poly = np.polynomial.polynomial
             if derivative:
                 coef = poly.polyder(coef, derivative, axis=0) / (b - a) ** derivative
             sel = which == e

@@ -292,16 +292,11 @@ class CollocationModel:
             for l in range(p):
                 m.xi[l].set_value(float(g.xi[l]))
         tau = self.tau
-        if g.state_derivatives is not None:
-            dx = g.state_derivatives
-        else:
-            dx = np.gradient(g.states, tau, axis=0) if tau.size > 1 else np.zeros_like(g.states)
         for r, t in enumerate(tau):
             t = float(t)
             for i in range(n):
                 if not m.x[t, i].fixed:
                     m.x[t, i].set_value(float(g.states[r, i]))
-                m.dx[t, i].set_value(float(dx[r, i]))
         ctrl = pb.control
         if isinstance(ctrl, FreeControl):
             for r, t in enumerate(tau):
@@ -323,9 +318,10 @@ class CollocationModel:
                 pts = self.element_of_point == e
                 for j in range(mc):
                     m.u_elem[e, j].set_value(float(np.mean(g.controls[pts, j])))
-        # Derivative Vars from the discretization itself, not from the guess: a guess's own
+        # Derivative Vars from the discretization itself, never from the guess: a guess's own
         # derivative (a spline's, a finite difference) leaves every collocation equation
-        # violated, and Ipopt's first steps then throw a good warm start away.
+        # violated, and Ipopt's first steps then throw a good warm start away.  (Derivative
+        # Vars outside these equations, e.g. Radau's at tau = 0, are in no active row.)
         _assign_from_equations(getattr(m, "x_tau_cont_eq", None))
         _assign_from_equations(m.dx_disc_eq)
         # consistent cost state and slacks

@@ -24,7 +24,6 @@ class Guess:
     tf: float
     xi: np.ndarray
     node_values: Optional[np.ndarray] = None
-    state_derivatives: Optional[np.ndarray] = None  # dx/dtau, when the guess knows it
 
 
 def _controls(problem, tau, value):
@@ -141,7 +140,7 @@ class WarmStart:
         u = s.control_at(tau)
         nodes = _nodes_from_controls(problem, s.control_at)
         xi = s.xi if s.xi.size == problem.n_parameters else problem.xi.copy()
-        return Guess(x, u, s.tf, np.asarray(xi, dtype=float), nodes, s.state_at(tau, derivative=1))
+        return Guess(x, u, s.tf, np.asarray(xi, dtype=float), nodes)
 
 
 def as_guess(guess):
