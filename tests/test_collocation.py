@@ -207,3 +207,17 @@ def test_collocation_solution_interpolates_with_its_own_polynomials(require_ipop
     np.testing.assert_allclose(sol.state_at(sol.tau), sol.states, atol=1e-14)
     points = sol.tau[1:]
     np.testing.assert_allclose(sol.state_at(points, derivative=1)[:, 1], 4 * points**3, atol=1e-4)
+
+
+def test_collocation_interpolant_derivative_matches_finite_differences(require_ipopt):
+    """The element-polynomial derivative of ``state_at`` against central differences, inside elements."""
+    from pyomo_ancf.controls import PenaltyBounds
+    from pyomo_ancf.models.rigid_scara import time_optimal_problem
+
+    sol = Collocation(nfe=10, ncp=3).solve(time_optimal_problem(CubicSpline(5), PenaltyBounds(10.0)), LinearGuess())
+    assert sol.optimal
+    s = np.linspace(0.013, 0.987, 23)  # away from element boundaries (the derivative jumps there)
+    s = s[np.min(np.abs(s[:, None] - np.linspace(0, 1, 11)[None, :]), axis=1) > 1e-3]
+    h = 1e-6
+    fd = (sol.state_at(s + h) - sol.state_at(s - h)) / (2 * h)
+    np.testing.assert_allclose(sol.state_at(s, derivative=1), fd, rtol=1e-6, atol=1e-6)
