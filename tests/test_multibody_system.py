@@ -178,6 +178,22 @@ def test_state_jacobian_shortcut_equals_full_jacobians(sizing):
     assert np.allclose(gx, fx, rtol=1e-12, atol=1e-12 * abs(fx).max())
 
 
+@pytest.mark.parametrize("which", ["scara", "sizing"])
+def test_single_state_fast_path_equals_vectorized_path(which, scara, sizing):
+    # the Newton loop of implicit Euler runs on point_functions; it must be the same model
+    s = {"scara": scara, "sizing": sizing}[which].system
+    xi = s.parameter_values * (1.0 + 0.1 * np.arange(s.n_parameters))
+    rhs, jac = s.point_functions(xi)
+    for _ in range(3):
+        x = perturbed(s, 0.01)
+        x[s.n_coordinates :] = RNG.standard_normal(s.n_coordinates)
+        u = RNG.standard_normal(2).tolist()
+        g, gx = s.rhs_and_jacobian_x(x, u, xi)
+        f, fx = rhs(x, u), jac(x, u)
+        assert np.allclose(f, g, rtol=1e-13, atol=1e-13 * abs(g).max())
+        assert np.allclose(fx, gx, rtol=1e-12, atol=1e-12 * abs(gx).max())
+
+
 def test_batch_evaluation_equals_single_states(sizing):
     s = sizing.system
     X = np.array([perturbed(s, 0.01) for _ in range(5)])
@@ -347,6 +363,11 @@ def test_degenerate_slope_in_a_state_is_refused(scara):
         s.rhs(x, [0.0, 0.0])
     with pytest.raises(ValueError, match="degenerate slope"):
         s.jacobians(x, [0.0, 0.0])
+    rhs, jac = s.point_functions()
+    with pytest.raises(ValueError, match=r"degenerate slope r_x at body 'arm2' node 1"):
+        rhs(x, [0.0, 0.0])
+    with pytest.raises(ValueError, match="degenerate slope"):
+        jac(x, [0.0, 0.0])
     assert MIN_SLOPE_NORM > 1e-9
 
 

@@ -196,6 +196,19 @@ class CompiledDynamics:
         return solver
 
     # -- single point -----------------------------------------------------
+    def _point_functions(self, xi):
+        """The dynamics' own single-state ``(f, f_x)`` for ``xi`` (``point_functions``), if it has them; cached per ``xi``."""
+        maker = getattr(self.dynamics, "point_functions", None)
+        if maker is None:
+            return None
+        key = tuple(np.asarray(xi, dtype=float).tolist())
+        cache = self.__dict__.setdefault("_point_cache", {})
+        if key not in cache:
+            if len(cache) > 8:
+                cache.clear()
+            cache[key] = maker(xi)
+        return cache[key]
+
     def rhs_function(self, xi):
         """A fast ``f(x, u)`` for a fixed ``xi``: ``x`` an array ``(n,)``, ``u`` a sequence ``(m,)``.
 
@@ -204,6 +217,9 @@ class CompiledDynamics:
         """
         xi = np.asarray(xi, dtype=float)
         if not self.symbolic:
+            fast = self._point_functions(xi)
+            if fast is not None:
+                return fast[0]
             return lambda x, u: self.rhs(x, np.asarray(u, dtype=float), xi)
         Fm = self._F
         solver = self._mass(xi)
@@ -229,6 +245,10 @@ class CompiledDynamics:
     def jacobian_x_function(self, xi):
         """A fast ``f_x(x, u)`` for a fixed ``xi`` (the Newton matrix of the implicit schemes)."""
         xi = np.asarray(xi, dtype=float)
+        if not self.symbolic:
+            fast = self._point_functions(xi)
+            if fast is not None:
+                return fast[1]
         if not self.symbolic or self.mass_kind == "state":
             return lambda x, u: self.rhs_and_jacobian_x(x, np.asarray(u, dtype=float), xi)[1]
         Fx = self._Fx

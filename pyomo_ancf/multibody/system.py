@@ -485,6 +485,13 @@ class FlexibleMultibodySystem(Dynamics):
         fx[nq:, nq:] = Minv @ r["Q_v"][0]
         return f, fx
 
+    def point_functions(self, xi=None):
+        """Fast single-state ``(f(x, u), f_x(x, u))`` for a fixed ``xi`` (see :mod:`.pointwise`)."""
+        from pyomo_ancf.multibody.pointwise import PointFunctions
+
+        pf = PointFunctions(self, self._xi(xi))
+        return pf.rhs, pf.jacobian_x
+
     def jacobians(self, x, u, xi=None):
         x = np.asarray(x, dtype=float)
         if x.ndim != 1:
