@@ -32,8 +32,7 @@ import numpy as np
 
 from pyomo_ancf.case_study import Stopwatch, format_table, say, write_summary
 from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
-from pyomo_ancf.models.flexible_scara import sizing_scara
-from pyomo_ancf.models.sizing import SIGMA_MAX, TARGET, beam_mass, control_stage, sizing_problem
+from pyomo_ancf.models.sizing import GRAVITY, SIGMA_MAX, TARGET, beam_mass, control_stage, sizing_problem
 from pyomo_ancf.solver import IpoptOptions
 
 PAPER = {"mass_initial": 0.1040, "mass_final": 0.0450, "reduction_percent": 56.7, "fd_seconds": 592.4, "adjoint_seconds": 52.2}
@@ -149,11 +148,6 @@ def figures(out: Path, scara, sol1, sol2, nlp2):
     ax[0].set_ylabel("height [mm]")
     ax[0].legend()
     # drawn beams, straight reference configuration, thickness proportional to h
-    x0 = sizing_scara(heights=h, poisson="centerline").x0
-    lines = sizing_scara(heights=h).system.centerlines(x0, 11)
-    xs = np.concatenate([lines["arm1"][:, 1] * 0 + np.linspace(0, 1, lines["arm1"].shape[0]),
-                         1 + np.linspace(0, 1, lines["arm2"].shape[0])])
-    del xs
     for e in range(h.size):
         a, b = 0.5 * e, 0.5 * (e + 1)
         ax[1].fill_between([a, b], -0.5e3 * h[e], 0.5e3 * h[e], color="C0", alpha=0.7)
@@ -198,6 +192,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="repetitions of the exact-gradient timings (best of)")
     ap.add_argument("--collocation", type=int, default=0, metavar="NFE", help="also solve by collocation with NFE elements (0: skip)")
     ap.add_argument("--ncp", type=int, default=2)
+    ap.add_argument("--gravity", type=float, default=GRAVITY,
+                    help="in-plane gravity along -y [m/s^2] (default %(default)s: gravity normal to the plane of motion; "
+                         "see pyomo_ancf.models.sizing)")
     ap.add_argument("--no-figures", action="store_true")
     args = ap.parse_args(argv)
     cfg = settings(args.quick, args)
@@ -205,10 +202,11 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     clock = Stopwatch()
     shooting = DiscreteShooting(SCHEME, dt=cfg["dt"], macro_intervals=cfg["macro"], gradient="auto")
+    cfg["gravity_in_plane"] = args.gravity
     summary = {"case": "flexible SCARA sizing (Publication III, Sect. 5.3)", "settings": cfg, "paper": PAPER, "status": "running"}
 
     # -- stage 1 -----------------------------------------------------------------------
-    s1 = control_stage(k=cfg["k"])
+    s1 = control_stage(k=cfg["k"], gravity=args.gravity)
     nlp1 = shooting.transcribe(s1.problem)
     say(f"stage 1: controls only, {nlp1.nz} variables, {nlp1.nc} constraints, N = {nlp1.grid.steps}")
     sol1 = nlp1.solve(None, ipopt(cfg["iter1"], cfg["tol"]))
@@ -216,9 +214,8 @@ def main(argv=None) -> int:
         f"final defect {sol1.info['final_defect']:.2e}")
 
     # -- stage 2 -----------------------------------------------------------------------
-    case = sizing_problem(k=cfg["k"])
+    case = sizing_problem(k=cfg["k"], gravity=args.gravity)
     nlp2 = shooting.transcribe(case.problem)
-    mode = nlp2.resolve_auto(None, nlp2.settings.gradient) if False else None
     z0 = nlp2.join(sol1.node_values, np.full(4, 0.02))
     J0, c0 = nlp2.values(z0)
     say(f"stage 2: combined, {nlp2.nz} variables, {nlp2.nc} constraints; start: mass {beam_mass(case.scara, z0[:4]):.4f} kg, "

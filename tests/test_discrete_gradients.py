@@ -286,11 +286,12 @@ def test_map_partials_match_finite_differences(scheme):
 def test_auto_picks_the_cheaper_mode(oscillator_nlp):
     # oscillator: 3 variables, 3 functions of which on average 1.5 are active -> adjoint
     assert Auto().choose_by_count(oscillator_nlp.nz, oscillator_nlp.adjoint_rows()) == Adjoint()
-    assert oscillator_nlp.resolve_auto(PAPER_NODES, Auto()) == Adjoint()
+    assert oscillator_nlp.resolve_auto(PAPER_NODES, Auto("count")) == Adjoint()
+    assert Auto().policy == "timed"
     # pendulum: 3k variables against 6 + 501/2 adjoint rows -> forward
     nlp = DiscreteShooting(ExplicitEuler(), dt=1e-2, macro_intervals=500).transcribe(energy_optimal_problem(10))
     assert nlp.nz == 30 and nlp.adjoint_rows() == 6 + 0.5 * 501
-    assert nlp.resolve_auto(np.zeros(30), Auto()) == Forward()
+    assert nlp.resolve_auto(np.zeros(30), Auto("count")) == Forward()
     times = nlp.time_modes(np.zeros(30))
     assert set(times) == {"adjoint", "forward"} and all(t > 0 for t in times.values())
     assert nlp.resolve_auto(np.zeros(30), Auto("timed")) in (Adjoint(), Forward())

@@ -70,6 +70,33 @@ def test_newton_failure_names_the_step_and_the_residual(cls):
     assert info.value.step == 0 and info.value.residual_norm > 0 and info.value.iterations == 1
 
 
+class _BoundedOscillator(CompiledDynamics):
+    """The oscillator with a model that refuses states beyond |x_0| = 0.05 (like a degenerate ANCF slope)."""
+
+    def rhs_function(self, xi):
+        f = super().rhs_function(xi)
+
+        def bounded(x, u):
+            if abs(x[0]) > 0.05:
+                raise ValueError(f"x: position {x[0]:.3g} outside the model's domain")
+            return f(x, u)
+
+        return bounded
+
+
+@pytest.mark.parametrize("scheme", [ImplicitEuler(), ImplicitEuler(newton="modified"), Trapezoidal()],
+                         ids=["full", "modified", "trapezoidal"])
+def test_a_model_error_inside_newton_is_a_newton_failure_with_its_reason(scheme):
+    # Ipopt's line search treats NewtonConvergenceError as an evaluation error and cuts
+    # the step back; a bare ValueError from the model would end the whole solve.
+    cd = _BoundedOscillator(oscillator_dynamics())
+    N = 100
+    U = CubicSpline(3).evaluate(np.linspace(0.0, 1.0, N + 1), NODES)
+    with pytest.raises(NewtonConvergenceError, match=r"model failed at an iterate: x: position .* outside") as info:
+        scheme.simulate(cd, np.zeros(2), U, np.zeros(0), TF / N)
+    assert "outside the model's domain" in info.value.reason and info.value.step > 0
+
+
 def test_newton_reaches_its_tolerance():
     cd = CompiledDynamics(spring_pendulum_dynamics())
     N, dt = 50, 0.02

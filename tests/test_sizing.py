@@ -145,6 +145,13 @@ def test_newton_failure_names_step_and_residual():
         nlp.values(z)
 
 
+def test_a_start_point_that_cannot_be_simulated_is_refused_before_ipopt():
+    case = sizing_problem(k=4, tf=0.2)
+    nlp = DiscreteShooting(ImplicitEuler(tol=1e-12, max_newton=1, newton="modified"), dt=0.05, macro_intervals=4).transcribe(case.problem)
+    with pytest.raises(RuntimeError, match=r"initial_guess: the simulation of the start point fails.*step \d+"):
+        nlp.solve(nlp.join(np.full((2, 4), 5.0)))
+
+
 def test_modified_newton_matches_full_newton():
     """Same discrete solution (to the Newton tolerance) whichever iteration matrix is used."""
     s = sizing_scara()

@@ -45,17 +45,23 @@ class NewtonConvergenceError(RuntimeError):
     residual_norm : float
         Max-norm of the step residual at the last iterate.
     iterations : int
+    reason : str or None
+        Why the model could not be evaluated at an iterate (e.g. a degenerate
+        ANCF slope), if that ended the iteration.
     """
 
-    def __init__(self, scheme: str, step: int, time: float, residual_norm: float, iterations: int, tol: float):
+    def __init__(self, scheme: str, step: int, time: float, residual_norm: float, iterations: int, tol: float,
+                 reason: str | None = None):
         self.step = step
         self.time = time
         self.residual_norm = residual_norm
         self.iterations = iterations
+        self.reason = reason
+        why = f"; the model failed at an iterate: {reason}" if reason else ""
         super().__init__(
             f"{scheme}: Newton's method did not converge in step {step} (from t = {time:.6g} s) "
             f"after {iterations} iterations: residual norm {residual_norm:.3e} > tolerance {tol:.1e} "
-            "(scaled by 1 + |x|); reduce dt or raise max_newton"
+            f"(scaled by 1 + |x|){why}; reduce dt or raise max_newton"
         )
 
 
@@ -113,8 +119,13 @@ class _OneStep:
         y = guess
         eye = np.eye(y.size)
         norm = np.inf
+        reason = None
         for it in range(self.max_newton + 1):
-            f = rhs(y, u_next)
+            try:
+                f = rhs(y, u_next)
+            except ValueError as err:  # an iterate outside the model's domain
+                reason = str(err)
+                break
             r = y - residual_base - h * f
             norm = float(np.max(np.abs(r)))
             if not np.isfinite(norm):
@@ -123,8 +134,12 @@ class _OneStep:
                 return y, f
             if it == self.max_newton:
                 break
-            y = y - np.linalg.solve(eye - h * jac(y, u_next), r)
-        raise NewtonConvergenceError(self.name, step, t, norm, min(it, self.max_newton), self.tol)
+            try:
+                y = y - np.linalg.solve(eye - h * jac(y, u_next), r)
+            except ValueError as err:
+                reason = str(err)
+                break
+        raise NewtonConvergenceError(self.name, step, t, norm, min(it, self.max_newton), self.tol, reason)
 
     # single-step interface (tests and the tutorial use it; the transcription uses the batched one)
     def discrete_map(self, cd, x_i, x_next, u_i, u_next, xi, dt) -> np.ndarray:
@@ -316,6 +331,7 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
     lu = None
     iters = facts = 0
     for i in range(N):
+        reason = None
         u = rows[i + 1]
         x_i = X[i]
         # first the modified iteration; if it fails, the step again by full Newton
@@ -327,11 +343,16 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
             dn = rn = np.inf
             it = 0
             while it < max_newton:
-                if lu is None or full:
-                    lu = sla.lu_factor(eye - dt * jac(y, u), check_finite=False)
-                    facts += 1
-                    fresh = True
-                r = y - x_i - dt * rhs(y, u)
+                try:
+                    if lu is None or full:
+                        lu = sla.lu_factor(eye - dt * jac(y, u), check_finite=False)
+                        facts += 1
+                        fresh = True
+                    r = y - x_i - dt * rhs(y, u)
+                except ValueError as err:  # an iterate outside the model's domain
+                    reason = str(err)
+                    dn = np.nan
+                    break
                 rn = float(np.max(np.abs(r)))
                 d = sla.lu_solve(lu, r, check_finite=False)
                 dn = float(np.max(np.abs(d)))
@@ -353,7 +374,7 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
         if not converged:
             cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
             cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
-            raise NewtonConvergenceError(scheme.name, i, i * dt, rn, it, tol)
+            raise NewtonConvergenceError(scheme.name, i, i * dt, rn, it, tol, reason)
         X[i + 1] = y
     cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
     cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts

@@ -68,18 +68,21 @@ class Auto:
 
     Parameters
     ----------
-    policy : {'count', 'timed'}
+    policy : {'timed', 'count'}
+        ``'timed'`` (default): evaluate both sweeps once at the starting point and
+        keep the faster (the times are recorded in the solution's ``info``); both
+        give the same numbers, so only the wall time depends on the choice.
         ``'count'``: compare the work of the two sweeps.  The forward sweep carries
         ``n_z`` sensitivity columns through every step; the adjoint sweep carries one
         row per function, but the row of an inequality ``h_j`` only exists before
         ``t_j`` (it is zero after, Publication III, Fig. 3), so on average half of the
         ``r (M+1)`` inequality rows are active.  Forward is chosen when
-        ``n_z <= n_objective + n_equality + r (M+1) / 2``.
-        ``'timed'``: evaluate both once at the starting point and keep the faster
-        (the times are recorded in the solution's ``info``).
+        ``n_z <= n_objective + n_equality + r (M+1) / 2``.  The count ignores
+        how well each sweep vectorizes: for the sizing SCARA (46 variables, 408
+        constraints) it says forward, the clock says adjoint.
     """
 
-    policy: str = "count"
+    policy: str = "timed"
     name = "auto"
 
     def __post_init__(self):

@@ -639,6 +639,12 @@ class DiscreteShootingNLP:
         """
         z0 = self.initial_z(initial_guess)
         self.check_design(z0)
+        try:
+            self.values(z0, check=False)
+        except NewtonConvergenceError as err:
+            raise RuntimeError(
+                f"initial_guess: the simulation of the start point fails, Ipopt cannot begin there: {err}"
+            ) from err
         zl, zu = self.variable_bounds()
         cl, cu = self.constraint_bounds()
         mode = self.settings.gradient
@@ -669,11 +675,20 @@ class DiscreteShootingNLP:
         def c(z):
             return safe_values(z)[1]
 
+        def safe_derivatives(z):
+            # Ipopt may ask for derivatives where it has not asked for values (the
+            # start); a failed simulation there is an evaluation error as well.
+            try:
+                return self.derivatives(z, mode, check=False)
+            except NewtonConvergenceError as err:
+                failed.append(str(err))
+                return np.full(self.nz, np.nan), np.full((self.nc, self.nz), np.nan)
+
         def df(z):
-            return self.derivatives(z, mode, check=False)[0]
+            return safe_derivatives(z)[0]
 
         def dc(z):
-            return self.derivatives(z, mode, check=False)[1]
+            return safe_derivatives(z)[1]
 
         z, report, counts, mult = solve_nlp(f, df, c, dc, z0, zl, zu, cl, cu, options or IpoptOptions())
         sol = self.to_solution(z, check=False)

@@ -14,6 +14,20 @@ with ``z = (h, u_hat)``, two cubic splines of ``k = 21`` nodes, implicit Euler
 (eq. 67).  :func:`control_stage` is the first stage of the paper's
 initialization (heights fixed at 0.02 m, controls only, TCP constraints only).
 
+Gravity: the paper says both that "the system is affected by the gravity field"
+and that the arms start "hanging vertically downward".  Read literally (gravity
+``9.81 m/s^2`` in the plane of motion, along ``-y``), the problem has no
+solution here: lifting the 1 kg TCP mass 3 m takes about 29 J, the stress limit
+caps the shoulder's bending moment near ``sigma_max w h^2 / 6 = 1.5 N m`` at
+``h = 20 mm``, and already stage 1 (no stress limit, ``|u| <= 5 N m``) ends
+locally infeasible -- from ``u = 0``, from rigid-model swing-up controls, and at the
+end of a continuation in ``g`` that is feasible up to ``g = 7.5 m/s^2`` only with
+both torques saturated.  A SCARA moves in the horizontal plane: with gravity
+normal to the plane of motion (no in-plane component, :data:`GRAVITY` = 0) the
+stage-1 stress ratio is 0.83 at ``h = 20 mm`` and sizing has room, as in the
+paper.  The builders take ``gravity`` (the in-plane component along ``-y``);
+the default is :data:`GRAVITY`.
+
 The stage-1 objective is not given in the paper (its aim is "a control that
 meets the TCP constraints"); here it is a small control-energy regularizer
 ``weight * 1/2 int u^T u dt`` (``weight = 1e-3`` by default), which picks one
@@ -41,6 +55,8 @@ SIGMA_MAX = 1.1e7
 H_BOUNDS = (0.002, 0.02)
 H_INITIAL = 0.02
 K_NODES = 21
+#: In-plane gravity [m/s^2] along -y used by the builders (see the module docstring).
+GRAVITY = 0.0
 
 
 @dataclass
@@ -105,6 +121,7 @@ def control_stage(
     u_max: float = U_MAX,
     weight: float = 1e-3,
     heights=H_INITIAL,
+    gravity: float = GRAVITY,
 ) -> SizingCase:
     """Stage 1: controls only (heights fixed), TCP at ``target`` and at rest at ``tf``.
 
@@ -116,8 +133,10 @@ def control_stage(
         Spline nodes per control.
     weight : float
         Weight of the regularizer ``weight * 1/2 int u^T u dt`` [1/(N m)^2 s].
+    gravity : float
+        In-plane gravity along ``-y`` [m/s^2] (ignored when ``scara`` is given).
     """
-    scara = scara or sizing_scara(heights=heights)
+    scara = scara or sizing_scara(heights=heights, gravity=gravity)
     sysm = scara.system
     u1, u2 = sysm.control_symbols
     pb = OptimalControlProblem(
@@ -145,6 +164,7 @@ def sizing_problem(
     h_bounds=H_BOUNDS,
     heights=H_INITIAL,
     mass_scale: float = 10.0,
+    gravity: float = GRAVITY,
 ) -> SizingCase:
     """Stage 2: the combined problem, eqs. 62-67 (design ``h1..h4`` and 2 x ``k`` nodes).
 
@@ -155,8 +175,10 @@ def sizing_problem(
     mass_scale : float
         The objective is ``mass_scale * m`` [kg] (Ipopt sees an O(1) objective;
         the optimum does not change).  Reported masses are unscaled.
+    gravity : float
+        In-plane gravity along ``-y`` [m/s^2] (ignored when ``scara`` is given).
     """
-    scara = scara or sizing_scara(heights=heights)
+    scara = scara or sizing_scara(heights=heights, gravity=gravity)
     sysm = scara.system
     stress = MarkerStressRatio(sysm, sigma_max)
     p = sysm.n_parameters
