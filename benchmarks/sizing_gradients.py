@@ -8,7 +8,7 @@ nodes within +-5 N m) the script times from a cold cache, side by side:
 * ``adjoint`` / ``forward``: simulation + all step Jacobians in one batched call + the sweep;
 * ``fd``: forward finite differences, nz + 1 simulations (the paper's baseline);
 
-and the choice of ``Auto()`` (counting rule) for this shape (46 variables vs 408 constraints
+and the choices of ``Auto("count")`` and of the default ``Auto()`` (timed sweeps) for this shape (46 variables vs 408 constraints
 in the full problem).  Target: the cheaper exact mode costs <= 3 simulations.
 
     python benchmarks/sizing_gradients.py            # full: dt = 1 ms, M = 100, k = 21 (FD takes minutes)
@@ -51,7 +51,8 @@ def run(quick: bool, skip_fd: bool = False) -> dict:
         t0 = time.perf_counter()
         nlp.derivatives(z, mode)
         out[name] = time.perf_counter() - t0
-    out["auto"] = Auto().choose_by_count(nlp.nz, nlp.adjoint_rows()).name
+    out["auto_count"] = Auto("count").choose_by_count(nlp.nz, nlp.adjoint_rows()).name
+    out["auto_timed"] = nlp.resolve_auto(z, Auto("timed")).name
     out["newton"] = dict(nlp.cd.stats)
     return out
 
@@ -63,7 +64,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     r = run(args.quick, args.skip_fd)
     sim = r["simulation"]
-    print(f"sizing SCARA: nz = {r['nz']}, nc = {r['nc']}, N = {r['N']} steps; Auto (count) picks {r['auto']}")
+    print(f"sizing SCARA: nz = {r['nz']}, nc = {r['nc']}, N = {r['N']} steps; "
+          f"Auto('count') picks {r['auto_count']}, Auto() (timed sweeps) picks {r['auto_timed']}")
     print(f"{'mode':>12}  {'seconds':>9}  {'/ simulation':>12}")
     for name in ("simulation", "adjoint", "forward", "fd"):
         if name in r:

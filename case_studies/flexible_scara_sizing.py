@@ -18,7 +18,7 @@ also solved by Pyomo.DAE collocation from the shooting result.
 Writes ``summary.json`` and figures to ``--out``; exits 1 when a solve is not optimal.
 
     python case_studies/flexible_scara_sizing.py --out results/sizing            # full (dt = 1 ms, M = 100)
-    python case_studies/flexible_scara_sizing.py --out results/sizing_q --quick  # < 1 min
+    python case_studies/flexible_scara_sizing.py --out results/sizing_q --quick  # coarse, < 1 min
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ import numpy as np
 
 from pyomo_ancf.case_study import Stopwatch, format_table, say, write_summary
 from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
+from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import GRAVITY, SIGMA_MAX, TARGET, beam_mass, control_stage, sizing_problem
 from pyomo_ancf.solver import IpoptOptions
 
@@ -44,7 +45,7 @@ SCHEME = ImplicitEuler(tol=1e-10, max_newton=30, newton="modified")
 
 def settings(quick: bool, args) -> dict:
     if quick:
-        base = dict(dt=0.01, macro=10, k=4, iter1=8, iter2=5, tol=1e-6)
+        base = dict(dt=0.01, macro=10, k=4, iter1=100, iter2=200, tol=1e-6)
     else:
         base = dict(dt=0.001, macro=100, k=21, iter1=200, iter2=300, tol=1e-6)
     for key in ("dt", "macro", "k", "iter1", "iter2"):
@@ -183,7 +184,7 @@ def run_collocation(case, sol2, nfe, ncp, max_iter):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="results/flexible_scara_sizing")
-    ap.add_argument("--quick", action="store_true", help="coarse: dt = 0.01 s, M = 10, k = 4, 8 + 5 Ipopt iterations (about a minute; not converged)")
+    ap.add_argument("--quick", action="store_true", help="coarse: dt = 0.01 s, M = 10, k = 4 (converges in under a minute)")
     ap.add_argument("--dt", type=float)
     ap.add_argument("--macro", type=int, help="macro intervals M of the stress constraints")
     ap.add_argument("--k", type=int, help="spline nodes per control")
@@ -195,6 +196,8 @@ def main(argv=None) -> int:
     ap.add_argument("--gravity", type=float, default=GRAVITY,
                     help="in-plane gravity along -y [m/s^2] (default %(default)s: gravity normal to the plane of motion; "
                          "see pyomo_ancf.models.sizing)")
+    ap.add_argument("--marker", type=float, default=0.0, metavar="XI",
+                    help="stress markers at unit coordinate XI along each element, upper fibre (default 0: first node)")
     ap.add_argument("--no-figures", action="store_true")
     args = ap.parse_args(argv)
     cfg = settings(args.quick, args)
@@ -206,7 +209,11 @@ def main(argv=None) -> int:
     summary = {"case": "flexible SCARA sizing (Publication III, Sect. 5.3)", "settings": cfg, "paper": PAPER, "status": "running"}
 
     # -- stage 1 -----------------------------------------------------------------------
-    s1 = control_stage(k=cfg["k"], gravity=args.gravity)
+    if not 0.0 <= args.marker <= 1.0:
+        ap.error(f"--marker: expected a unit coordinate in [0, 1], got {args.marker}")
+    cfg["marker_xi"] = args.marker
+    scara = sizing_scara(heights=0.02, gravity=args.gravity, marker=(args.marker, 0.5))
+    s1 = control_stage(scara, k=cfg["k"])
     nlp1 = shooting.transcribe(s1.problem)
     say(f"stage 1: controls only, {nlp1.nz} variables, {nlp1.nc} constraints, N = {nlp1.grid.steps}")
     sol1 = nlp1.solve(None, ipopt(cfg["iter1"], cfg["tol"]))
@@ -214,7 +221,7 @@ def main(argv=None) -> int:
         f"final defect {sol1.info['final_defect']:.2e}")
 
     # -- stage 2 -----------------------------------------------------------------------
-    case = sizing_problem(k=cfg["k"], gravity=args.gravity)
+    case = sizing_problem(scara, k=cfg["k"])
     nlp2 = shooting.transcribe(case.problem)
     z0 = nlp2.join(sol1.node_values, np.full(4, 0.02))
     J0, c0 = nlp2.values(z0)

@@ -167,17 +167,20 @@ def test_modified_newton_matches_full_newton():
     assert np.max(np.abs(Xm - Xf)) <= 1e-8 * (1 + np.max(np.abs(Xf)))
 
 
-def test_quick_case_study_writes_summary_and_figures(tmp_path, require_ipopt):
+def test_quick_case_study_converges_with_the_stress_limit_active(tmp_path, require_ipopt):
+    # the coarse problem (dt = 10 ms, M = 10, 4 nodes per control) solved to Ipopt's optimum:
+    # measured 0.1040 -> 0.0345 kg, heights (10.6, 2.0, 12.0, 2.0) mm
     out = tmp_path / "sizing"
     proc = subprocess.run(
         [sys.executable, str(ROOT / "case_studies" / "flexible_scara_sizing.py"), "--quick", "--out", str(out)],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True, text=True, timeout=600,
     )
-    assert proc.returncode in (0, 1), proc.stderr[-3000:]
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     for key in ("mass_initial", "mass_final", "heights", "max_stress_ratio", "final_defect", "gradient_seconds",
                 "status", "iterations", "solve_seconds"):
         assert key in summary, key
+    assert summary["status"] == "optimal" and summary["stage1"]["status"] == "optimal"
     assert set(summary["gradient_seconds"]) == {"adjoint", "forward", "fd"}
     assert summary["mass_initial"] == pytest.approx(0.104, rel=1e-9)
     assert len(summary["heights"]) == 4
@@ -185,8 +188,9 @@ def test_quick_case_study_writes_summary_and_figures(tmp_path, require_ipopt):
     assert summary["gradient_detail"]["adjoint_vs_forward"] < 1e-10
     for name in ("controls", "tcp", "sizing", "snapshots"):
         assert Path(summary["figures"][name]).stat().st_size > 1000
-    assert (proc.returncode == 0) == (summary["status"] == "optimal" and summary["stage1"]["status"] == "optimal")
-    if summary["status"] == "optimal":
-        assert summary["mass_final"] < summary["mass_initial"]
-        assert summary["final_defect"] < 1e-5
-        assert summary["max_stress_ratio"] <= 1 + 1e-5
+    assert summary["mass_final"] < 0.5 * summary["mass_initial"]
+    assert summary["final_defect"] < 1e-5
+    # the stress limit is what stops the mass from going further: active, not just satisfied
+    assert abs(summary["max_stress_ratio"] - 1.0) <= 1e-5
+    h = summary["heights"]
+    assert h[1] < h[0] and h[3] < h[2]  # within each arm the outer element is the thinner one
