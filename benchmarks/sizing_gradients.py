@@ -54,6 +54,31 @@ def run(quick: bool, skip_fd: bool = False) -> dict:
     out["auto_count"] = Auto("count").choose_by_count(nlp.nz, nlp.adjoint_rows()).name
     out["auto_timed"] = nlp.resolve_auto(z, Auto("timed")).name
     out["newton"] = dict(nlp.cd.stats)
+    out["single_state"] = single_state_times(nlp, z)
+    return out
+
+
+def single_state_times(nlp, z, repeat: int = 2000) -> dict:
+    """Mean wall time [s] of one ``f`` and one ``f_x`` at a single state: the vectorized
+    system methods against the per-design fast path the Newton loop uses."""
+    sysm = nlp.problem.dynamics
+    xi = z[: sysm.n_parameters]
+    x = sysm.x0 + 1e-3 * np.cos(np.arange(sysm.n_states))
+    u = [0.5, -0.3]
+    rhs, jac = sysm.point_functions(xi)
+    pairs = {
+        "rhs vectorized": lambda: sysm.rhs(x, u, xi),
+        "rhs point": lambda: rhs(x, u),
+        "f_x vectorized": lambda: sysm.rhs_and_jacobian_x(x, u, xi),
+        "f_x point": lambda: jac(x, u),
+    }
+    out = {}
+    for name, fn in pairs.items():
+        fn()
+        t0 = time.perf_counter()
+        for _ in range(repeat):
+            fn()
+        out[name] = (time.perf_counter() - t0) / repeat
     return out
 
 
@@ -72,6 +97,10 @@ def main(argv=None) -> int:
             print(f"{name:>12}  {r[name]:9.3f}  {r[name] / sim:12.2f}")
     best = min(r["adjoint"], r["forward"])
     print(f"cheaper exact mode = {best / sim:.2f} simulations (target <= 3): {'met' if best <= 3 * sim else 'NOT met'}")
+    t = r["single_state"]
+    print(f"one state: rhs {1e6 * t['rhs vectorized']:.1f} us vectorized vs {1e6 * t['rhs point']:.1f} us point path "
+          f"({t['rhs vectorized'] / t['rhs point']:.1f}x); f_x {1e6 * t['f_x vectorized']:.1f} vs {1e6 * t['f_x point']:.1f} us "
+          f"({t['f_x vectorized'] / t['f_x point']:.1f}x)")
     return 0
 
 

@@ -198,6 +198,9 @@ def main(argv=None) -> int:
                          "see pyomo_ancf.models.sizing)")
     ap.add_argument("--marker", type=float, default=0.0, metavar="XI",
                     help="stress markers at unit coordinate XI along each element, upper fibre (default 0: first node)")
+    ap.add_argument("--poisson", choices=("centerline", "plane_stress"), default="centerline",
+                    help="Poisson coupling of the Omar-Shabana element (default %(default)s)")
+    ap.add_argument("--nu", type=float, default=0.3, help="Poisson ratio (default %(default)s)")
     ap.add_argument("--no-figures", action="store_true")
     args = ap.parse_args(argv)
     cfg = settings(args.quick, args)
@@ -211,8 +214,10 @@ def main(argv=None) -> int:
     # -- stage 1 -----------------------------------------------------------------------
     if not 0.0 <= args.marker <= 1.0:
         ap.error(f"--marker: expected a unit coordinate in [0, 1], got {args.marker}")
-    cfg["marker_xi"] = args.marker
-    scara = sizing_scara(heights=0.02, gravity=args.gravity, marker=(args.marker, 0.5))
+    if not 0.0 <= args.nu < 0.5:
+        ap.error(f"--nu: expected a Poisson ratio in [0, 0.5), got {args.nu}")
+    cfg.update(marker_xi=args.marker, poisson=args.poisson, nu=args.nu)
+    scara = sizing_scara(heights=0.02, gravity=args.gravity, marker=(args.marker, 0.5), poisson=args.poisson, nu=args.nu)
     s1 = control_stage(scara, k=cfg["k"])
     nlp1 = shooting.transcribe(s1.problem)
     say(f"stage 1: controls only, {nlp1.nz} variables, {nlp1.nc} constraints, N = {nlp1.grid.steps}")

@@ -42,7 +42,8 @@ class _GroupMaps:
         ii = np.broadcast_to(g.idx.T[:, None, :], (nd, nd, self.E)).ravel()
         jj = np.broadcast_to(g.idx.T[None, :, :], (nd, nd, self.E)).ravel()
         self.mat_tgt = (ii * nq + jj)[self.mat_pos]
-        self.slopes = [(name, i, j) for name, (i, j) in el.slope_coordinates]
+        self.slope_i = np.array([i for _, (i, _j) in el.slope_coordinates], dtype=int)
+        self.slope_j = np.array([j for _, (_i, j) in el.slope_coordinates], dtype=int)
 
     def gather(self, q):
         qe = q[self.take]
@@ -50,9 +51,9 @@ class _GroupMaps:
         return qe
 
     def check_slopes(self, qe):
-        for name, i, j in self.slopes:
-            norm = np.hypot(qe[i], qe[j])
-            if norm.min() < MIN_SLOPE_NORM:
+        if self.slope_i.size:
+            a, b = qe[self.slope_i], qe[self.slope_j]
+            if (a * a + b * b).min() < MIN_SLOPE_NORM**2:
                 # the vectorized check names body, node and slope
                 self.system._check_slopes(self.group, qe[:, :, None])
 
