@@ -167,6 +167,43 @@ def test_jacobians_pass_the_taylor_test(which, scara, sizing):
         assert np.allclose(fxi, fd, rtol=1e-5, atol=1e-6 * abs(fxi).max())
 
 
+def test_material_and_length_design_parameters_have_exact_sensitivities():
+    # Publication III, Sect. 4.1: any element parameter can be a design parameter; E enters
+    # the elastic forces only, rho the mass matrix only, l both (the eq. 44 mass term)
+    el = OmarShabanaBeam()
+    mb = MultibodyModel(gravity=9.81)
+    common = dict(w=0.002, h=0.01, nu=0.3)
+    mb.add_body("arm1", el, 1.0, 2, (0.0, 0.0), -math.pi / 2, rho=1300.0, E=3e9, **common)
+    mb.add_body("arm2", el, 1.0, 2, (0.0, -1.0), -math.pi / 2, rho=1300.0, E=3e9, **common)
+    mb.ground_joint("arm1", 0, damping=0.2)
+    mb.revolute_joint("arm1", -1, "arm2", 0, damping=0.2)
+    mb.motor("u1", "arm1")
+    mb.motor("u2", "arm2", "arm1")
+    mb.point_mass("arm2", -1, 1.0)
+    mb.design_parameter("E1", "arm1", "E")
+    mb.design_parameter("rho2", "arm2", "rho")
+    mb.design_parameter("l2", "arm2", "l", elements=[1])
+    s = mb.assemble()
+    assert s.parameter_names == ("E1", "rho2", "l2")
+    assert np.allclose(s.parameter_values, [3e9, 1300.0, 0.5])
+    x = perturbed(s, 0.005)
+    x[s.n_coordinates :] = RNG.standard_normal(s.n_coordinates)
+    u = RNG.standard_normal(2)
+    xi = s.parameter_values
+    _, _, _, fxi = s.jacobians(x, u, xi)
+    rel = 1e-6
+    fd = np.column_stack(
+        [(s.rhs(x, u, xi + rel * xi[k] * d) - s.rhs(x, u, xi - rel * xi[k] * d)) / (2 * rel * xi[k]) for k, d in enumerate(np.eye(3))]
+    )
+    for k in range(3):
+        scale = abs(fd[:, k]).max()
+        assert scale > 0, s.parameter_names[k]
+        assert np.allclose(fxi[:, k], fd[:, k], rtol=1e-5, atol=1e-6 * scale), s.parameter_names[k]
+    dxi = xi * 1e-3 * RNG.standard_normal(3)
+    rates, _ = taylor_rates(lambda z: s.rhs(x, u, z), fxi, xi, dxi, np.array([1.0, 0.5, 0.25]))
+    assert np.all(rates > 1.8), rates
+
+
 def test_state_jacobian_shortcut_equals_full_jacobians(sizing):
     s = sizing.system
     x = perturbed(s, 0.01)
