@@ -15,6 +15,15 @@ mode and forward finite differences, side by side (the paper: FD 592.4 s,
 adjoint 52.2 s).  Optionally (``--collocation NFE``) the combined problem is
 also solved by Pyomo.DAE collocation from the shooting result.
 
+Gravity acts normal to the plane of motion by default (``--gravity 0``): with
+9.81 m/s^2 in the plane already stage 1 has no solution (see
+:mod:`pyomo_ancf.models.sizing` and ``docs/sizing.md``).
+
+Measured (full size, 2-core machine): stage 1 optimal in 24 iterations (49 s),
+stage 2 optimal in 84 iterations (196 s); beam mass 0.1040 -> 0.0284 kg
+(paper 0.0450 kg), heights 7.69 / 2.00 / 10.18 / 2.00 mm, stress limit active,
+TCP defect 2e-7; 313 s in total.
+
 Writes ``summary.json`` and figures to ``--out``; exits 1 when a solve is not optimal.
 
     python case_studies/flexible_scara_sizing.py --out results/sizing            # full (dt = 1 ms, M = 100)

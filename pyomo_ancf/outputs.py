@@ -100,13 +100,21 @@ class MarkerStressRatio(PathOutput):
         return {key: stress[key] / scale - 1.0 for key in stress}
 
 
-def add_path_outputs(cm, name: str = "path_outputs"):
-    """Constrain the problem's ``path_outputs`` on every active point of a collocation model.
+def add_path_outputs(cm, name: str = "path_outputs", where: str = "points"):
+    """Constrain the problem's ``path_outputs`` on points of a collocation model.
 
     Parameters
     ----------
     cm : CollocationModel
         From ``Collocation(...).transcribe(problem)``; its problem carries the outputs.
+    name : str
+        Name of the Pyomo component.
+    where : {"points", "elements"}
+        ``"points"``: every active collocation point.  ``"elements"``: the finite-element
+        boundaries only (``nfe + 1`` points, ``t = 0`` included) -- a macro mesh like the
+        one of discrete shooting.  With few control nodes and a fine mesh, an output
+        constrained on every point gives far more active constraints than degrees of
+        freedom, and the multipliers are not unique.
 
     Returns
     -------
@@ -114,11 +122,13 @@ def add_path_outputs(cm, name: str = "path_outputs"):
     """
     import pyomo.environ as pyo
 
+    if where not in ("points", "elements"):
+        raise ValueError(f"where: expected 'points' or 'elements', got {where!r}")
     outputs = tuple(getattr(cm.problem, "path_outputs", ()) or ())
     if not outputs:
         return None
     m = cm.model
-    pts = list(cm._active_pts)
+    pts = list(cm._active_pts) if where == "points" else [float(t) for t in cm.finite_elements]
     exprs = {}
     for o, out in enumerate(outputs):
         for (t, k), e in out.add_to_pyomo(m, pts, m.x, m.u, m.xi).items():

@@ -194,3 +194,35 @@ def test_quick_case_study_converges_with_the_stress_limit_active(tmp_path, requi
     assert abs(summary["max_stress_ratio"] - 1.0) <= 1e-5
     h = summary["heights"]
     assert h[1] < h[0] and h[3] < h[2]  # within each arm the outer element is the thinner one
+
+
+@pytest.mark.parametrize("where, n_points", [("points", 8), ("elements", 5)])
+def test_stress_path_outputs_in_collocation_match_the_numeric_output(where, n_points):
+    import pyomo.environ as pyo
+
+    from pyomo_ancf.outputs import add_path_outputs
+    from pyomo_ancf.transcription.collocation import Collocation
+
+    case = sizing_problem(k=4, tf=0.2, heights=[0.02, 0.016, 0.012, 0.01])
+    cm = Collocation(nfe=4, ncp=2).transcribe(case.problem)
+    m = cm.model
+    rng = np.random.default_rng(3)
+    n = case.problem.n_states
+    for t in m.tau:  # bent states: the stress is not zero
+        x = case.scara.x0 + 0.01 * rng.standard_normal(n)
+        for i in range(n):
+            m.x[t, i].set_value(float(x[i]))
+    con = add_path_outputs(cm, where=where)
+    times = sorted({t for t, _, _ in con})
+    assert len(times) == n_points and len(con) == 4 * n_points
+    if where == "elements":
+        assert np.allclose(times, cm.finite_elements)
+    xi = np.array([pyo.value(m.xi[i]) for i in sorted(m.xi)])
+    for t in times[1:]:
+        x = np.array([pyo.value(m.x[t, i]) for i in range(case.problem.n_states)])
+        ratio = case.stress.values(x[None, :], None, xi)[0] + 1.0
+        body = np.array([pyo.value(con[t, 0, k].body) for k in range(4)])
+        assert ratio.min() > 0.01
+        assert np.allclose(body, ratio**2 - 1.0, rtol=1e-9, atol=1e-12)  # squared in Pyomo
+    with pytest.raises(ValueError, match="where: expected 'points' or 'elements', got 'nodes'"):
+        add_path_outputs(cm, name="other", where="nodes")
