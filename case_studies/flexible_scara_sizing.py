@@ -177,14 +177,18 @@ def figures(out: Path, scara, sol1, sol2, nlp2):
     return files
 
 
-def run_collocation(case, sol2, nfe, ncp, max_iter):
-    """The combined problem by Pyomo.DAE collocation, warm-started from the shooting optimum."""
+def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements"):
+    """The combined problem by Pyomo.DAE collocation, warm-started from the shooting optimum.
+
+    ``where="elements"`` constrains the stress on the element boundaries (with
+    ``nfe = M`` the shooting's macro mesh), ``"points"`` on every collocation point.
+    """
     from pyomo_ancf.outputs import add_path_outputs
     from pyomo_ancf.transcription.collocation import Collocation
 
     t0 = time.perf_counter()
     cm = Collocation(nfe=nfe, ncp=ncp).transcribe(case.problem, sol2)
-    add_path_outputs(cm)
+    add_path_outputs(cm, where=where)
     build = time.perf_counter() - t0
     sol = cm.solve(IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=20))
     return cm, sol, build
@@ -202,6 +206,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="repetitions of the exact-gradient timings (best of)")
     ap.add_argument("--collocation", type=int, default=0, metavar="NFE", help="also solve by collocation with NFE elements (0: skip)")
     ap.add_argument("--ncp", type=int, default=2)
+    ap.add_argument("--collocation-iter", type=int, default=1000, help="Ipopt iterations of the collocation solve")
+    ap.add_argument("--stress-points", choices=("elements", "points"), default="elements",
+                    help="collocation: stress limit on element boundaries (default) or on every collocation point")
     ap.add_argument("--gravity", type=float, default=GRAVITY,
                     help="in-plane gravity along -y [m/s^2] (default %(default)s: gravity normal to the plane of motion; "
                          "see pyomo_ancf.models.sizing)")
@@ -286,10 +293,10 @@ def main(argv=None) -> int:
     if args.collocation:
         say(f"collocation: nfe = {args.collocation}, ncp = {args.ncp}")
         try:
-            cm, solc, build = run_collocation(case, sol2, args.collocation, args.ncp, 500)
+            cm, solc, build = run_collocation(case, sol2, args.collocation, args.ncp, args.collocation_iter, args.stress_points)
             hc = np.asarray(solc.xi, dtype=float)
             summary["collocation"] = {
-                "nfe": args.collocation, "ncp": args.ncp, "status": solc.status, "iterations": solc.iterations,
+                "nfe": args.collocation, "ncp": args.ncp, "stress_points": args.stress_points, "status": solc.status, "iterations": solc.iterations,
                 "solve_seconds": solc.solve_seconds, "build_seconds": build, "heights": hc.tolist(),
                 "mass_final": beam_mass(case.scara, hc),
                 "max_stress_ratio": float(stress_ratio(case.scara, solc.states, hc).max()),

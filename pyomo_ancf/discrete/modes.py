@@ -78,8 +78,11 @@ class Auto:
         ``t_j`` (it is zero after, Publication III, Fig. 3), so on average half of the
         ``r (M+1)`` inequality rows are active.  Forward is chosen when
         ``n_z <= n_objective + n_equality + r (M+1) / 2``.  The count ignores
-        how well each sweep vectorizes: for the sizing SCARA (46 variables, 408
-        constraints) it says forward, the clock says adjoint.
+        how well each sweep vectorizes; for the sizing SCARA (46 variables, 408
+        constraints) the two sweeps are within a factor 2.6 of each other and
+        either may win on the clock (0.37 s adjoint vs 0.14 s forward at the
+        optimum, the whole gradient 1.9 s vs 2.5 s there, 3.0 s vs 2.1 s at the
+        benchmark's point).
     """
 
     policy: str = "timed"
