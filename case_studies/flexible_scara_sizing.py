@@ -190,7 +190,11 @@ def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements"):
     cm = Collocation(nfe=nfe, ncp=ncp).transcribe(case.problem, sol2)
     add_path_outputs(cm, where=where)
     build = time.perf_counter() - t0
-    sol = cm.solve(IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=20))
+    # warm-started flexible collocation: MUMPS needs a stricter pivot tolerance to get the
+    # KKT inertia right (as in the flexible time-optimal case study), and a fixed barrier
+    # schedule crawls; with the defaults the dual infeasibility grows to 1e9 and more
+    extra = {"mu_strategy": "adaptive", "mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5}
+    sol = cm.solve(IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=20, extra=extra))
     return cm, sol, build
 
 
