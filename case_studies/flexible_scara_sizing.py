@@ -43,7 +43,7 @@ from pyomo_ancf.case_study import Stopwatch, format_table, say, write_summary
 from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import GRAVITY, SIGMA_MAX, TARGET, beam_mass, control_stage, sizing_problem
-from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.solver import FLEXIBLE_WARM_START, IpoptOptions
 
 PAPER = {"mass_initial": 0.1040, "mass_final": 0.0450, "reduction_percent": 56.7, "fd_seconds": 592.4, "adjoint_seconds": 52.2}
 
@@ -190,11 +190,9 @@ def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements"):
     cm = Collocation(nfe=nfe, ncp=ncp).transcribe(case.problem, sol2)
     add_path_outputs(cm, where=where)
     build = time.perf_counter() - t0
-    # warm-started flexible collocation: MUMPS needs a stricter pivot tolerance to get the
-    # KKT inertia right (as in the flexible time-optimal case study), and a fixed barrier
-    # schedule crawls; with the defaults the dual infeasibility grows to 1e9 and more
-    extra = {"mu_strategy": "adaptive", "mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5}
-    sol = cm.solve(IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=20, extra=extra))
+    # with Ipopt's defaults this warm start never converged (dual infeasibility 1e9 and more)
+    sol = cm.solve(IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=20,
+                                extra=dict(FLEXIBLE_WARM_START)))
     return cm, sol, build
 
 

@@ -32,7 +32,7 @@ from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBou
 from pyomo_ancf.models.flexible_scara import flexible_scara, rigid_motion_guess
 from pyomo_ancf.plots import animate_frames, plot_controls, plot_path, plot_snapshots
 from pyomo_ancf.problem import OptimalControlProblem
-from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.solver import FLEXIBLE_WARM_START, IpoptOptions
 from pyomo_ancf.transcription import Collocation, ConstantGuess
 
 PUBLISHED_TF = 3.7289
@@ -83,9 +83,7 @@ def solver_options(max_iter=1000, progress=False, refine=False) -> IpoptOptions:
     On the first, coarse mesh from a rigid-motion guess the default tolerance is
     kept: there the stricter pivoting sends the elbow-up start astray (measured).
     """
-    extra = {"mu_strategy": "adaptive"}
-    if refine:
-        extra.update(mumps_pivtol=0.1, mumps_pivtolmax=0.5)
+    extra = dict(FLEXIBLE_WARM_START) if refine else {"mu_strategy": "adaptive"}
     return IpoptOptions(progress=progress, max_iter=max_iter, extra=extra)
 
 

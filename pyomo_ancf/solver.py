@@ -15,6 +15,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 from pyomo.common.dependencies import attempt_import
@@ -81,6 +82,17 @@ def check_pynumero():
 
 
 _ALLOWED_LINEAR_SOLVERS = ("mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso")
+
+#: Extra Ipopt options for warm-started collocation of flexible (ANCF) systems, e.g. a
+#: refined mesh started from a coarser solution or a collocation started from a shooting
+#: optimum: ``IpoptOptions(extra=dict(FLEXIBLE_WARM_START))``.  Once the mesh resolves the
+#: elastic modes, MUMPS' default pivot tolerance (1e-6) gets the KKT inertia wrong, Ipopt
+#: regularizes the Hessian by 1e17 and more and stalls (dual infeasibility 1e9 and up);
+#: with pivot tolerance 0.1 the flexible SCARA refines in 15-40 iterations per mesh and the
+#: sizing collocation converges in 152.  The barrier parameter adapts (a monotone schedule
+#: crawls on these problems).  Not a default: from a rough start on a coarse mesh the
+#: stricter pivoting was measured to lead the flexible SCARA astray.
+FLEXIBLE_WARM_START = MappingProxyType({"mu_strategy": "adaptive", "mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5})
 
 
 @dataclass(frozen=True)
