@@ -221,20 +221,19 @@ def main(argv=None) -> int:
     ap.add_argument("--nu", type=float, default=0.3, help="Poisson ratio (default %(default)s)")
     ap.add_argument("--no-figures", action="store_true")
     args = ap.parse_args(argv)
+    if not 0.0 <= args.marker <= 1.0:
+        ap.error(f"--marker: expected a unit coordinate in [0, 1], got {args.marker}")
+    if not 0.0 <= args.nu < 0.5:
+        ap.error(f"--nu: expected a Poisson ratio in [0, 0.5), got {args.nu}")
     cfg = settings(args.quick, args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     clock = Stopwatch()
     shooting = DiscreteShooting(SCHEME, dt=cfg["dt"], macro_intervals=cfg["macro"], gradient="auto")
-    cfg["gravity_in_plane"] = args.gravity
+    cfg.update(gravity_in_plane=args.gravity, marker_xi=args.marker, poisson=args.poisson, nu=args.nu)
     summary = {"case": "flexible SCARA sizing (Publication III, Sect. 5.3)", "settings": cfg, "paper": PAPER, "status": "running"}
 
     # -- stage 1 -----------------------------------------------------------------------
-    if not 0.0 <= args.marker <= 1.0:
-        ap.error(f"--marker: expected a unit coordinate in [0, 1], got {args.marker}")
-    if not 0.0 <= args.nu < 0.5:
-        ap.error(f"--nu: expected a Poisson ratio in [0, 0.5), got {args.nu}")
-    cfg.update(marker_xi=args.marker, poisson=args.poisson, nu=args.nu)
     scara = sizing_scara(heights=0.02, gravity=args.gravity, marker=(args.marker, 0.5), poisson=args.poisson, nu=args.nu)
     s1 = control_stage(scara, k=cfg["k"])
     nlp1 = shooting.transcribe(s1.problem)

@@ -148,6 +148,7 @@ class CompiledDynamics:
         self.n, self.m, self.p = dynamics.n_states, dynamics.n_controls, dynamics.n_parameters
         self.stats = {"factorizations": 0}
         self._solver_cache: dict[bytes, _MassSolver] = {}
+        self._point_cache: dict[tuple, tuple] = {}
         self.symbolic = isinstance(dynamics, SymbolicDynamics)
         if self.symbolic:
             self._compile_symbolic(dynamics)
@@ -202,7 +203,7 @@ class CompiledDynamics:
         if maker is None:
             return None
         key = tuple(np.asarray(xi, dtype=float).tolist())
-        cache = self.__dict__.setdefault("_point_cache", {})
+        cache = self._point_cache
         if key not in cache:
             if len(cache) > 8:
                 cache.clear()

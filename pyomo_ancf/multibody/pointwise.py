@@ -6,7 +6,8 @@ thousands of times per simulation, always at a single state.  The vectorized
 broadcasts and validates on every call; for one state that bookkeeping costs
 several times the element kernels themselves.  :class:`PointFunctions` does it
 once per design ``xi``: gather indices, scatter targets (``numpy.bincount``
-instead of sparse products), joint index pairs, the mass-matrix inverse.
+instead of sparse products), the mass-matrix inverse; the joint torques are the
+vectorized code's own (:meth:`FlexibleMultibodySystem._add_joint_torques`, one row).
 The numbers are the same as the vectorized path's (tested to round-off).
 """
 
@@ -26,12 +27,10 @@ class _GroupMaps:
         nd = el.n_dofs
         self.group = g
         self.element = el
-        self.E = g.n
         self.pm = np.ascontiguousarray(g.p_matrix(xi), dtype=float)  # (np, E)
         valid = g.valid.T  # (nd, E)
         self.take = g.idx_clip.T.copy()  # (nd, E)
         self.fixed = g.fixed.T.copy()
-        self.valid = valid
         self.free = ~valid
         # Qe (nd, E) -> global (nq,): flat positions of valid entries and their targets
         self.vec_pos = np.flatnonzero(valid.ravel())
@@ -39,8 +38,8 @@ class _GroupMaps:
         # K (nd, nd, E) -> global (nq*nq,)
         both = valid[:, None, :] & valid[None, :, :]
         self.mat_pos = np.flatnonzero(both.ravel())
-        ii = np.broadcast_to(g.idx.T[:, None, :], (nd, nd, self.E)).ravel()
-        jj = np.broadcast_to(g.idx.T[None, :, :], (nd, nd, self.E)).ravel()
+        ii = np.broadcast_to(g.idx.T[:, None, :], (nd, nd, g.n)).ravel()
+        jj = np.broadcast_to(g.idx.T[None, :, :], (nd, nd, g.n)).ravel()
         self.mat_tgt = (ii * nq + jj)[self.mat_pos]
         self.slope_i = np.array([i for _, (i, _j) in el.slope_coordinates], dtype=int)
         self.slope_j = np.array([j for _, (_i, j) in el.slope_coordinates], dtype=int)
@@ -84,37 +83,6 @@ class PointFunctions:
         self.Minv = md["Minv"]
         self.Qg = md["Qg"]
         self.groups = [_GroupMaps(system, g, xi, nq) for g in system._groups]
-        # joints: list of (sign, ia, ib) per joint, as in _joint_gradients
-        def pairs(sides):
-            out = []
-            for sign, g, e, local in sides:
-                i_r, j_r = g.element.rotation_vector
-                nn = g.element.n_node_dofs
-                ia, ib = int(g.idx[e, local * nn + i_r]), int(g.idx[e, local * nn + j_r])
-                if ia >= 0 and ib >= 0:
-                    out.append((float(sign), ia, ib))
-            return out
-
-        self.motors = [(pairs(sides), float(sign)) for sides, sign in system._motors]
-        self.dampers = [(pairs(sides), float(d)) for sides, d in system._dampers]
-
-    def _joint(self, pairs, q, need_q):
-        nq = self.nq
-        c = np.zeros(nq)
-        cq = np.zeros((nq, nq)) if need_q else None
-        for sign, ia, ib in pairs:
-            rx, ry = q[ia], q[ib]
-            n2 = rx * rx + ry * ry
-            c[ia] -= sign * ry / n2
-            c[ib] += sign * rx / n2
-            if need_q:
-                n4 = n2 * n2
-                cq[ia, ia] += sign * 2 * rx * ry / n4
-                off = sign * (ry * ry - rx * rx) / n4
-                cq[ia, ib] += off
-                cq[ib, ia] += off
-                cq[ib, ib] -= sign * 2 * rx * ry / n4
-        return c, cq
 
     def _forces(self, x, u, need_q):
         nq = self.nq
@@ -132,25 +100,7 @@ class PointFunctions:
             Q -= np.bincount(gm.vec_tgt, weights=r["Qe"].ravel()[gm.vec_pos], minlength=nq)
         Qq = -K.reshape(nq, nq) if need_q else None
         Qv = np.zeros((nq, nq)) if need_q else None
-        memo = {}
-        for k, (pairs, sign) in enumerate(self.motors):
-            key = id(pairs)
-            if key not in memo:
-                memo[key] = self._joint(pairs, q, need_q)
-            c, cq = memo[key]
-            Q += (sign * u[k]) * c
-            if need_q:
-                Qq += (sign * u[k]) * cq
-        for pairs, d in self.dampers:
-            key = id(pairs)
-            if key not in memo:
-                memo[key] = self._joint(pairs, q, need_q)
-            c, cq = memo[key]
-            rate = float(c @ v)
-            Q -= (d * rate) * c
-            if need_q:
-                Qq -= d * (np.outer(c, cq.T @ v) + rate * cq)
-                Qv -= d * np.outer(c, c)
+        self.system._add_joint_torques(q, v, np.asarray(u, dtype=float), Q, Qq, Qv)
         return Q, Qq, Qv
 
     def rhs(self, x, u):

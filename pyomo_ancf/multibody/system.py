@@ -196,6 +196,8 @@ class FlexibleMultibodySystem(Dynamics):
             self._joints[j.name] = (sides, j.damping)
         self._motors = [(self._joints[m.joint][0], m.sign) for m in model.motors.values()]
         self._dampers = [(sides, d) for sides, d in self._joints.values() if d > 0]
+        # (sign, i_rx, i_ry) of the rotation vectors a joint angle is measured on, once
+        self._joint_pairs = {id(sides): self._rotation_pairs(sides) for sides, _ in self._joints.values()}
         self._point_masses = []
         for bname, k, m in model.point_masses:
             entry = cmap[(bname, k)]
@@ -306,33 +308,44 @@ class FlexibleMultibodySystem(Dynamics):
         return data
 
     # -- generalized forces, vectorized over states ------------------------------------------
+    @staticmethod
+    def _rotation_pairs(sides):
+        """``[(sign, ia, ib)]``: global indices of the rotation vector ``(rx, ry)`` of each side
+        of a joint (sides whose cross-section is fixed do no work and are left out)."""
+        out = []
+        for sign, g, e, local in sides:
+            i_r, j_r = g.element.rotation_vector
+            nn = g.element.n_node_dofs
+            ia, ib = int(g.idx[e, local * nn + i_r]), int(g.idx[e, local * nn + j_r])
+            if ia >= 0 and ib >= 0:
+                out.append((float(sign), ia, ib))
+        return out
+
     def _joint_gradients(self, sides, q, need_q):
-        """``c_rel`` (N, nq) and, if asked, ``dc_rel/dq`` (N, nq, nq) of one joint.
+        """``c_rel`` (..., nq) and, if asked, ``dc_rel/dq`` (..., nq, nq) of one joint at ``q`` (..., nq).
 
         Both elements define the cross-section angle as the direction angle of one
         nodal vector ``r = (rx, ry)`` (``r_x`` resp. ``r_eta``, up to a constant), so
         ``c = (-ry, rx)/|r|^2`` on its two entries, in closed form (the generated
         element functions ``rotation``/``rotation_q`` give the same, tested).
         """
-        N, nq = q.shape
-        c = np.zeros((N, nq))
-        cq = np.zeros((N, nq, nq)) if need_q else None
-        for sign, g, e, local in sides:
-            i_r, j_r = g.element.rotation_vector
-            nn = g.element.n_node_dofs
-            ia, ib = g.idx[e, local * nn + i_r], g.idx[e, local * nn + j_r]
-            if ia < 0 or ib < 0:
-                continue  # the rotation of a fixed cross-section does no work
-            rx, ry = q[:, ia], q[:, ib]
+        nq = q.shape[-1]
+        lead = q.shape[:-1]
+        c = np.zeros(lead + (nq,))
+        cq = np.zeros(lead + (nq, nq)) if need_q else None
+        for sign, ia, ib in self._joint_pairs[id(sides)]:
+            # plain indexing on one state: numpy scalars, not 0-d arrays (the Newton loop)
+            rx, ry = (q[ia], q[ib]) if q.ndim == 1 else (q[:, ia], q[:, ib])
             n2 = rx * rx + ry * ry
-            c[:, ia] -= sign * ry / n2
-            c[:, ib] += sign * rx / n2
+            c[..., ia] -= sign * ry / n2
+            c[..., ib] += sign * rx / n2
             if need_q:
                 n4 = n2 * n2
-                cq[:, ia, ia] += sign * 2 * rx * ry / n4
-                cq[:, ia, ib] += sign * (ry * ry - rx * rx) / n4
-                cq[:, ib, ia] += sign * (ry * ry - rx * rx) / n4
-                cq[:, ib, ib] -= sign * 2 * rx * ry / n4
+                off = sign * (ry * ry - rx * rx) / n4
+                cq[..., ia, ia] += sign * 2 * rx * ry / n4
+                cq[..., ia, ib] += off
+                cq[..., ib, ia] += off
+                cq[..., ib, ib] -= sign * 2 * rx * ry / n4
         return c, cq
 
     def generalized_forces(self, x, u, xi=None, jacobians=False, design=True):
@@ -385,32 +398,51 @@ class FlexibleMultibodySystem(Dynamics):
                 for k, e, l in g.design:
                     val = g.valid[e]
                     Qxi[:, g.idx[e][val], l] -= Qp[val, k, e, :].T
+        self._add_joint_torques(q, v, U, Q, Qq if jacobians else None, Qv if jacobians else None,
+                                Qu if jacobians else None)
+        out["Q"] = Q
+        if jacobians:
+            out.update(Q_q=Qq, Q_v=Qv, Q_u=Qu, Q_xi=Qxi)
+        return out
+
+    def _add_joint_torques(self, q, v, u, Q, Qq=None, Qv=None, Qu=None):
+        """Add motor torques and joint dampers to ``Q`` in place, and with ``Qq`` their
+        derivatives to ``Qq``, ``Qv`` and (if given) ``Qu``.
+
+        Works on one state (``q, v, Q`` (nq,), ``u`` (m,), ``Qq, Qv`` (nq, nq), the
+        Newton loop of :mod:`.pointwise`) or many (a leading axis ``N`` on all,
+        ``u`` (N, m), :meth:`generalized_forces`).
+        """
+        need_q = Qq is not None
         memo = {}
 
         def joint(sides):
             key = id(sides)
             if key not in memo:
-                memo[key] = self._joint_gradients(sides, q, jacobians)
+                memo[key] = self._joint_gradients(sides, q, need_q)
             return memo[key]
 
+        one = q.ndim == 1  # one state: scalars instead of broadcast columns (cheaper)
         for k, (sides, sign) in enumerate(self._motors):
             c, cq = joint(sides)
-            Q += sign * U[:, k : k + 1] * c
-            if jacobians:
-                Qu[:, :, k] = sign * c
-                Qq += sign * U[:, k, None, None] * cq
+            uk = sign * u[k] if one else sign * u[:, k, None]
+            Q += uk * c
+            if need_q:
+                if Qu is not None:
+                    Qu[..., k] = sign * c
+                Qq += uk * cq if one else uk[:, :, None] * cq
         for sides, d in self._dampers:
             c, cq = joint(sides)
-            rate = np.einsum("ni,ni->n", c, v)
-            Q -= d * rate[:, None] * c
-            if jacobians:
-                Cv = np.einsum("nij,ni->nj", cq, v)
-                Qq -= d * (c[:, :, None] * Cv[:, None, :] + rate[:, None, None] * cq)
-                Qv -= d * c[:, :, None] * c[:, None, :]
-        out["Q"] = Q
-        if jacobians:
-            out.update(Q_q=Qq, Q_v=Qv, Q_u=Qu, Q_xi=Qxi)
-        return out
+            rate = c @ v if one else np.einsum("ni,ni->n", c, v)[:, None]
+            Q -= d * rate * c
+            if need_q:
+                Cv = cq @ v if one else np.einsum("nij,ni->nj", cq, v)  # cq is symmetric
+                if one:
+                    Qq -= d * (np.outer(c, Cv) + rate * cq)
+                    Qv -= d * np.outer(c, c)
+                else:
+                    Qq -= d * (c[:, :, None] * Cv[:, None, :] + rate[:, :, None] * cq)
+                    Qv -= d * c[:, :, None] * c[:, None, :]
 
     # -- Dynamics protocol: numeric --------------------------------------------------------------
     def generalized_mass_matrix(self, xi=None) -> np.ndarray:
