@@ -3,7 +3,7 @@ VENV ?= .venv
 PYTHON := $(VENV)/bin/python
 OUT ?= results
 
-.PHONY: install test demo benchmarks clean
+.PHONY: install test demo benchmarks docs clean
 
 install:
 	@bash scripts/install.sh
@@ -16,6 +16,11 @@ demo: install
 
 benchmarks: install
 	$(PYTHON) benchmarks/collocation_scaling.py
+
+# The API reference from the docstrings; -W: a docstring Sphinx cannot read fails the build.
+docs: install
+	$(PYTHON) -m sphinx -W --keep-going -b html docs/api docs/api/_build/html
+	@echo "open docs/api/_build/html/index.html"
 
 clean:
 	rm -rf $(OUT) .pytest_cache

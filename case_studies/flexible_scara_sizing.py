@@ -27,7 +27,7 @@ TCP defect 2e-7; 313 s in total.
 Writes ``summary.json`` and figures to ``--out``; exits 1 when a solve is not optimal.
 
     python case_studies/flexible_scara_sizing.py --out results/sizing            # full (dt = 1 ms, M = 100)
-    python case_studies/flexible_scara_sizing.py --out results/sizing_q --quick  # coarse, < 1 min
+    python case_studies/flexible_scara_sizing.py --out results/sizing_q --quick  # coarse, 57 s measured
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pyomo_ancf.case_study import Stopwatch, format_table, say, write_summary
+from pyomo_ancf.case_study import Stopwatch, float_in, format_table, int_at_least, output_directory, positive_float, say, write_summary
 from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import GRAVITY, SIGMA_MAX, TARGET, beam_mass, control_stage, sizing_problem
@@ -121,7 +121,7 @@ def figures(out: Path, scara, sol1, sol2, nlp2):
     from pyomo_ancf.plots import plot_controls, plot_snapshots
 
     files = {}
-    files["controls"] = str(plot_controls([sol1, sol2], out / "controls.png", u_lower=[-5, -5], u_upper=[5, 5],
+    files["controls"] = str(plot_controls([sol1, sol2], out / "controls.png", u_lower=[-5, -5], u_upper=[5, 5], units=["N m"] * 2,
                                           labels=["stage 1 (h = 0.02 m)", "stage 2 (sized)"], title="Optimal controls (cf. Fig. 8)"))
     t = sol2.t
     X, xi = sol2.states, sol2.xi
@@ -198,33 +198,30 @@ def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements"):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", default="results/flexible_scara_sizing")
-    ap.add_argument("--quick", action="store_true", help="coarse: dt = 0.01 s, M = 10, k = 4 (converges in under a minute)")
-    ap.add_argument("--dt", type=float)
-    ap.add_argument("--macro", type=int, help="macro intervals M of the stress constraints")
-    ap.add_argument("--k", type=int, help="spline nodes per control")
-    ap.add_argument("--iter1", type=int, help="Ipopt iterations, stage 1")
-    ap.add_argument("--iter2", type=int, help="Ipopt iterations, stage 2")
-    ap.add_argument("--repeat", type=int, default=1, help="repetitions of the exact-gradient timings (best of)")
-    ap.add_argument("--collocation", type=int, default=0, metavar="NFE", help="also solve by collocation with NFE elements (0: skip)")
-    ap.add_argument("--ncp", type=int, default=2)
-    ap.add_argument("--collocation-iter", type=int, default=1000, help="Ipopt iterations of the collocation solve")
+    ap.add_argument("--out", type=output_directory, default="results/flexible_scara_sizing")
+    ap.add_argument("--quick", action="store_true",
+                    help="coarse: dt = 0.01 s, M = 10, k = 4 (whole run 57 s wall measured on the 2-core machine)")
+    ap.add_argument("--dt", type=positive_float)
+    ap.add_argument("--macro", type=int_at_least(1), help="macro intervals M of the stress constraints")
+    ap.add_argument("--k", type=int_at_least(2), help="spline nodes per control")
+    ap.add_argument("--iter1", type=int_at_least(0), help="Ipopt iterations, stage 1")
+    ap.add_argument("--iter2", type=int_at_least(0), help="Ipopt iterations, stage 2")
+    ap.add_argument("--repeat", type=int_at_least(1), default=1, help="repetitions of the exact-gradient timings (best of)")
+    ap.add_argument("--collocation", type=int_at_least(0), default=0, metavar="NFE", help="also solve by collocation with NFE elements (0: skip)")
+    ap.add_argument("--ncp", type=int_at_least(1), default=2)
+    ap.add_argument("--collocation-iter", type=int_at_least(0), default=1000, help="Ipopt iterations of the collocation solve")
     ap.add_argument("--stress-points", choices=("elements", "points"), default="elements",
                     help="collocation: stress limit on element boundaries (default) or on every collocation point")
-    ap.add_argument("--gravity", type=float, default=GRAVITY,
+    ap.add_argument("--gravity", type=float_in(0.0), default=GRAVITY,
                     help="in-plane gravity along -y [m/s^2] (default %(default)s: gravity normal to the plane of motion; "
                          "see pyomo_ancf.models.sizing)")
-    ap.add_argument("--marker", type=float, default=0.0, metavar="XI",
+    ap.add_argument("--marker", type=float_in(0.0, 1.0), default=0.0, metavar="XI",
                     help="stress markers at unit coordinate XI along each element, upper fibre (default 0: first node)")
     ap.add_argument("--poisson", choices=("centerline", "plane_stress"), default="centerline",
                     help="Poisson coupling of the Omar-Shabana element (default %(default)s)")
-    ap.add_argument("--nu", type=float, default=0.3, help="Poisson ratio (default %(default)s)")
+    ap.add_argument("--nu", type=float_in(0.0, 0.5, upper_open=True), default=0.3, help="Poisson ratio (default %(default)s)")
     ap.add_argument("--no-figures", action="store_true")
     args = ap.parse_args(argv)
-    if not 0.0 <= args.marker <= 1.0:
-        ap.error(f"--marker: expected a unit coordinate in [0, 1], got {args.marker}")
-    if not 0.0 <= args.nu < 0.5:
-        ap.error(f"--nu: expected a Poisson ratio in [0, 0.5), got {args.nu}")
     cfg = settings(args.quick, args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pyomo_ancf.case_study import say, write_summary
+from pyomo_ancf.case_study import output_directory, positive_float, say, write_summary
 from pyomo_ancf.discrete import Adjoint, DiscreteShooting, ExplicitEuler, FiniteDifference, Forward
+from pyomo_ancf.fileio import atomic_output
 from pyomo_ancf.models.oscillator import PAPER_DT, PAPER_M, PAPER_NODES, sensitivity_problem
 
 
@@ -52,9 +53,8 @@ def plot_adjoints(t, R, macro_t, path):
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120)
-    tmp.replace(path)
+    with atomic_output(path) as tmp:  # whole or not at all
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path
 
@@ -65,9 +65,9 @@ def rel(a, b) -> float:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    ap.add_argument("--out", default="results/oscillator_sensitivity", help="output folder")
+    ap.add_argument("--out", type=output_directory, default="results/oscillator_sensitivity", help="output folder")
     ap.add_argument("--quick", action="store_true", help="dt = 10 ms instead of 1 ms")
-    ap.add_argument("--f-max", type=float, default=10.0, help="force limit f_max [N] (not given in the paper)")
+    ap.add_argument("--f-max", type=positive_float, default=10.0, help="force limit f_max [N] (not given in the paper)")
     args = ap.parse_args(argv)
 
     dt = 1e-2 if args.quick else PAPER_DT

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from pyomo_ancf.adjoint import AdjointGradient, FiniteDifferenceGradient, ForwardGradient
-from pyomo_ancf.case_study import format_table, say
+from pyomo_ancf.case_study import format_table, int_at_least, output_directory, positive_float, say
 from pyomo_ancf.controls import CubicSpline, PenaltyBounds
 from pyomo_ancf.models.rigid_scara import PUBLISHED_TF, tcp_path, time_optimal_problem
 from pyomo_ancf.plots import plot_controls, plot_path
@@ -104,7 +104,7 @@ def continuation(k_target, gradient, options, log=say):
 
 
 def figures(out: Path, pb, sol, summary):
-    plot_controls(sol, out / "controls.png", pb.u_lower, pb.u_upper, labels=[f"shooting k={pb.control.k}"],
+    plot_controls(sol, out / "controls.png", problem=pb, labels=[f"shooting k={pb.control.k}"],
                   title="Rigid SCARA, time-optimal controls (single shooting)")
     plot_path([tcp_path(sol.states)], out / "tcp_path.png", target=(1.0, 1.0), labels=[f"k={pb.control.k}"],
               title="Rigid SCARA, TCP path")
@@ -140,19 +140,16 @@ def table(out: Path, options, quick: bool):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--k", type=int, default=50, help="spline nodes per control (default 50)")
+    ap.add_argument("--k", type=int_at_least(2), default=50, help="spline nodes per control (default 50)")
     ap.add_argument("--gradient", choices=("adjoint", "forward", "fd"), default="adjoint")
-    ap.add_argument("--out", type=Path, default=Path("results/rigid_scara_shooting"))
-    ap.add_argument("--quick", action="store_true", help="k = 5 only (about ten seconds)")
+    ap.add_argument("--out", type=output_directory, default="results/rigid_scara_shooting")
+    ap.add_argument("--quick", action="store_true",
+                    help="k = 5 only (measured on the 2-core machine: 15 s wall, 89 s while other jobs held both cores)")
     ap.add_argument("--table", action="store_true", help="Publication I, Table 1: adjoint vs FD at k = 5 and 50")
-    ap.add_argument("--tol", type=float, default=1e-8, help="Ipopt tol (default 1e-8)")
-    ap.add_argument("--max-iter", type=int, default=3000)
+    ap.add_argument("--tol", type=positive_float, default=1e-8, help="Ipopt tol (default 1e-8)")
+    ap.add_argument("--max-iter", type=int_at_least(0), default=3000)
     ap.add_argument("--progress", action="store_true", help="print a line every 20 Ipopt iterations")
     args = ap.parse_args(argv)
-    if args.k < 2:
-        ap.error(f"--k must be >= 2, got {args.k}")
-    if not args.tol > 0:
-        ap.error(f"--tol must be positive, got {args.tol}")
     if args.quick:
         args.k = min(args.k, 5)
     out = args.out

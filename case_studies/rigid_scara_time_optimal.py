@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pyomo_ancf.case_study import exit_code, format_table, say, write_summary
+from pyomo_ancf.case_study import exit_code, format_table, int_at_least, output_directory, say, write_summary
 from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds
 from pyomo_ancf.models.rigid_scara import PUBLISHED_TF, tcp_path, time_optimal_problem
 from pyomo_ancf.plots import plot_controls, plot_path
@@ -80,7 +80,7 @@ def row(sol, case, k, control, bounds):
 
 
 def figures(out, sols, labels, problem):
-    plot_controls(sols, out / "controls.png", problem.u_lower, problem.u_upper, labels=labels,
+    plot_controls(sols, out / "controls.png", problem=problem, labels=labels,
                   title="Rigid SCARA, time-optimal controls")
     plot_path([tcp_path(s.states) for s in sols], out / "tcp_path.png", target=(1.0, 1.0), labels=labels,
               title="Rigid SCARA, TCP path")
@@ -99,24 +99,20 @@ def verify_into(summary, sol, problem, out):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--k", type=int, default=10, help="spline nodes per control (default 10)")
+    ap.add_argument("--k", type=int_at_least(2), default=10, help="spline nodes per control (default 10)")
     ap.add_argument("--control", choices=("spline", "free"), default="spline")
     ap.add_argument("--bounds", choices=("penalty", "hard"), default="penalty",
                     help="penalty: the papers' mu = 10 penalty; hard: |u_i| <= u_i,max at every point")
-    ap.add_argument("--nfe", type=int, default=100, help="finite elements (default 100)")
-    ap.add_argument("--ncp", type=int, default=3, help="collocation points per element (default 3)")
+    ap.add_argument("--nfe", type=int_at_least(1), default=100, help="finite elements (default 100)")
+    ap.add_argument("--ncp", type=int_at_least(1), default=3, help="collocation points per element (default 3)")
     ap.add_argument("--scheme", choices=("radau", "legendre"), default="radau")
-    ap.add_argument("--out", type=Path, default=Path("results/rigid_scara_time_optimal"))
+    ap.add_argument("--out", type=output_directory, default="results/rigid_scara_time_optimal")
     ap.add_argument("--quick", action="store_true", help="small variant: nfe = 30, k <= 10")
     ap.add_argument("--table", action="store_true", help="the Publication II table, k = 5 ... 50")
     ap.add_argument("--demo", action="store_true", help="k = 50 spline and both free-control cases, side by side")
     ap.add_argument("--verify", action="store_true", help="judge the solution by Pontryagin's minimum principle")
     ap.add_argument("--progress", action="store_true", help="print a line every 10 Ipopt iterations")
     args = ap.parse_args(argv)
-    if args.k < 2:
-        ap.error(f"--k must be >= 2, got {args.k}")
-    if args.nfe < 1 or args.ncp < 1:
-        ap.error(f"--nfe and --ncp must be positive, got {args.nfe}, {args.ncp}")
     if args.quick:
         args.nfe = min(args.nfe, 30)
         args.k = min(args.k, 10)

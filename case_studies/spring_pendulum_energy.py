@@ -12,7 +12,7 @@ Pyomo.DAE collocation for comparison of the cost.
     python case_studies/spring_pendulum_energy.py --k 10 --gradient adjoint forward --collocation
     python case_studies/spring_pendulum_energy.py --quick --collocation --out results/pendulum_quick
 
-``--quick``: k = 4, dt = 10 ms, M = 50 (seconds instead of minutes).
+``--quick``: k = 4, dt = 10 ms, M = 50 (6 s wall measured on the 2-core machine; the full run takes minutes).
 
 Writes DIR/summary.json: ``runs`` (one entry per k and gradient mode) and, for the first
 run, the top-level keys ``energy`` (the discrete objective, rectangle rule), ``iterations``,
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pyomo_ancf.case_study import format_table, say, write_summary
+from pyomo_ancf.case_study import format_table, int_at_least, output_directory, positive_float, say, write_summary
 from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler, FiniteDifference, gradient_mode
 from pyomo_ancf.models.spring_pendulum import (
     DT,
@@ -146,19 +146,19 @@ def plot_length(sols, labels, path):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    ap.add_argument("--k", type=int, nargs="+", default=None, help="spline nodes per control (default 10 20; --quick: 4)")
+    ap.add_argument("--k", type=int_at_least(2), nargs="+", default=None, help="spline nodes per control (default 10 20; --quick: 4)")
     ap.add_argument("--gradient", nargs="+", default=["adjoint", "fd"], choices=["adjoint", "fd", "forward", "auto"])
     ap.add_argument(
         "--fd", choices=["central", "forward"], default="central",
         help="finite differences for --gradient fd (default central: with forward differences, as in the paper, "
         "Ipopt reaches the optimum but the dual infeasibility stalls near 1e-5 and tol = 1e-8 is never met)",
     )
-    ap.add_argument("--max-iter", type=int, default=3000, help="Ipopt max_iter")
+    ap.add_argument("--max-iter", type=int_at_least(0), default=3000, help="Ipopt max_iter")
     ap.add_argument("--collocation", action="store_true", help="also solve by Pyomo.DAE collocation")
-    ap.add_argument("--nfe", type=int, default=None, help="collocation finite elements (default 100; --quick: 25)")
+    ap.add_argument("--nfe", type=int_at_least(1), default=None, help="collocation finite elements (default 100; --quick: 25)")
     ap.add_argument("--quick", action="store_true", help="k = 4, dt = 10 ms, M = 50")
-    ap.add_argument("--tol", type=float, default=1e-8, help="Ipopt tol")
-    ap.add_argument("--out", default="results/spring_pendulum_energy")
+    ap.add_argument("--tol", type=positive_float, default=1e-8, help="Ipopt tol")
+    ap.add_argument("--out", type=output_directory, default="results/spring_pendulum_energy")
     args = ap.parse_args(argv)
 
     ks = args.k or ([4] if args.quick else [10, 20])
@@ -199,7 +199,7 @@ def main(argv=None) -> int:
             say(format_table(runs, ["k", "gradient", "status", "iterations", "solve_seconds", "published_seconds", "energy",
                                     "max_length", "final_defect"]))
         if sols:
-            plot_controls(sols, out / "controls.png", [-U_MAX] * 3, [U_MAX] * 3, labels=labels,
+            plot_controls(sols, out / "controls.png", [-U_MAX] * 3, [U_MAX] * 3, labels=labels, units=["N"] * 3,
                           title="energy-optimal controls (dots: spline nodes)")
             plot_path3(sols, labels, out / "path.png")
             plot_length(sols, labels, out / "length_ratio.png")

@@ -28,14 +28,20 @@ def _first_line(path: Path) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="pyomo-ancf", description="Case studies of pyomo_ancf and saved results.")
-    sub = ap.add_subparsers(dest="command", required=True)
+    # not required=True: argparse would then report a missing command even for
+    # `pyomo-ancf --bogus`, without naming the option it did not understand
+    sub = ap.add_subparsers(dest="command", metavar="{list,run,show}")
     sub.add_parser("list", help="list the case studies")
     run = sub.add_parser("run", help="run a case study; options after the name go to it (try --help)")
     run.add_argument("name")
     run.add_argument("options", nargs=argparse.REMAINDER)
     show = sub.add_parser("show", help="print a saved summary.json as a table")
     show.add_argument("path", type=Path)
-    args = ap.parse_args(argv)
+    args, unknown = ap.parse_known_args(argv)
+    if unknown:
+        ap.error(f"unrecognized arguments: {' '.join(unknown)}")
+    if args.command is None:
+        ap.error("a command is needed: list, run NAME or show PATH")
 
     if args.command == "list":
         cases = case_studies()
@@ -59,12 +65,18 @@ def main(argv=None) -> int:
         return 0
     if args.command == "show":
         from pyomo_ancf.case_study import print_summary
+        from pyomo_ancf.fileio import FileFormatError
 
         path = args.path / "summary.json" if args.path.is_dir() else args.path
         if not path.exists():
-            print(f"no such file: {path}", file=sys.stderr)
+            print(f"pyomo-ancf show: no such file: {path}", file=sys.stderr)
             return 2
-        print(print_summary(path))
+        try:
+            text = print_summary(path)
+        except (FileFormatError, OSError) as err:
+            print(f"pyomo-ancf show: {err}", file=sys.stderr)
+            return 2
+        print(text)
         return 0
     return 2
 

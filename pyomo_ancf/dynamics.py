@@ -18,7 +18,7 @@ multibody systems implement the protocol element by element instead.
 from __future__ import annotations
 
 import abc
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 import sympy as sp
@@ -29,11 +29,12 @@ from pyomo_ancf import sympy_bridge
 class Dynamics(abc.ABC):
     """Abstract dynamics ``E(x, xi) dx/dt = F(x, u, xi)``.
 
-    Subclasses set :attr:`state_names`, :attr:`control_names`,
-    :attr:`parameter_names` (design parameters ``xi``; may be empty),
-    :attr:`parameter_values` (their nominal values) and
-    :attr:`state_symbols` (one sympy symbol per state, used to write objectives
-    and constraints of a problem on this system), and implement the methods below.
+    Subclasses set ``state_names``, ``control_names``, ``parameter_names``
+    (design parameters ``xi``; may be empty), ``parameter_values`` (their
+    nominal values), ``state_symbols``, ``control_symbols`` and
+    ``parameter_symbols`` (one sympy symbol each, used to write objectives and
+    constraints of a problem on this system), optionally ``control_units``, and
+    implement the methods below.
     """
 
     state_names: tuple[str, ...]
@@ -43,6 +44,9 @@ class Dynamics(abc.ABC):
     state_symbols: tuple[sp.Symbol, ...]
     control_symbols: tuple[sp.Symbol, ...]
     parameter_symbols: tuple[sp.Symbol, ...] = ()
+    #: Units of the controls for figure labels, e.g. ``('N',)`` for a cart force;
+    #: ``None`` where not given (see :func:`control_units_of` for the defaults).
+    control_units: Optional[tuple[str, ...]] = None
 
     @property
     def n_states(self) -> int:
@@ -108,6 +112,59 @@ class Dynamics(abc.ABC):
         return xi
 
 
+def control_units_of(dynamics) -> list:
+    """Units of the controls of ``dynamics``, for figure labels.
+
+    Parameters
+    ----------
+    dynamics : Dynamics
+        Any model of the package.
+
+    Returns
+    -------
+    list of str
+        One unit per control: ``dynamics.control_units`` when set; else ``'N m'``
+        for every motor of a :class:`~pyomo_ancf.multibody.FlexibleMultibodySystem`
+        (its motors apply torques); else ``''`` (unknown).
+    """
+    m = dynamics.n_controls
+    units = getattr(dynamics, "control_units", None)
+    if units is not None:
+        return [str(u) for u in units]
+    from pyomo_ancf.multibody.system import FlexibleMultibodySystem
+
+    if isinstance(dynamics, FlexibleMultibodySystem):
+        return ["N m"] * m
+    return [""] * m
+
+
+def _check_distinct(states, controls, parameters):
+    """Every symbol names one thing: a state, a control or a parameter, once.
+
+    A repeated or shared symbol would make two variables one (a control equal to
+    a state fails deep inside sympy at solve time), so it is refused here.
+    """
+    seen = {}
+    for what, group in (("states", states), ("controls", controls), ("parameters", parameters)):
+        for s in group:
+            if s in seen:
+                other = seen[s]
+                where = f"twice in {what}" if other == what else f"in {what} and in {other}"
+                raise ValueError(f"{what}: symbol {str(s)!r} appears {where}; every symbol must name one variable")
+            seen[s] = what
+
+
+def _solve_mass(E, rhs, x):
+    """``E^{-1} rhs``, with an error naming the state where ``E`` is singular."""
+    try:
+        return np.linalg.solve(E, rhs)
+    except np.linalg.LinAlgError:
+        raise ValueError(
+            f"mass matrix E(x) is singular at x = {np.asarray(x, dtype=float).reshape(-1).tolist()}: "
+            "E dx/dt = F does not determine dx/dt there"
+        ) from None
+
+
 def _symbols(names: Sequence[str], given, what: str):
     if given is None:
         return tuple(sp.Symbol(n) for n in names)
@@ -119,25 +176,33 @@ def _symbols(names: Sequence[str], given, what: str):
 
 
 class SymbolicDynamics(Dynamics):
-    """Dynamics given as sympy expressions.
+    """Dynamics given as sympy expressions, ``E(x, xi) dx/dt = F(x, u, xi)``.
 
     Parameters
     ----------
     states : sequence of sympy.Symbol, length n
+        The state ``x``.
     controls : sequence of sympy.Symbol, length m
+        The control ``u``; may be empty (an unforced system).
     force : sequence of sympy expressions, length n
         ``F(x, u, xi)``; with ``mass=None`` this is ``f`` itself.
     mass : sympy Matrix (n, n), optional
-        ``E(x, xi)``; must be invertible along trajectories.  Defaults to identity.
+        ``E(x, xi)``; must be invertible along trajectories.  Defaults to the
+        identity.  The collocation side writes ``E dx/dt = F`` as it stands (no
+        inverse); the numeric side solves with ``E`` at every evaluation.
     parameters : sequence of sympy.Symbol, length p, optional
         Design parameters ``xi``.
     parameter_values : sequence of float, length p
         Nominal values of ``xi``.
+    control_units : sequence of str, length m, optional
+        Units of the controls for figure labels, e.g. ``['N']``.
 
+    Notes
+    -----
     The symbolic Jacobians are formed once, on first numeric use, and cached.
     """
 
-    def __init__(self, states, controls, force, mass=None, parameters=(), parameter_values=()):
+    def __init__(self, states, controls, force, mass=None, parameters=(), parameter_values=(), control_units=None):
         self.state_symbols = _symbols([], states, "states")
         self.control_symbols = _symbols([], controls, "controls")
         self.parameter_symbols = _symbols([], parameters, "parameters")
@@ -147,6 +212,7 @@ class SymbolicDynamics(Dynamics):
         n, m, p = len(self.state_symbols), len(self.control_symbols), len(self.parameter_symbols)
         if n == 0:
             raise ValueError("states: at least one state is needed")
+        _check_distinct(self.state_symbols, self.control_symbols, self.parameter_symbols)
         F = sp.Matrix(list(force))
         if F.shape != (n, 1):
             raise ValueError(f"force: expected {n} expressions (one per state), got {F.shape[0]}")
@@ -163,10 +229,26 @@ class SymbolicDynamics(Dynamics):
         if len(parameter_values) != p:
             raise ValueError(f"parameter_values: expected {p} values, got {len(parameter_values)}")
         self.parameter_values = np.asarray(parameter_values, dtype=float)
+        if not np.all(np.isfinite(self.parameter_values)):
+            raise ValueError(f"parameter_values: must be finite, got {self.parameter_values.tolist()}")
+        if control_units is not None:
+            control_units = tuple(str(c) for c in control_units)
+            if len(control_units) != m:
+                raise ValueError(f"control_units: expected {m} units (one per control), got {len(control_units)}")
+        self.control_units = control_units
         self.F = F
         self.E = E
         self.identity_mass = mass is None
         self._numeric = None
+        if not self.identity_mass and not (E.free_symbols - set(self.parameter_symbols)):
+            # a mass matrix that does not depend on the state is checked now, at the nominal xi
+            En = np.asarray(E.subs(dict(zip(self.parameter_symbols, self.parameter_values))).evalf(), dtype=float)
+            rank = np.linalg.matrix_rank(En) if np.all(np.isfinite(En)) else -1
+            if rank < n:
+                raise ValueError(
+                    f"mass: E is singular (rank {rank} of {n}) at the nominal parameters: "
+                    f"E dx/dt = F does not determine dx/dt; E = {En.tolist()}"
+                )
 
     # -- Pyomo -----------------------------------------------------------
     def add_to_pyomo(self, block, time, x, dxdt, u, xi, scale):
@@ -231,7 +313,7 @@ class SymbolicDynamics(Dynamics):
         F = self.force(x, u, xi)
         if self.identity_mass:
             return F
-        return np.linalg.solve(self.mass_matrix(x, xi), F)
+        return _solve_mass(self.mass_matrix(x, xi), F, x)
 
     def jacobians(self, x, u, xi=None):
         num = self._compile()
@@ -244,7 +326,7 @@ class SymbolicDynamics(Dynamics):
         if self.identity_mass:
             return F, Fx, Fu, Fp
         E = np.asarray(num["E"](*args), dtype=float).reshape(n, n)
-        f = np.linalg.solve(E, F)
+        f = _solve_mass(E, F, x)
         # d(E^{-1}F)/ds = E^{-1} (dF/ds - dE/ds f)
         if not num["E_const_x"]:
             Fx = Fx - np.column_stack(
@@ -254,5 +336,5 @@ class SymbolicDynamics(Dynamics):
             Fp = Fp - np.column_stack(
                 [np.asarray(dE(*args), dtype=float).reshape(n, n) @ f for dE in num["Ep"]]
             )
-        sol = np.linalg.solve(E, np.hstack([Fx, Fu, Fp]))
+        sol = _solve_mass(E, np.hstack([Fx, Fu, Fp]), x)
         return f, sol[:, :n], sol[:, n : n + m], sol[:, n + m :]

@@ -26,20 +26,46 @@ def _save(fig, path):
     return path
 
 
-def plot_controls(solutions, path, u_lower=None, u_upper=None, labels=None, title=None):
+def plot_controls(solutions, path, u_lower=None, u_upper=None, labels=None, title=None, *, problem=None, units=None):
     """Controls over physical time, one panel per control.
 
     Parameters
     ----------
     solutions : Solution or list of Solution
-    path : str or Path, PNG file to write
-    u_lower, u_upper : array_like (m,), optional; drawn as dashed lines
-    labels : list of str, optional; one per solution
+        One line per solution (a spline with its nodes as dots).
+    path : str or Path
+        PNG file to write.
+    u_lower, u_upper : array_like, shape (m,), optional
+        Bounds, drawn as dashed lines; default the ``problem``'s.
+    labels : list of str, optional
+        One legend entry per solution.
+    title : str, optional
+        Title of the first panel.
+    problem : OptimalControlProblem, optional
+        Supplies the bounds and the units of the controls
+        (:func:`pyomo_ancf.dynamics.control_units_of`).
+    units : sequence of str, optional
+        Units of the controls, overriding the problem's (e.g. ``['N']`` for a cart force).
+        Without ``problem`` and ``units`` the axes carry no unit.
+
+    Returns
+    -------
+    Path
+        The file written.
     """
     plt = _plt()
     sols = solutions if isinstance(solutions, (list, tuple)) else [solutions]
     labels = labels or [s.method or s.control for s in sols]
     m = sols[0].controls.shape[1]
+    if problem is not None:
+        from pyomo_ancf.dynamics import control_units_of
+
+        u_lower = problem.u_lower if u_lower is None else u_lower
+        u_upper = problem.u_upper if u_upper is None else u_upper
+        units = control_units_of(problem.dynamics) if units is None else units
+    units = list(units) if units is not None else [""] * m
+    if len(units) != m:
+        raise ValueError(f"units: expected {m} units (one per control), got {len(units)}")
     fig, axes = plt.subplots(m, 1, figsize=(7, 2.4 * m), sharex=True, squeeze=False)
     for j in range(m):
         ax = axes[j, 0]
@@ -52,10 +78,10 @@ def plot_controls(solutions, path, u_lower=None, u_upper=None, labels=None, titl
             else:
                 ax.step(s.t, s.controls[:, j], where="pre", label=lab)
         for bound in (u_lower, u_upper):
-            if bound is not None and np.isfinite(bound[j]):
-                ax.axhline(bound[j], ls="--", color="k", lw=0.8)
+            if bound is not None and np.isfinite(np.atleast_1d(bound)[j]):
+                ax.axhline(np.atleast_1d(bound)[j], ls="--", color="k", lw=0.8)
         name = sols[0].control_names[j] if sols[0].control_names else f"u{j + 1}"
-        ax.set_ylabel(f"{name} [N m]")
+        ax.set_ylabel(f"{name} [{units[j]}]" if units[j] else name)
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("t [s]")
     axes[0, 0].legend(fontsize=8)
@@ -118,10 +144,58 @@ def plot_snapshots(frames, path, target=None, title="Motion snapshots", times=No
     return _save(fig, path)
 
 
-def animate_frames(frames, path, target=None, fps=20, times=None):
-    """A GIF of the deformed bodies (``frames`` as in :func:`plot_snapshots`)."""
+def animate_frames(frames, path, target=None, fps=20, times=None, speed=1.0):
+    """A GIF of the deformed bodies (``frames`` as in :func:`plot_snapshots`).
+
+    Parameters
+    ----------
+    frames : list of dict
+        One ``{body_name: (P, 2) centerline points}`` per frame.
+    path : str or Path
+        GIF file to write.
+    target : (float, float), optional
+        A point to mark [m].
+    fps : float
+        Frames per second when ``times`` is not given.
+    times : sequence of float, optional
+        The instant [s] of each frame.  The GIF then plays the motion at ``speed``
+        times real time (each frame is shown for its time step; ``fps`` is ignored),
+        and every frame is labelled with its time and the speed.
+    speed : float
+        Playback speed relative to real time (with ``times``); 1 is real time.
+
+    Returns
+    -------
+    Path
+        The file written.
+
+    Notes
+    -----
+    GIF frame durations are whole hundredths of a second; the rounding error is
+    carried to the next frame, so the total duration is right to 10 ms.  Frames
+    shorter than 20 ms are stretched to 20 ms (browsers show shorter ones for
+    100 ms), so give at most 50 frames per second of motion.
+    """
     plt = _plt()
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    from PIL import Image
+
+    if not (np.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed: expected a positive number, got {speed!r}")
+    if times is not None:
+        times = np.asarray(times, dtype=float)
+        if times.shape != (len(frames),) or np.any(np.diff(times) <= 0):
+            raise ValueError(f"times: expected {len(frames)} increasing instants, one per frame")
+        # frame i is shown until frame i + 1 is due; the last one for the mean step
+        steps = np.diff(times)
+        steps = np.append(steps, steps.mean() if steps.size else 1.0 / fps) / speed
+    else:
+        if not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps: expected a positive number, got {fps!r}")
+        steps = np.full(len(frames), 1.0 / fps)
+    # centiseconds with the rounding carried along, so the total stays right
+    ends = np.round(np.cumsum(steps) * 100.0)
+    durations = (np.diff(np.concatenate([[0.0], ends])) * 10).astype(int)
+    durations = np.maximum(durations, 20)  # browsers play shorter GIF frames at 100 ms
 
     allpts = np.vstack([p for f in frames for p in f.values()])
     lo, hi = allpts.min(axis=0) - 0.2, allpts.max(axis=0) + 0.2
@@ -130,23 +204,25 @@ def animate_frames(frames, path, target=None, fps=20, times=None):
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
     if target is not None:
         ax.plot(target[0], target[1], "r*", ms=10)
     lines = [ax.plot([], [], "-o", lw=2, ms=3)[0] for _ in frames[0]]
     label = ax.set_title("")
-
-    def draw(i):
-        for line, pts in zip(lines, frames[i].values()):
+    pace = "real time" if speed == 1 else f"{speed:g}x real time"
+    images = []
+    for i, frame in enumerate(frames):
+        for line, pts in zip(lines, frame.values()):
             line.set_data(pts[:, 0], pts[:, 1])
         if times is not None:
-            label.set_text(f"t = {times[i]:.2f} s")
-        return lines
-
-    anim = FuncAnimation(fig, draw, frames=len(frames), blit=False)
+            label.set_text(f"t = {times[i]:.2f} s ({pace})")
+        fig.canvas.draw()
+        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())).convert("RGB"))
+    plt.close(fig)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp.gif")
-    anim.save(tmp, writer=PillowWriter(fps=fps))
+    images[0].save(tmp, save_all=True, append_images=images[1:], duration=durations.tolist(), loop=0)
     tmp.replace(path)
-    plt.close(fig)
     return path

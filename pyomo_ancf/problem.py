@@ -35,16 +35,46 @@ class ProblemError(ValueError):
     """Inconsistent problem data (raised before any model is built)."""
 
 
-def _vector(name, value, size, allow_inf=False):
-    arr = np.atleast_1d(np.asarray(value, dtype=float)).reshape(-1)
-    if arr.size == 1 and size > 1:
-        arr = np.full(size, arr[0])
+def _vector(name, value, size, allow_inf=False, broadcast=False):
+    """``value`` as a float vector of ``size`` entries, or a :class:`ProblemError` naming it.
+
+    Only a single number (not a one-element list) is spread over all entries, and
+    only where ``broadcast`` says the field allows it: ``x0=[5.0]`` for two states
+    is far more likely a mistake than a wish for ``[5.0, 5.0]``.
+    """
+    if value is None:
+        raise ProblemError(f"{name}: expected {size} numbers, got None")
+    raw = np.asarray(value, dtype=object)
+    # numpy would turn '12' and ['1', '2'] into numbers: refuse text outright
+    if any(isinstance(e, (str, bytes)) for e in raw.reshape(-1)):
+        raise ProblemError(f"{name}: expected numbers, got text {value!r}")
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ProblemError(f"{name}: expected {size} numbers, got {value!r}") from None
+    if arr.ndim == 0 and broadcast:
+        arr = np.full(size, float(arr))
+    arr = arr.reshape(-1)
     if arr.size != size:
-        raise ProblemError(f"{name}: expected {size} values, got {arr.size} ({value!r})")
+        hint = " (or one number for all)" if broadcast else ""
+        raise ProblemError(f"{name}: expected {size} values{hint}, got {arr.size} ({value!r})")
     bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
     if np.any(bad):
         raise ProblemError(f"{name}: values must be {'numbers' if allow_inf else 'finite'}, got {arr.tolist()}")
     return arr
+
+
+def _positive_scalar(name, value):
+    """A positive finite number, or a :class:`ProblemError` naming ``name`` and ``value``."""
+    if isinstance(value, (str, bytes, bool)) or np.ndim(value) != 0:
+        raise ProblemError(f"{name}: must be a positive number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ProblemError(f"{name}: must be a positive number, got {value!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise ProblemError(f"{name}: must be a positive number, got {value!r}")
+    return v
 
 
 @dataclass
@@ -55,11 +85,12 @@ class OptimalControlProblem:
     ----------
     dynamics : Dynamics
     x0 : sequence of float, shape (n,)
-        Initial state.
+        Initial state, exactly ``n`` numbers (``[5.0]`` for two states is refused).
     u_lower, u_upper : float or sequence, shape (m,)
-        Control bounds (``-inf``/``inf`` for none).
+        Control bounds (``-inf``/``inf`` for none); a single number applies to all controls.
     control : FreeControl | PiecewiseConstant | CubicSpline
     bounds : HardBounds | PenaltyBounds
+        A penalty needs at least one finite bound for every control it weights.
     tf : float
         The final time (fixed) or its initial guess (free).
     free_final_time : bool
@@ -79,6 +110,16 @@ class OptimalControlProblem:
     x_final_guess : sequence of float, optional
         A final state for the linear-interpolation initial guess.
     name : str
+
+    Raises
+    ------
+    ProblemError
+        (a ``ValueError``) naming the field and the value, for inconsistent data:
+        wrong sizes, text or non-finite numbers, bounds in the wrong order, unknown
+        symbols, a penalty on controls without finite bounds, a minimum-time
+        problem whose controls nothing limits (no finite bound, no path constraint,
+        no cost on them: it has no minimum, the solver would stop at the
+        ``tf_bounds`` floor), a symbolic mass matrix singular at ``x0``.
     """
 
     dynamics: Dynamics
@@ -106,8 +147,8 @@ class OptimalControlProblem:
             raise ProblemError(f"dynamics: expected a pyomo_ancf Dynamics, got {type(dyn).__name__}")
         n, m, p = dyn.n_states, dyn.n_controls, dyn.n_parameters
         self.x0 = _vector("x0", self.x0, n)
-        self.u_lower = _vector("u_lower", self.u_lower, m, allow_inf=True)
-        self.u_upper = _vector("u_upper", self.u_upper, m, allow_inf=True)
+        self.u_lower = _vector("u_lower", self.u_lower, m, allow_inf=True, broadcast=True)
+        self.u_upper = _vector("u_upper", self.u_upper, m, allow_inf=True, broadcast=True)
         for i in range(m):
             if self.u_lower[i] > self.u_upper[i]:
                 raise ProblemError(
@@ -122,18 +163,31 @@ class OptimalControlProblem:
             raise ProblemError(f"bounds: expected HardBounds() or PenaltyBounds(mu), got {self.bounds!r}")
         if isinstance(self.bounds, PenaltyBounds):
             try:
-                self.bounds.weights(m)
+                mu = self.bounds.weights(m)
             except ValueError as err:
                 raise ProblemError(str(err)) from None
+            for i in range(m):
+                # the penalty acts only outside finite bounds: with none it is identically zero
+                if mu[i] > 0 and not (np.isfinite(self.u_lower[i]) or np.isfinite(self.u_upper[i])):
+                    raise ProblemError(
+                        f"bounds: {self.bounds!r} penalizes control {dyn.control_names[i]!r} outside "
+                        f"[u_lower[{i}], u_upper[{i}]] = [{self.u_lower[i]}, {self.u_upper[i]}], which has no finite "
+                        "end, so the penalty is zero; give finite bounds, or weight 0 for this control"
+                    )
         if isinstance(self.bounds, HardBounds) and self.bounds.where == "nodes" and not isinstance(
             self.control, CubicSpline
         ):
             raise ProblemError("bounds: HardBounds(where='nodes') needs control=CubicSpline(k)")
-        if not (np.isfinite(self.tf) and self.tf > 0):
-            raise ProblemError(f"tf: must be a positive number, got {self.tf!r}")
-        lo, hi = self.tf_bounds
+        self.tf = _positive_scalar("tf", self.tf)
+        try:
+            lo, hi = (float(b) for b in self.tf_bounds)
+        except (TypeError, ValueError):
+            raise ProblemError(f"tf_bounds: expected (lower, upper), got {self.tf_bounds!r}") from None
         if not (0 < lo <= hi):
             raise ProblemError(f"tf_bounds: need 0 < lower <= upper, got {self.tf_bounds!r}")
+        for flag in ("free_final_time", "design"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise ProblemError(f"{flag}: expected True or False, got {getattr(self, flag)!r}")
         if self.free_final_time and not lo <= self.tf <= hi:
             raise ProblemError(f"tf: the guess {self.tf} lies outside tf_bounds {self.tf_bounds}")
         self.free_final_time = bool(self.free_final_time)
@@ -141,9 +195,12 @@ class OptimalControlProblem:
         if self.xi_bounds is None:
             self.xi_bounds = (np.full(p, -np.inf), np.full(p, np.inf))
         else:
+            pair = self.xi_bounds
+            if isinstance(pair, (str, bytes)) or not hasattr(pair, "__len__") or len(pair) != 2:
+                raise ProblemError(f"xi_bounds: expected (lower, upper), got {self.xi_bounds!r}")
             self.xi_bounds = (
-                _vector("xi_bounds[0]", self.xi_bounds[0], p, allow_inf=True),
-                _vector("xi_bounds[1]", self.xi_bounds[1], p, allow_inf=True),
+                _vector("xi_bounds[0]", self.xi_bounds[0], p, allow_inf=True, broadcast=True),
+                _vector("xi_bounds[1]", self.xi_bounds[1], p, allow_inf=True, broadcast=True),
             )
         for l in range(p):
             lo_l, hi_l = self.xi_bounds[0][l], self.xi_bounds[1][l]
@@ -174,7 +231,61 @@ class OptimalControlProblem:
                 raise ProblemError(f"path_outputs[{i}]: expected a pyomo_ancf.outputs.PathOutput, got {type(out).__name__}")
         if len(self.final_constraints) > n:
             raise ProblemError(f"final_constraints: {len(self.final_constraints)} constraints on only {n} states")
+        self._check_minimum_time_is_bounded()
+        self._check_mass_matrix_at_x0()
         self._numeric = None
+
+    def _check_minimum_time_is_bounded(self):
+        """Refuse a minimum-time problem whose controls nothing limits.
+
+        With a cost that does not depend on the controls and a control without
+        any finite bound (and no path constraint), the final time can be made as
+        short as the dynamics allow with ever larger controls: Ipopt stops at the
+        ``tf_bounds`` floor and reports 'optimal'.  That answer is an artefact of
+        ``tf_bounds``, so it is refused here rather than returned.
+        """
+        if not self.free_final_time or self.path_constraints or self.path_outputs:
+            return
+        dyn = self.dynamics
+        us = set(dyn.control_symbols)
+        if self.lagrange.free_symbols & us:
+            return  # the cost limits the controls (e.g. tf + int u^2)
+        L, dE = self.lagrange, sp.diff(self.mayer, TF)
+        time_cost = (L.is_number and L.is_positive) or (L == 0 and dE.is_number and dE.is_positive)
+        if not time_cost:
+            return
+        free = [
+            dyn.control_names[i]
+            for i in range(dyn.n_controls)
+            if not (np.isfinite(self.u_lower[i]) or np.isfinite(self.u_upper[i]))
+        ]
+        if free:
+            raise ProblemError(
+                f"a minimum-time problem with unbounded controls {free} (u_lower = {self.u_lower.tolist()}, "
+                f"u_upper = {self.u_upper.tolist()}, no path constraint) has no minimum: the solver would stop "
+                f"at the tf_bounds floor {self.tf_bounds[0]!r}; give the controls finite bounds, a path "
+                "constraint, or a cost on them"
+            )
+
+    def _check_mass_matrix_at_x0(self):
+        """Refuse a symbolic mass matrix that is singular at the initial state (no motion is defined)."""
+        from pyomo_ancf.dynamics import SymbolicDynamics
+
+        dyn = self.dynamics
+        if not isinstance(dyn, SymbolicDynamics) or dyn.identity_mass:
+            return
+        # only E is turned into a function here (the full Jacobians are formed on first numeric use)
+        syms = (*dyn.state_symbols, *dyn.parameter_symbols)
+        E_fn = sympy_bridge.to_numpy_function(syms, dyn.E.subs({u: 0 for u in dyn.control_symbols}))
+        E = np.asarray(E_fn(*self.x0, *dyn.parameter_values), dtype=float).reshape(dyn.n_states, dyn.n_states)
+        if not np.all(np.isfinite(E)):
+            raise ProblemError(f"dynamics: the mass matrix E(x0) is not finite at x0 = {self.x0.tolist()}: {E.tolist()}")
+        rank = np.linalg.matrix_rank(E)
+        if rank < E.shape[0]:
+            raise ProblemError(
+                f"dynamics: the mass matrix E(x0) is singular (rank {rank} of {E.shape[0]}) at x0 = "
+                f"{self.x0.tolist()}: E dx/dt = F does not determine dx/dt there"
+            )
 
     @staticmethod
     def _check_expr(name, expr, allowed):

@@ -44,6 +44,7 @@ __all__ = [
     "PiecewiseDense",
     "simulate",
     "signal_for",
+    "no_control",
     "integrate_piecewise",
     "Segments",
     "segments_for",
@@ -395,21 +396,30 @@ def segments_for(signal, problem=None) -> Segments:
     return Segments(breaks=breaks, owner=owner)
 
 
+def no_control() -> "PiecewiseConstantSignal":
+    """The signal of a system without controls (``m = 0``): one empty interval over ``[0, 1]``."""
+    return PiecewiseConstantSignal(np.zeros((0, 1)))
+
+
 def signal_for(problem, parameters, intervals: Optional[int] = None) -> _Signal:
     """The control signal of ``problem`` with the given node values.
 
     Parameters
     ----------
     problem : OptimalControlProblem
+        Supplies the control parameterization and the number of controls.
     parameters : array_like, shape (m, nb)
-        Spline node values (``nb = k``) or piecewise-constant values (``nb = intervals``).
+        Spline node values (``nb = k``) or piecewise-constant values (``nb = intervals``);
+        ignored (may be ``None``) for a problem without controls.
     intervals : int, optional
         Number of intervals for a :class:`~pyomo_ancf.controls.PiecewiseConstant`
         control (defaults to the number of columns of ``parameters``).
     """
     ctrl = problem.control
-    arr = np.atleast_2d(np.asarray(parameters, dtype=float))
     m = problem.n_controls
+    if m == 0:
+        return no_control()
+    arr = np.atleast_2d(np.asarray(parameters, dtype=float))
     if isinstance(ctrl, CubicSpline):
         if arr.shape != (m, ctrl.k):
             raise ValueError(f"node_values: expected shape ({m}, {ctrl.k}) for CubicSpline({ctrl.k}), got {arr.shape}")
@@ -716,7 +726,7 @@ def _check_tf(tf):
 
 def simulate(
     problem,
-    signal,
+    signal=None,
     tf: Optional[float] = None,
     xi=None,
     integrator: Integrator = Adaptive(),
@@ -730,9 +740,10 @@ def simulate(
     ----------
     problem : OptimalControlProblem
         Supplies the dynamics and ``x0``.
-    signal : SplineSignal, PiecewiseConstantSignal, SampledSignal or array_like
+    signal : SplineSignal, PiecewiseConstantSignal, SampledSignal or array_like, optional
         The control; an array is read as node values of the problem's control
-        (shape ``(m, nb)``, see :func:`signal_for`).
+        (shape ``(m, nb)``, see :func:`signal_for`).  Leave it out for a system
+        without controls.
     tf : float, optional
         Final time [s]; defaults to ``problem.tf``.
     xi : array_like, shape (p,), optional
@@ -758,6 +769,8 @@ def simulate(
     ValueError
         Bad ``tf``, ``xi`` or control shapes.
     """
+    if signal is None and problem.n_controls:
+        raise ValueError(f"signal: the problem has {problem.n_controls} controls, give their values")
     if not isinstance(signal, _Signal):
         signal = signal_for(problem, signal)
     if signal.m != problem.n_controls:

@@ -1,19 +1,22 @@
 """The result of a solve as plain data: numpy arrays in a dataclass, saved to JSON/NPZ.
 
+A save is one unit: the JSON names its NPZ by size and SHA-256 and
+:meth:`Solution.load` refuses a pair that does not match (see :meth:`Solution.save`).
+
 Plotting, verification and warm starts read a :class:`Solution`, never a Pyomo model.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
-import tempfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
+
+from pyomo_ancf import fileio
 
 _ARRAYS = ("tau", "states", "controls", "node_values", "costates", "xi")
 
@@ -166,65 +169,117 @@ class Solution:
         return out
 
     def save(self, path) -> Path:
-        """Write ``path.json`` (scalars) and ``path.npz`` (arrays), each whole or not at all.
+        """Write ``path.json`` (scalars, names, info) and ``path.npz`` (arrays) as one unit.
+
+        The JSON records the size and SHA-256 of the NPZ, so :meth:`load` refuses
+        a pair that does not belong together (a JSON of one save with the NPZ of
+        another, or a save interrupted between its two files).  Both files are
+        written to temporary files first and renamed into place only when both
+        are complete (NPZ first, then the JSON that names it); see
+        :mod:`pyomo_ancf.fileio`.  Non-finite numbers (``tf = nan``, an infinite
+        objective, values in ``info``) round-trip exactly.  Files get the usual
+        mode (``0o666`` minus the umask, i.e. ``0644``).
 
         ``path`` may be given with or without a suffix; returns the JSON path.
         """
         path = Path(path)
         base = path.with_suffix("") if path.suffix in (".json", ".npz") else path
         base.parent.mkdir(parents=True, exist_ok=True)
+        json_path, npz_path = base.with_suffix(".json"), base.with_suffix(".npz")
         arrays = {k: getattr(self, k) for k in _ARRAYS if getattr(self, k) is not None}
-        _atomic_write(base.with_suffix(".npz"), lambda fh: np.savez(fh, **arrays), binary=True)
-        text = json.dumps(self.summary(), indent=2, sort_keys=True)
-        _atomic_write(base.with_suffix(".json"), lambda fh: fh.write(text), binary=False)
-        return base.with_suffix(".json")
+        tmps = [fileio.write_temporary(npz_path, lambda fh: np.savez(fh, **arrays))]
+        try:
+            digest, size = fileio.sha256_file(tmps[0])
+            meta = self.summary()
+            meta["format"] = FORMAT
+            meta["arrays_file"] = {"name": npz_path.name, "bytes": size, "sha256": digest}
+            tmps.append(fileio.write_temporary(json_path, fileio.dumps_json(meta)))
+            # both complete on disk: now the two renames, the JSON (which names the NPZ) last
+            fileio.commit(tmps[0], npz_path)
+            fileio.commit(tmps[1], json_path)
+        except BaseException:
+            for tmp in tmps:
+                fileio.discard(tmp)
+            raise
+        return json_path
 
     @classmethod
     def load(cls, path) -> "Solution":
+        """Read a solution written by :meth:`save` (``path`` with or without suffix).
+
+        Raises
+        ------
+        FileNotFoundError
+            if the JSON or the NPZ is missing (the message names it).
+        SolutionFileError
+            (a ``ValueError``) naming the file when the JSON or the NPZ is truncated
+            or not such a file, or when the NPZ is not the one the JSON was saved
+            with (an interrupted save, or files of two different saves).
+        """
         path = Path(path)
         base = path.with_suffix("") if path.suffix in (".json", ".npz") else path
-        meta = json.loads(base.with_suffix(".json").read_text())
-        with np.load(base.with_suffix(".npz")) as data:
-            arrays = {k: data[k] for k in data.files}
+        json_path, npz_path = base.with_suffix(".json"), base.with_suffix(".npz")
+        if not json_path.exists():
+            raise FileNotFoundError(f"{json_path}: no such file (the scalars of a saved Solution)")
+        try:
+            meta = fileio.read_json(json_path, expect=dict, what="Solution JSON file")
+        except fileio.FileFormatError as err:
+            raise SolutionFileError(str(err)) from None
+        if not npz_path.exists():
+            raise FileNotFoundError(f"{npz_path}: no such file (the arrays of {json_path.name})")
+        record = meta.get("arrays_file")
+        if record is None:
+            # saved before the pair was checked: loadable, but nothing proves the files belong together
+            warnings.warn(
+                f"{json_path}: written by an older pyomo_ancf without a hash of {npz_path.name}; "
+                "the two files cannot be checked against each other",
+                stacklevel=2,
+            )
+        else:
+            try:
+                want_size, want_digest = int(record["bytes"]), str(record["sha256"])
+            except (KeyError, TypeError, ValueError):
+                raise SolutionFileError(f"{json_path}: its 'arrays_file' record is damaged: {record!r}") from None
+            digest, size = fileio.sha256_file(npz_path)
+            if (size, digest) != (want_size, want_digest):
+                raise SolutionFileError(
+                    f"{npz_path} does not belong to {json_path}: it has {size} bytes and SHA-256 {digest[:12]}..., "
+                    f"the JSON was saved with {want_size} bytes and {want_digest[:12]}... "
+                    "(an interrupted save, or the files of two different saves)"
+                )
+        try:
+            with np.load(npz_path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except Exception as err:  # BadZipFile, truncated members, not an NPZ at all
+            raise SolutionFileError(f"{npz_path}: not a readable NPZ archive ({type(err).__name__}: {err})") from None
         names = {f.name for f in dataclasses.fields(cls)}
         kwargs = {k: v for k, v in meta.items() if k in names and k not in _ARRAYS}
+        if record is None:  # older files wrote NaN as null
+            kwargs.update({k: np.nan for k in ("tf", "objective") if kwargs.get(k, 0.0) is None})
         kwargs.update(arrays)
-        return cls(**kwargs)
+        missing = [k for k in ("tau", "states", "controls") if k not in kwargs]
+        missing += [k for k in ("tf", "objective", "status") if k not in kwargs]
+        if missing:
+            raise SolutionFileError(f"{base}.json/.npz: not a saved Solution, {missing} missing")
+        try:
+            return cls(**kwargs)
+        except (TypeError, ValueError) as err:
+            raise SolutionFileError(f"{json_path}: inconsistent saved Solution: {err}") from None
+
+
+class SolutionFileError(fileio.FileFormatError):
+    """A saved Solution that cannot be loaded; the message names the file."""
+
+
+#: Version of the saved layout (the JSON names its NPZ by size and SHA-256 since 2).
+FORMAT = 2
 
 
 def _jsonable(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.floating,)):
-        return float(value)
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, float) and not np.isfinite(value):
-        return None if np.isnan(value) else (1e308 if value > 0 else -1e308)
-    return value
+    """JSON-ready ``value`` (kept for callers of the old name; see :func:`pyomo_ancf.fileio.jsonable`)."""
+    return fileio.jsonable(value)
 
 
-def _atomic_write(path: Path, writer, binary: bool):
-    """Write through a temporary file in the same folder, then rename: whole or not at all."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb" if binary else "w") as fh:
-            writer(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def write_json(path, data: dict) -> Path:
-    """Write a JSON file atomically (used for case-study summaries)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(_jsonable(data), indent=2, sort_keys=True)
-    _atomic_write(path, lambda fh: fh.write(text), binary=False)
-    return path
+def write_json(path, data) -> Path:
+    """Write a JSON file atomically (used for case-study summaries); see :func:`pyomo_ancf.fileio.write_json`."""
+    return fileio.write_json(path, data)

@@ -181,7 +181,7 @@ def test_translation_of_powers_and_constants(tmp_path, monkeypatch):
     # shared (1-D) group
     kern(3, [np.ascontiguousarray(A[:, 1])], out)
     np.testing.assert_allclose(out, np.repeat(ref[:, 1:2], 3, axis=1), rtol=1e-14, atol=0)
-    # the library is in the cache directory, no temporary build files are left behind
-    assert [p.name for p in tmp_path.iterdir()] == [kern.path.name]
+    # the library and its manifest are in the cache directory, no temporary build files are left behind
+    assert sorted(p.name for p in tmp_path.iterdir()) == [kern.path.name, kern.path.name + ".manifest.json"]
     again = _ccompile.compile_function("demo", src)
     assert again is not None and not again.compiled and again.path == kern.path

@@ -101,8 +101,8 @@ def test_cache_directory_from_environment_and_atomic_store(tmp_path, monkeypatch
     assert _cache.cache_dir() == tmp_path / "c"
     _cache.store("stem", "code", {"a": 1})
     assert _cache.load("stem", "code") == {"a": 1}
-    # no temporary files are left behind
-    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["stem.code.pkl"]
+    # the entry and its manifest, no temporary files are left behind
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["stem.code.pkl", "stem.code.pkl.manifest.json"]
     # a truncated entry is a miss, not a crash
     (tmp_path / "c" / "stem.code.pkl").write_bytes(pickle.dumps({"a": 1})[:5])
     assert _cache.load("stem", "code") is None

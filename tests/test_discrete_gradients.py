@@ -301,3 +301,25 @@ def test_auto_picks_the_cheaper_mode(oscillator_nlp):
         Auto(policy="count", margin=2)
     with pytest.raises(ValueError, match="gradient"):
         DiscreteShooting(gradient="reverse")
+
+
+def test_running_cost_quadrature_is_selectable():
+    """Left rectangle is explicit Euler's own rule; the others change J by the end terms only."""
+    pb = sensitivity_problem(lagrange=None)  # J = 0.5 int u^2 dt
+    z = PAPER_NODES
+    dt = 1e-3
+    J = {}
+    for quad in ("scheme", "left", "right", "trapezoid"):
+        nlp = DiscreteShooting(ExplicitEuler(), dt=dt, macro_intervals=2, quadrature=quad).transcribe(pb)
+        J[quad] = nlp.values(z)[0]
+        dJ_adj, _ = nlp.derivatives(z, Adjoint())
+        dJ_fwd, _ = nlp.derivatives(z, Forward())
+        dJ_fd, _ = nlp.derivatives(z, FiniteDifference(step=1e-5, central=True))
+        # every mode differentiates the chosen sum
+        assert rel(dJ_adj, dJ_fwd) < 1e-12 and rel(dJ_adj, dJ_fd) < 1e-7
+    u0, uN = PAPER_NODES[0], PAPER_NODES[-1]  # the spline passes through its end nodes
+    assert J["scheme"] == J["left"]
+    assert J["right"] - J["left"] == pytest.approx(dt * 0.5 * (uN**2 - u0**2), rel=1e-9)
+    assert J["trapezoid"] == pytest.approx(0.5 * (J["left"] + J["right"]), rel=1e-12)
+    with pytest.raises(ValueError, match="DiscreteShooting.quadrature"):
+        DiscreteShooting(ExplicitEuler(), quadrature="simpson")

@@ -140,3 +140,29 @@ def test_bad_integrator_settings():
         Adaptive(rtol=0.0)
     with pytest.raises(ValueError, match="steps"):
         RK4(0)
+
+
+def test_a_system_without_controls_simulates_without_a_signal():
+    """An unforced system needs no dummy spline and no u_lower=[]."""
+    import sympy as sp
+
+    from pyomo_ancf import OptimalControlProblem, SymbolicDynamics
+    from pyomo_ancf.simulation import simulate
+
+    x, v = sp.symbols("x v")
+    dyn = SymbolicDynamics([x, v], [], [v, -x], mass=sp.diag(1, 1))
+    pb = OptimalControlProblem(dyn, x0=[1.0, 0.0], tf=np.pi)
+    assert pb.u_lower.shape == (0,) and pb.n_controls == 0
+    tr = simulate(pb)
+    np.testing.assert_allclose(tr.final_state, [-1.0, 0.0], atol=1e-9)  # half a period of x'' = -x
+    np.testing.assert_allclose(tr(np.array([0.5]))[0], [0.0, -1.0], atol=1e-9)
+    assert tr.controls(np.linspace(0, 1, 5)).shape == (5, 0)
+    # the same for any parameterization, and node values are not needed
+    from pyomo_ancf import CubicSpline
+
+    np.testing.assert_allclose(simulate(pb.replace(control=CubicSpline(4))).final_state, [-1.0, 0.0], atol=1e-9)
+    # with controls a signal stays required, and says so
+    u = sp.Symbol("u")
+    forced = OptimalControlProblem(SymbolicDynamics([x, v], [u], [v, u - x]), x0=[1.0, 0.0], tf=1.0)
+    with pytest.raises(ValueError, match="signal: the problem has 1 controls"):
+        simulate(forced)

@@ -371,7 +371,7 @@ class Evaluation:
         Final constraints (``= 0`` at a feasible point).
     grad_J : ndarray, shape (nz,) or None
     jac_phi : ndarray, shape (q, nz) or None
-    trajectory : Trajectory
+    trajectory : pyomo_ancf.simulation.Trajectory
         The nominal forward simulation.
     adjoint : AdjointSolution or None
         Only from the adjoint method.
@@ -431,7 +431,7 @@ def solve_adjoints(
     Parameters
     ----------
     problem : OptimalControlProblem
-    trajectory : Trajectory
+    trajectory : pyomo_ancf.simulation.Trajectory
         From :func:`pyomo_ancf.simulation.simulate` (any signal).
     integrator : Adaptive or RK4
     gradients : bool

@@ -22,13 +22,21 @@ multiplication for small integer powers.  The ``wrap`` hook is the identity.
 
 Shared libraries are stored in the element cache directory (see
 :mod:`._cache`) as ``ancf_c-<hash>.so`` keyed by a hash of the C source, the
-compiler and its flags; they are written to a temporary file and moved into
-place with :func:`os.replace`, so concurrent processes are safe and a second
-process loads the library without compiling.
+compiler and its flags; they are built in a temporary folder
+``.ancf_c_build.<pid>.*`` and moved into place with :func:`os.replace`, so
+concurrent processes are safe and a second process loads the library without
+compiling.  Each library has a manifest (size and SHA-256, see :mod:`._cache`)
+written after it; a library is handed to :func:`ctypes.CDLL` only when its
+bytes match the manifest and form a complete ELF file, because loading a
+truncated library is a Bus error that kills the process.  A damaged library
+(truncated, empty, random bytes, another kernel's) is rebuilt in place with
+one WARNING log line.  Build folders of killed compiles are removed before
+the next build.
 
 If no C compiler is found, compilation or loading fails, or the environment
 variable ``PYOMO_ANCF_NO_C=1`` is set, :func:`compile_function` returns
-``None`` and the caller falls back to the numpy path (logged once).
+``None`` and the caller falls back to the numpy path, several times slower:
+logged once, as a WARNING unless ``PYOMO_ANCF_NO_C`` asked for it.
 """
 
 from __future__ import annotations
@@ -40,7 +48,9 @@ import logging
 import os
 import platform
 import shutil
+import struct
 import subprocess
+import sys
 import tempfile
 
 import numpy as np
@@ -258,8 +268,11 @@ def _library_path(c_source: str, compiler: str):
 
 
 def _build(c_source: str, compiler: str, path):
+    """Compile ``c_source`` into the library ``path`` and write its manifest."""
     directory = path.parent
-    tmpdir = tempfile.mkdtemp(dir=directory, prefix=".ancf_c_build.")
+    _cache.remove_stale(directory)
+    # the process id in the folder name lets a later build remove it if this process is killed
+    tmpdir = tempfile.mkdtemp(dir=directory, prefix=f"{_cache.BUILD_PREFIX}{os.getpid()}.")
     try:
         src = os.path.join(tmpdir, "kernel.c")
         lib = os.path.join(tmpdir, "kernel.so")
@@ -269,9 +282,68 @@ def _build(c_source: str, compiler: str, path):
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0 or not os.path.exists(lib):
             raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
+        with open(lib, "rb") as fh:
+            data = fh.read()
+        problem = elf_problem(data)
+        if problem:
+            raise RuntimeError(f"the compiler wrote an unusable library ({problem})")
+        # the compiler's own file is renamed into place (same filesystem, its mode kept); the
+        # manifest follows, so a library without one is never trusted (see _usable_library)
         os.replace(lib, path)
+        _cache.write_manifest(path, data)
     finally:
         shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def elf_problem(data: bytes):
+    """Why ``data`` is not a complete ELF shared library (``None`` if it is one).
+
+    Checks what the dynamic loader maps: the header, the program and section
+    header tables and every segment's file range lie inside the file.  A library
+    cut short anywhere in these ranges would make :func:`ctypes.CDLL` fault.
+    On systems whose libraries are not ELF (macOS) only the manifest is checked.
+    """
+    if not sys.platform.startswith(("linux", "freebsd", "netbsd", "openbsd", "sunos")):
+        return None
+    n = len(data)
+    if n == 0:
+        return "empty file"
+    if n < 52 or data[:4] != b"\x7fELF":
+        return f"not an ELF file ({n} bytes)"
+    cls, enc = data[4], data[5]
+    if cls not in (1, 2) or enc not in (1, 2):
+        return "not an ELF file (bad class or byte order)"
+    end = "<" if enc == 1 else ">"
+    try:
+        if cls == 2:
+            phoff, shoff = struct.unpack_from(end + "QQ", data, 0x20)
+            phentsize, phnum, shentsize, shnum = struct.unpack_from(end + "HHHH", data, 0x36)
+        else:
+            phoff, shoff = struct.unpack_from(end + "II", data, 0x1C)
+            phentsize, phnum, shentsize, shnum = struct.unpack_from(end + "HHHH", data, 0x2A)
+        if phoff + phnum * phentsize > n or shoff + shnum * shentsize > n:
+            return f"truncated ELF file ({n} bytes, its header tables end beyond)"
+        for k in range(phnum):
+            at = phoff + k * phentsize
+            if cls == 2:
+                p_offset, p_filesz = struct.unpack_from(end + "Q", data, at + 8)[0], struct.unpack_from(end + "Q", data, at + 32)[0]
+            else:
+                p_offset, p_filesz = struct.unpack_from(end + "I", data, at + 4)[0], struct.unpack_from(end + "I", data, at + 16)[0]
+            if p_offset + p_filesz > n:
+                return f"truncated ELF file ({n} bytes, segment {k} ends at byte {p_offset + p_filesz})"
+    except struct.error:
+        return f"truncated ELF file ({n} bytes)"
+    return None
+
+
+def _usable_library(path):
+    """``(usable, reason)`` for the cached library ``path``; reason ``None`` if it is absent."""
+    data, reason = _cache.read_verified(path)
+    if data is None and reason is None:
+        return False, None
+    if reason is None:
+        reason = elf_problem(data)
+    return reason is None, reason
 
 
 class CompiledFunction:
@@ -343,6 +415,10 @@ class CompiledFunction:
 def compile_function(name: str, source: str):
     """Compile the generated function ``name`` from its Python ``source``.
 
+    A library already in the cache is used only after it was verified against
+    its manifest; a damaged one is rebuilt (one WARNING log line), one without a
+    manifest (older versions) is rebuilt silently.
+
     Returns a :class:`CompiledFunction`, or ``None`` when C is unavailable or
     disabled (the caller then uses the numpy path).
     """
@@ -351,20 +427,38 @@ def compile_function(name: str, source: str):
         return None
     compiler = find_compiler()
     if compiler is None:
-        _log_once("nocc", "no C compiler found: ANCF elements use the numpy path")
+        _log_once(
+            "nocc",
+            "no C compiler found ($CC, cc, gcc): ANCF elements use the numpy path, several times slower "
+            "(install a C compiler, or set PYOMO_ANCF_NO_C=1 to choose the numpy path)",
+            level=logging.WARNING,
+        )
         return None
     try:
         c_source, cfn, groups, min_sizes, n_out = translate(source, name)
         path = _library_path(c_source, compiler)
+        usable, reason = _usable_library(path)
         compiled = False
-        if not path.exists():
+        if not usable:
+            if reason == "no manifest":
+                # written by an older version (or killed before its manifest): its content cannot be
+                # vouched for, and loading a wrong library can crash, so it is compiled again
+                log.info("pyomo_ancf cache: %s has no manifest; compiling it again", path)
+            elif reason is not None:
+                _cache.warn_damaged(path, reason)
             _build(c_source, compiler, path)
             compiled = True
         lib = ctypes.CDLL(str(path))
         func = getattr(lib, cfn)
         func.restype = None
         func.argtypes = [ctypes.c_int] + [ctypes.c_void_p, ctypes.c_int] * len(groups) + [ctypes.c_void_p]
-    except Exception as exc:  # fall back silently (logged once per function)
-        _log_once(("fail", name, hash(source)), "C compilation of ANCF function %r failed, using numpy: %s", name, exc)
+    except Exception as exc:  # fall back to numpy, but say so: it is several times slower
+        _log_once(
+            ("fail", name, hash(source)),
+            "C compilation of ANCF function %r failed, using the numpy path (several times slower): %s",
+            name,
+            exc,
+            level=logging.WARNING,
+        )
         return None
     return CompiledFunction(func, groups, min_sizes, n_out, path, compiled)

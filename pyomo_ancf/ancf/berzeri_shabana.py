@@ -26,6 +26,7 @@ import sympy as sp
 
 from pyomo_ancf.ancf.element import (
     PlanarElement,
+    check_placement,
     gravity_matrix,
     kron_identity2,
     quadrature_forces,
@@ -56,6 +57,9 @@ class BerzeriShabanaBeam(PlanarElement):
     #: node-local indices of the vector whose direction defines the cross-section angle
     rotation_vector = (2, 3)
     slope_coordinates = (("r_x", (2, 3)), ("r_x", (6, 7)))
+    # the length divides (l = 0 gives NaN); zero mass or stiffness is allowed (isolates a part)
+    parameter_ranges = {"l": (0.0, np.inf, False, False), "rhoA": (0.0, np.inf, True, False),
+                        "EA": (0.0, np.inf, True, False), "EI": (0.0, np.inf, True, False)}
 
     def __init__(self, axial_order: int = 5, bending_order: int = 5):
         for name, val in (("axial_order", axial_order), ("bending_order", bending_order)):
@@ -127,13 +131,14 @@ class BerzeriShabanaBeam(PlanarElement):
         }
 
     def rotation_angle(self, q, node: int):
+        # unchecked like evaluate(): used on whole trajectories, which may hold NaN after a failed solve
         q = np.asarray(q, dtype=float)
-        ix = 2 + 4 * node
+        ix = 2 + 4 * self._node(node)
         return np.arctan2(q[ix + 1], q[ix])
 
     def reference_coordinates(self, length, start=(0.0, 0.0), angle=0.0, height=None):
+        length, r1, angle = check_placement(length, start, angle)
         e = np.array([np.cos(angle), np.sin(angle)])
-        r1 = np.asarray(start, dtype=float)
         r2 = r1 + length * e
         return np.concatenate([r1, e, r2, e])
 

@@ -59,6 +59,37 @@ def _stored_size(shape):
     return int(np.prod(shape))
 
 
+def _float_array(what, value):
+    """``value`` as a float array, with an error naming ``what`` and the value."""
+    if isinstance(value, (str, bytes)):
+        raise ValueError(f"{what}: expected numbers, got the string {value!r}")
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: expected numbers, got {value!r}") from None
+
+
+def check_placement(length, start=(0.0, 0.0), angle=0.0, what="reference_coordinates"):
+    """Validated ``(length, start, angle)`` of a straight element or body in the plane.
+
+    Raises
+    ------
+    ValueError
+        naming the argument and its value: ``length`` must be positive and finite,
+        ``start`` two finite numbers [m], ``angle`` finite [rad].
+    """
+    ln = _float_array(f"{what}: length", length)
+    if ln.ndim != 0 or not (np.isfinite(ln) and ln > 0):
+        raise ValueError(f"{what}: length must be a positive finite number [m], got {length!r}")
+    st = _float_array(f"{what}: start", start)
+    if st.shape != (2,) or not np.all(np.isfinite(st)):
+        raise ValueError(f"{what}: start must be two finite numbers (x, y) [m], got {start!r}")
+    an = _float_array(f"{what}: angle", angle)
+    if an.ndim != 0 or not np.isfinite(an):
+        raise ValueError(f"{what}: angle must be a finite number [rad], got {angle!r}")
+    return float(ln), st, float(an)
+
+
 def kron_identity2(Mbar):
     """``Mbar (x) I_2``: scalar shape-function integrals to the 2-D coordinate layout."""
     n = Mbar.shape[0]
@@ -156,6 +187,9 @@ class PlanarElement:
     slope_coordinates: tuple[tuple[str, tuple[int, int]], ...] = ()
     #: extra generated functions of a subclass: name -> argument groups
     extra_functions: dict = {}
+    #: admissible parameter values, checked by the named numeric methods and
+    #: :meth:`parameter_vector`: name -> (lower, upper, lower included, upper included)
+    parameter_ranges: dict = {}
 
     def __init__(self, **options):
         self.options = dict(options)
@@ -230,6 +264,10 @@ class PlanarElement:
     def derive(self, force: bool = False):
         """Load the generated code from the cache, or derive and cache it.
 
+        A damaged cache entry (see :mod:`._cache`) is rebuilt in place with one
+        WARNING log line: the generated code from the cached symbolic quantities
+        when those are intact (seconds), else by a full derivation.
+
         Parameters
         ----------
         force : bool
@@ -242,20 +280,25 @@ class PlanarElement:
         if self._functions is not None and not force:
             return self
         t0 = _time.perf_counter()
-        code = None if force else _cache.load(self.cache_stem, "code")
-        if code is None:
-            symbolic = self._derive_all()
+        code = None if force else _cache.load(self.cache_stem, "code", self._code_problem)
+        funcs = None
+        if code is not None:
+            try:
+                funcs = self._compile_code(code)
+                self.loaded_from_cache = True
+            except Exception as err:  # source that does not execute: rebuild it
+                _cache.warn_damaged(_cache.entry_path(self.cache_stem, "code"), f"generated source fails: {err}"[:200])
+        if funcs is None:
+            symbolic = None if force else _cache.load(self.cache_stem, "sympy", self._symbolic_problem)
+            if symbolic is None:
+                symbolic = self._derive_all()
+                _cache.store(self.cache_stem, "sympy", symbolic)
             code = self._generate(symbolic)
-            _cache.store(self.cache_stem, "sympy", symbolic)
             _cache.store(self.cache_stem, "code", code)
+            funcs = self._compile_code(code)
             self._symbolic = symbolic
             self.loaded_from_cache = False
             self.derivation_seconds = _time.perf_counter() - t0
-        else:
-            self.loaded_from_cache = True
-        funcs = {}
-        for name, (source, outputs) in code.items():
-            funcs[name] = (_codegen.compile_source(name, source), outputs)
         self._functions = funcs
         self._sources = {name: source for name, (source, _) in code.items()}
         self._kernels = {}
@@ -265,6 +308,51 @@ class PlanarElement:
             self._sizes[name] = (sizes, sum(sizes))
         self.load_seconds = _time.perf_counter() - t0
         return self
+
+    @staticmethod
+    def _compile_code(code):
+        return {name: (_codegen.compile_source(name, source), outputs) for name, (source, outputs) in code.items()}
+
+    def _code_problem(self, code):
+        """Why ``code`` (an unpickled cache entry) is not this element's generated code, or ``None``."""
+        if not isinstance(code, dict):
+            return f"expected a dict of generated functions, got {type(code).__name__}"
+        specs = self._function_specs()
+        if set(code) != set(specs):
+            return f"functions {sorted(map(str, code))}, expected {sorted(specs)}"
+        for name, (_, outs) in specs.items():
+            entry = code[name]
+            if not (isinstance(entry, tuple) and len(entry) == 2 and isinstance(entry[0], str)):
+                return f"{name}: expected (source, outputs)"
+            source, outputs = entry
+            if f"def {name}(" not in source:
+                return f"{name}: the source defines another function"
+            try:
+                names = [o for o, _ in outputs]
+            except (TypeError, ValueError):
+                return f"{name}: unreadable output layout"
+            if names != list(outs):
+                return f"{name}: outputs {names}, expected {list(outs)}"
+        return None
+
+    def _symbolic_problem(self, sym):
+        """Why ``sym`` (an unpickled cache entry) is not this element's symbolic quantities, or ``None``."""
+        if not isinstance(sym, dict):
+            return f"expected a dict of sympy matrices, got {type(sym).__name__}"
+        needed = {o for _, outs in self._function_specs().values() for o in outs}
+        missing = sorted(needed - set(sym))
+        if missing:
+            return f"quantities {missing} are missing"
+        for name in needed:
+            val = sym[name]
+            mats = val if isinstance(val, list) else [val]
+            if not all(isinstance(m, sp.MatrixBase) for m in mats):
+                return f"{name} is not a sympy Matrix"
+        nd = self.n_dofs
+        for name, shape in (("M", (nd, nd)), ("K", (nd, nd)), ("Qe", (nd, 1))):
+            if sym[name].shape != shape:
+                return f"{name} has shape {sym[name].shape}, expected {shape}"
+        return None
 
     def _derive_all(self) -> dict:
         sym = self._derive()
@@ -323,9 +411,11 @@ class PlanarElement:
                 "call .derive() first (numeric methods derive on first use)"
             )
         if self._symbolic is None:
-            self._symbolic = _cache.load(self.cache_stem, "sympy")
-            if self._symbolic is None:  # cache entry removed since loading: re-derive
-                self._symbolic = self._derive_all()
+            sym = _cache.load(self.cache_stem, "sympy", self._symbolic_problem)
+            if sym is None:  # removed or damaged since loading: re-derive and repair the entry
+                sym = self._derive_all()
+                _cache.store(self.cache_stem, "sympy", sym)
+            self._symbolic = sym
         if name not in self._symbolic:
             raise KeyError(
                 f"{type(self).__name__} has no symbolic quantity {name!r}; "
@@ -361,6 +451,10 @@ class PlanarElement:
 
     def evaluate(self, name: str, *args, backend: str = "auto"):
         """Evaluate generated function ``name`` on numpy arrays, vectorized.
+
+        The inputs are not checked (this is the multibody system's hot path): a
+        vanishing slope or a zero length gives non-finite values.  The named
+        methods (:meth:`elastic_force`, :meth:`stiffness`, ...) check them first.
 
         Parameters
         ----------
@@ -440,9 +534,74 @@ class PlanarElement:
         out = kern.run(arrays, batch, nb)
         return out.reshape((total,) + batch)
 
+    # -- input checks ----------------------------------------------------------------
+    # The named methods below (mass_matrix, elastic_force, ...) check their inputs, so
+    # that a zero slope, a zero length or a NaN parameter is an error naming it instead
+    # of NaN results.  evaluate() does not: it is the multibody system's hot path, where
+    # Ipopt's line search may probe such points and copes with the non-finite values.
+    def check_parameters(self, p, what: str = "p") -> np.ndarray:
+        """``p`` as a float array of shape ``(n_parameters,)`` or ``(n_parameters, ...)``, validated.
+
+        Raises
+        ------
+        ValueError
+            naming the parameter and its value when it is not finite or outside
+            :attr:`parameter_ranges` (e.g. ``l <= 0``).
+        """
+        arr = _float_array(what, p)
+        if arr.ndim == 0 or arr.shape[0] != self.n_parameters:
+            raise ValueError(
+                f"{what}: expected {self.n_parameters} parameters {list(self.parameter_names)}, "
+                f"got shape {arr.shape}"
+            )
+        for k, name in enumerate(self.parameter_names):
+            vals = arr[k]
+            bad = ~np.isfinite(vals)
+            lo, hi, lo_in, hi_in = self.parameter_ranges.get(name, (-np.inf, np.inf, False, False))
+            with np.errstate(invalid="ignore"):
+                bad |= (vals < lo) | (vals > hi) | ((vals == lo) & (not lo_in)) | ((vals == hi) & (not hi_in))
+            if np.any(bad):
+                first = float(np.atleast_1d(vals)[np.atleast_1d(bad)][0])
+                rng = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
+                raise ValueError(
+                    f"{what}: parameter {name} of {type(self).__name__} must be finite and in {rng}, got {first!r}"
+                )
+        return arr
+
+    def check_coordinates(self, q, what: str = "q") -> np.ndarray:
+        """``q`` as a float array of shape ``(n_dofs,)`` or ``(n_dofs, ...)``, validated.
+
+        Raises
+        ------
+        ValueError
+            naming the coordinate when a value is not finite, or naming the node
+            when a slope vector (:attr:`slope_coordinates`) vanishes: the angle and
+            the bending strain divide by its length.
+        """
+        arr = _float_array(what, q)
+        if arr.ndim == 0 or arr.shape[0] != self.n_dofs:
+            raise ValueError(f"{what}: expected {self.n_dofs} element coordinates, got shape {arr.shape}")
+        finite = np.isfinite(arr)
+        if not np.all(finite):
+            k = int(np.argwhere(~finite.reshape(self.n_dofs, -1))[0][0])
+            raise ValueError(f"{what}: coordinate {k} ({self._coordinate_name(k)}) is not finite: {np.ravel(arr[k])[:3].tolist()}")
+        for sname, (i, j) in self.slope_coordinates:
+            norm = np.hypot(arr[i], arr[j])
+            if np.any(norm < 1e-12):
+                node = i // self.n_node_dofs  # 0 or 1, as in rotation_gradient(q, node)
+                raise ValueError(
+                    f"{what}: the slope {sname} of node {node} (coordinates {i}, {j}) vanishes "
+                    f"(|{sname}| = {float(np.min(norm)):g}); the element is undefined there"
+                )
+        return arr
+
+    def _coordinate_name(self, k: int) -> str:
+        nn = self.n_node_dofs
+        return f"node {k // nn} {self.node_coordinates[k % nn]}"
+
     # -- conveniences ---------------------------------------------------------------
     def parameter_vector(self, **values) -> np.ndarray:
-        """Parameter vector ``p`` in :attr:`parameter_names` order from keyword values."""
+        """Parameter vector ``p`` in :attr:`parameter_names` order from keyword values (validated)."""
         missing = [n for n in self.parameter_names if n not in values]
         extra = [n for n in values if n not in self.parameter_names]
         if missing or extra:
@@ -450,32 +609,48 @@ class PlanarElement:
                 f"{type(self).__name__} parameters are {list(self.parameter_names)}; "
                 f"missing {missing}, unknown {extra}"
             )
-        return np.array([float(values[n]) for n in self.parameter_names])
+        out = np.empty(self.n_parameters)
+        for k, n in enumerate(self.parameter_names):
+            v = _float_array(f"parameter_vector: {n}", values[n])
+            if v.ndim != 0:
+                raise ValueError(f"parameter_vector: {n} must be one number, got {values[n]!r}")
+            out[k] = v
+        return self.check_parameters(out, "parameter_vector")
 
     def mass_matrix(self, p):
         """Constant element mass matrix, shape (nd, nd) [kg, kg m, ...]."""
-        return self.evaluate("mass", p)["M"]
+        return self.evaluate("mass", self.check_parameters(p))["M"]
 
     def elastic_force(self, q, p):
         """``Q_elast(q)``, shape (nd,) or (nd, N) [N]."""
-        return self.evaluate("elastic", q, p)["Qe"]
+        return self.evaluate("elastic", self.check_coordinates(q), self.check_parameters(p))["Qe"]
 
     def stiffness(self, q, p):
         """Tangent stiffness ``dQ_elast/dq``, shape (nd, nd) or (nd, nd, N)."""
-        return self.evaluate("elastic_q", q, p)["K"]
+        return self.evaluate("elastic_q", self.check_coordinates(q), self.check_parameters(p))["K"]
 
     def strain_energy(self, q, p):
         """Strain energy ``U(q)`` [J], scalar or shape (N,)."""
-        return self.evaluate("energy", q, p)["U"][0]
+        return self.evaluate("energy", self.check_coordinates(q), self.check_parameters(p))["U"][0]
 
     def rotation_gradient(self, q, node: int):
         """``c = d theta / dq`` of the cross-section angle at ``node`` (0 or 1), shape (nd,)."""
-        return self.evaluate("rotation", q)["c"][node]
+        return self.evaluate("rotation", self.check_coordinates(q))["c"][self._node(node)]
+
+    @staticmethod
+    def _node(node) -> int:
+        if isinstance(node, bool) or node not in (0, 1):
+            raise ValueError(f"node: expected 0 or 1 (the element's two nodes), got {node!r}")
+        return int(node)
 
     def rotation_angle(self, q, node: int):
         """Cross-section angle at ``node`` (0 or 1) [rad], in ``(-pi, pi]``."""
         raise NotImplementedError
 
     def reference_coordinates(self, length: float, start=(0.0, 0.0), angle: float = 0.0, height=None):
-        """Element coordinates of the undeformed straight element, shape (nd,)."""
+        """Element coordinates of the undeformed straight element, shape (nd,).
+
+        ``length`` must be positive and finite, ``start`` two finite numbers and
+        ``angle`` finite (``ValueError`` naming the argument otherwise).
+        """
         raise NotImplementedError

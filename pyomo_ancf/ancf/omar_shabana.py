@@ -43,6 +43,7 @@ import sympy as sp
 from pyomo_ancf.ancf.berzeri_shabana import gauss_legendre_01
 from pyomo_ancf.ancf.element import (
     PlanarElement,
+    check_placement,
     gravity_matrix,
     kron_identity2,
     quadrature_forces,
@@ -75,6 +76,14 @@ class OmarShabanaBeam(PlanarElement):
         ("r_xi", (8, 9)),
         ("r_eta", (10, 11)),
     )
+    # l and h divide (zero gives NaN); nu in (-1, 1/2]: D and G are finite and D is
+    # positive semi-definite there; zero width, density or modulus is allowed
+    parameter_ranges = {
+        "l": (0.0, np.inf, False, False),
+        "h": (0.0, np.inf, False, False),
+        **{name: (0.0, np.inf, True, False) for name in ("w", "rho", "E")},
+        "nu": (-1.0, 0.5, False, True),
+    }
 
     def __init__(self, poisson: str = "centerline", axial_order: int = 5, height_order: int = 3):
         if poisson not in POISSON_VARIANTS:
@@ -209,17 +218,21 @@ class OmarShabanaBeam(PlanarElement):
 
     def von_mises(self, q, p, marker=(0.0, 0.5)):
         """Equivalent stress ``sigma_V`` [Pa] at unit coordinates ``marker = (a_m, b_m)``."""
-        return self.evaluate("stress", q, p, marker)["vm"][0]
+        m = np.asarray(marker, dtype=float)
+        if m.ndim == 0 or m.shape[0] != 2 or not (np.all((0.0 <= m[0]) & (m[0] <= 1.0)) and np.all(np.abs(m[1]) <= 0.5)):
+            raise ValueError(f"marker: expected unit coordinates (a_m, b_m) in [0, 1] x [-1/2, 1/2], got {marker!r}")
+        return self.evaluate("stress", self.check_coordinates(q), self.check_parameters(p), m)["vm"][0]
 
     def rotation_angle(self, q, node: int):
+        # unchecked like evaluate(): used on whole trajectories, which may hold NaN after a failed solve
         q = np.asarray(q, dtype=float)
-        ix = 4 + 6 * node
+        ix = 4 + 6 * self._node(node)
         return np.arctan2(-q[ix], q[ix + 1])
 
     def reference_coordinates(self, length, start=(0.0, 0.0), angle=0.0, height=None):
+        length, r1, angle = check_placement(length, start, angle)
         e = np.array([np.cos(angle), np.sin(angle)])
         n = np.array([-np.sin(angle), np.cos(angle)])
-        r1 = np.asarray(start, dtype=float)
         r2 = r1 + length * e
         return np.concatenate([r1, e, n, r2, e, n])
 

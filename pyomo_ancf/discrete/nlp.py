@@ -10,7 +10,9 @@ a cubic-spline control becomes the NLP of Publication III, eqs. 1-4::
 with ``z = (xi, u_bar)`` (``xi`` only when ``problem.design``), ``u_i = C(t_i/tf) u_bar``
 and the states ``x_i`` from a one-step scheme.  The constraints are stacked as
 ``c = (g_N, h_0, ..., h_M)`` (eq. 8; inside ``h_j`` the path functions in the
-problem's order).  ``w_i`` is the quadrature consistent with the scheme.
+problem's order).  ``w_i`` is the quadrature consistent with the scheme (left
+rectangle for explicit Euler, right rectangle for implicit Euler, trapezoid for
+the trapezoidal rule), or the one chosen by ``DiscreteShooting(quadrature=...)``.
 
 Gradients are exact derivatives of this discrete map, from the discrete adjoint
 recursion (eqs. 17-19, 21) or from direct differentiation; see
@@ -43,6 +45,9 @@ from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import IpoptOptions, solve_nlp
 
 _SCHEME_TYPES = (ExplicitEuler, ImplicitEuler, Trapezoidal)
+
+#: The running-cost quadratures :class:`DiscreteShooting` offers.
+QUADRATURES = ("scheme", "left", "right", "trapezoid")
 
 #: Steps per block when the adjoint sweep folds its per-step products into the
 #: spline nodes (bounded memory: block x functions x controls floats).
@@ -119,19 +124,44 @@ class DiscreteShooting:
     macro_intervals : int
         ``M``: inequality constraints at ``M + 1`` equidistant times (``M`` divides ``N``).
     gradient : Adjoint | Forward | FiniteDifference | Auto, or its name
+        How the exact derivatives are computed.
+    quadrature : {'scheme', 'left', 'right', 'trapezoid'}
+        How the running cost is summed, ``int (L + P) dt ~ sum_i w_i (L_i + P_i)``
+        over the integration points ``i = 0..N``.  ``'scheme'`` (default) takes the
+        rule consistent with the scheme (:meth:`quadrature_weights`): left
+        rectangle ``dt sum_{i<N}`` for explicit Euler, right rectangle
+        ``dt sum_{i>0}`` for implicit Euler, trapezoid for the trapezoidal rule.
+        The others impose that rule whatever the scheme; every gradient mode
+        differentiates the chosen sum exactly.
     """
 
     scheme: Any = field(default_factory=ExplicitEuler)
     dt: float = 1e-3
     macro_intervals: int = 1
     gradient: Any = field(default_factory=Auto)
+    quadrature: str = "scheme"
 
     def __post_init__(self):
         if not isinstance(self.scheme, _SCHEME_TYPES):
             raise ValueError(
                 f"DiscreteShooting.scheme: expected ExplicitEuler(), ImplicitEuler() or Trapezoidal(), got {self.scheme!r}"
             )
+        if self.quadrature not in QUADRATURES:
+            raise ValueError(f"DiscreteShooting.quadrature: expected one of {QUADRATURES}, got {self.quadrature!r}")
         object.__setattr__(self, "gradient", gradient_mode(self.gradient))
+
+    def quadrature_weights(self, N: int, dt: float) -> np.ndarray:
+        """Weights ``w`` of shape ``(N+1,)`` of the running-cost sum (see ``quadrature``)."""
+        if self.quadrature == "scheme":
+            return self.scheme.quadrature_weights(N, dt)
+        w = np.full(N + 1, float(dt))
+        if self.quadrature == "left":
+            w[-1] = 0.0
+        elif self.quadrature == "right":
+            w[0] = 0.0
+        else:
+            w[0] = w[-1] = 0.5 * dt
+        return w
 
     def transcribe(self, problem: OptimalControlProblem) -> "DiscreteShootingNLP":
         return DiscreteShootingNLP(problem, self)
@@ -191,7 +221,7 @@ class DiscreteShootingNLP:
         self.n_xi = p if problem.design else 0
         self.nz = self.n_xi + m * self.k
         self.C = problem.control.matrix(self.grid.tau)
-        self.w = self.scheme.quadrature_weights(self.grid.steps, self.grid.dt)
+        self.w = settings.quadrature_weights(self.grid.steps, self.grid.dt)
         self._compile_terms()
         self.n_equality = self.q
         self.nc = self.q + self.r * (self.grid.macro_intervals + 1)
@@ -734,7 +764,7 @@ class DiscreteShootingNLP:
             control="spline",
             method=(
                 f"discrete shooting {self.scheme.name} dt={g.dt:g} N={g.steps} M={g.macro_intervals} "
-                f"gradient={self.settings.gradient.name}"
+                f"gradient={self.settings.gradient.name} quadrature={self.settings.quadrature}"
             ),
             info={
                 "n_variables": self.nz,

@@ -15,14 +15,14 @@ from pyomo_ancf.controls import FreeControl, HardBounds
 from pyomo_ancf.dynamics import SymbolicDynamics
 from pyomo_ancf.problem import OptimalControlProblem
 
-#: Minimum time [s] of the rest-to-rest motion over unit distance with |u| <= 1.
+#: Minimum time [s] of the rest-to-rest motion over unit distance with ``|u| <= 1``.
 TF_OPTIMAL = 2.0
 
 
 def double_integrator_dynamics() -> SymbolicDynamics:
     """States ``(x, v)`` [m, m/s], control ``u`` [m/s^2]."""
     x, v, u = sp.symbols("x v u")
-    return SymbolicDynamics([x, v], [u], [v, u])
+    return SymbolicDynamics([x, v], [u], [v, u], control_units=["m/s^2"])
 
 
 def time_optimal_problem(control=FreeControl(), bounds=HardBounds(), tf_guess: float = 1.5) -> OptimalControlProblem:

@@ -58,7 +58,7 @@ def oscillator_dynamics(params: OscillatorParameters = OscillatorParameters(), d
     else:
         m, d, c = (sp.nsimplify(val) for val in (params.m, params.d, params.c))
         kw = {}
-    return SymbolicDynamics([x, v], [u], [v, u - d * v - c * x], mass=sp.diag(1, m), **kw)
+    return SymbolicDynamics([x, v], [u], [v, u - d * v - c * x], mass=sp.diag(1, m), control_units=["N"], **kw)
 
 
 def reaction_force(dyn: SymbolicDynamics, params: OscillatorParameters = OscillatorParameters()):
@@ -101,6 +101,9 @@ def sensitivity_problem(
     u_bound : float
         ``|u_hat| <= u_bound`` on the spline nodes.
     """
+    # a limit <= 0 is not a force limit (the motion starts at rest, with zero reaction force)
+    if isinstance(f_max, (str, bytes, bool)) or not (np.ndim(f_max) == 0 and np.isfinite(f_max) and f_max > 0):
+        raise ValueError(f"f_max: the reaction-force limit must be a positive finite number [N], got {f_max!r}")
     dyn = oscillator_dynamics(params, design)
     (u,) = dyn.control_symbols
     nominal = np.array([params.m, params.d, params.c])

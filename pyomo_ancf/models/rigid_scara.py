@@ -77,7 +77,7 @@ def rigid_scara_dynamics(params: RigidScaraParameters = RigidScaraParameters()) 
     rest = sp.simplify(rest.subs(subs_order))
     E = sp.diag(sp.eye(2), M)
     F = sp.Matrix([w1, w2, -rest[0], -rest[1]])
-    return SymbolicDynamics([phi1, phi2, w1, w2], [u1, u2], F, mass=E)
+    return SymbolicDynamics([phi1, phi2, w1, w2], [u1, u2], F, mass=E, control_units=("N m", "N m"))
 
 
 def tcp_position(dyn: SymbolicDynamics, params: RigidScaraParameters = RigidScaraParameters()):

@@ -69,7 +69,7 @@ def spring_pendulum_dynamics(params: SpringPendulumParameters = SpringPendulumPa
     u = sp.Matrix([ux, uy, uz])
     F = sp.Matrix([vx, vy, vz]).col_join(u - Q_nl)
     E = sp.diag(1, 1, 1, m, m, m)
-    return SymbolicDynamics([rx, ry, rz, vx, vy, vz], [ux, uy, uz], list(F), mass=E)
+    return SymbolicDynamics([rx, ry, rz, vx, vy, vz], [ux, uy, uz], list(F), mass=E, control_units=["N"] * 3)
 
 
 def spring_length(states: np.ndarray) -> np.ndarray:

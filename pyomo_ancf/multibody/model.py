@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pyomo_ancf.ancf.berzeri_shabana import BerzeriShabanaBeam
-from pyomo_ancf.ancf.element import PlanarElement
+from pyomo_ancf.ancf.element import PlanarElement, check_placement
 from pyomo_ancf.ancf.omar_shabana import OmarShabanaBeam
 
 
@@ -86,8 +86,9 @@ class Body:
         if int(self.n_elements) != self.n_elements or self.n_elements < 1:
             raise ValueError(f"body {self.name!r}: n_elements must be a positive integer, got {self.n_elements!r}")
         self.n_elements = int(self.n_elements)
-        self.start = tuple(float(s) for s in self.start)
-        self.angle = float(self.angle)
+        # refused here: a NaN start or an infinite angle would only fail later, deep in the assembly
+        _, start, self.angle = check_placement(self.length, self.start, self.angle, what=f"body {self.name!r}")
+        self.start = tuple(float(s) for s in start)
         names = [n for n in self.element.parameter_names if n != "l"]
         missing = [n for n in names if n not in self.params]
         unknown = [n for n in self.params if n not in names]
