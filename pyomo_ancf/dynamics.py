@@ -83,6 +83,18 @@ class Dynamics(abc.ABC):
         Constraint indexed by ``(t, i)``: the equation for row ``i`` of ``E dx/dt``.
         """
 
+    #: Ipopt options this kind of model needs to converge (see :meth:`ipopt_settings`).
+    IPOPT_SETTINGS: dict = {}
+
+    def ipopt_settings(self) -> dict:
+        """Ipopt options the library chooses for collocations of this model.
+
+        :class:`~pyomo_ancf.transcription.Collocation` and
+        :func:`~pyomo_ancf.solver.solve_pyomo` apply them under the user's own
+        ``IpoptOptions.extra`` (which win).  Empty for ordinary ODE models.
+        """
+        return dict(self.IPOPT_SETTINGS)
+
     # -- numeric backend -------------------------------------------------
     @abc.abstractmethod
     def mass_matrix(self, x, xi=None) -> np.ndarray:

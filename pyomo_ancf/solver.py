@@ -87,16 +87,22 @@ def check_pynumero():
 
 _ALLOWED_LINEAR_SOLVERS = ("mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso")
 
-#: Extra Ipopt options for warm-started collocation of flexible (ANCF) systems, e.g. a
-#: refined mesh started from a coarser solution or a collocation started from a shooting
-#: optimum: ``IpoptOptions(extra=dict(FLEXIBLE_WARM_START))``.  Once the mesh resolves the
-#: elastic modes, MUMPS' default pivot tolerance (1e-6) gets the KKT inertia wrong, Ipopt
-#: regularizes the Hessian by 1e17 and more and stalls (dual infeasibility 1e9 and up);
-#: with pivot tolerance 0.1 the flexible SCARA refines in 15-40 iterations per mesh and the
-#: sizing collocation converges in 152.  The barrier parameter adapts (a monotone schedule
-#: crawls on these problems).  Not a default: from a rough start on a coarse mesh the
-#: stricter pivoting was measured to lead the flexible SCARA astray.
-FLEXIBLE_WARM_START = MappingProxyType({"mu_strategy": "adaptive", "mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5})
+#: Ipopt options for collocations of flexible (ANCF) multibody systems, chosen by the
+#: library for every such model (``FlexibleMultibodySystem.ipopt_settings``; the user's
+#: ``IpoptOptions.extra`` override them).  Why (measured, docs/flexible_arm.md):
+#:
+#: * ``mumps_pivtol = 0.1``: the collocated equations of an ANCF arm mix entries of very
+#:   different size in one row (``tf * EI / l_e^3`` stiffness against ``rhoA l_e^3``
+#:   slope inertia, a ratio that grows like the 6th power of the elements per body);
+#:   with MUMPS' default threshold (1e-6) the factorization accepts tiny pivots, the
+#:   inertia comes out wrong and Ipopt regularizes the Hessian up to 1e14 and stalls.
+#: * ``mumps_pivot_order = 4`` (PORD, built into every MUMPS): with the stricter pivoting
+#:   MUMPS' automatic ordering gives catastrophic fill-in on these KKT matrices (a single
+#:   link with 8 elements: 35 s per iteration against 0.9 s with PORD).
+FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5, "mumps_pivot_order": 4})
+
+#: Kept for callers of the earlier name: the flexible settings plus an adaptive barrier.
+FLEXIBLE_WARM_START = MappingProxyType({**FLEXIBLE_MULTIBODY, "mu_strategy": "adaptive"})
 
 
 def _is_number(value) -> bool:
@@ -279,6 +285,7 @@ class SolveReport:
     constraint_violation: float = float("nan")
     n_variables: int = 0
     n_constraints: int = 0
+    ipopt_options: dict = field(default_factory=dict)
 
 
 class _Progress:
@@ -303,8 +310,26 @@ class _Progress:
         return True
 
 
+def model_ipopt_settings(model) -> dict:
+    """Ipopt options that the package's model parts ask for, collected from ``model``.
+
+    A system's ``add_to_pyomo`` records its :meth:`~pyomo_ancf.dynamics.Dynamics.ipopt_settings`
+    on the block it writes to (attribute ``pyomo_ancf_ipopt_settings``), so that a user's
+    own Pyomo model with a flexible arm in it is solved with the settings it needs.
+    """
+    import pyomo.environ as pyo
+
+    found = dict(getattr(model, "pyomo_ancf_ipopt_settings", None) or {})
+    for blk in model.component_data_objects(pyo.Block, descend_into=True):
+        found.update(getattr(blk, "pyomo_ancf_ipopt_settings", None) or {})
+    return found
+
+
 def solve_pyomo(model, options: IpoptOptions | None = None) -> SolveReport:
     """Solve a Pyomo model with Ipopt through PyNumero and cyipopt.
+
+    Ipopt options asked for by the model's parts (:func:`model_ipopt_settings`) are
+    applied first, ``options`` (including its ``extra``) on top.
 
     Primal values, constraint duals (into ``model.dual`` if that import Suffix exists)
     and bound multipliers are loaded back into the model whatever the outcome, so
@@ -326,7 +351,7 @@ def solve_pyomo(model, options: IpoptOptions | None = None) -> SolveReport:
         return progress(iter_count, obj_value, inf_pr, inf_du, mu)
 
     problem = CyIpoptNLP(nlp, intermediate_callback=callback)
-    ipopt_options = options.as_ipopt()
+    ipopt_options = {**model_ipopt_settings(model), **options.as_ipopt()}
     # A `scaling_factor` Suffix on the model (e.g. written by an ANCF system's add_to_pyomo)
     # is Ipopt's user scaling; CyIpoptNLP reads it but leaves passing it on to the caller.
     obj_s, x_s, g_s = problem.scaling_factors()
@@ -371,6 +396,7 @@ def solve_pyomo(model, options: IpoptOptions | None = None) -> SolveReport:
         constraint_violation=viol,
         n_variables=int(nlp.n_primals()),
         n_constraints=int(nlp.n_constraints()),
+        ipopt_options={k: v for k, v in ipopt_options.items() if k not in ("sb",)},
     )
 
 

@@ -130,6 +130,23 @@ class BerzeriShabanaBeam(PlanarElement):
             "theta": sp.Matrix(theta),
         }
 
+    def node_interpolation(self, a, l):
+        """Matrix ``T`` (4, 8): the node coordinates ``(r, r_x)`` of the element field at ``a = x/l``.
+
+        ``T @ q`` is the position and axial slope of the interpolated centerline there;
+        at ``a = 0`` and ``a = 1`` it picks the element's own nodes.  A finer mesh whose
+        nodes take these values reproduces the cubic field exactly (element refinement).
+        """
+        a, l = float(a), float(l)
+        s = self.shape_functions(a, l)
+        ds = (-6 * a + 6 * a**2, l * (1 - 4 * a + 3 * a**2), 6 * a - 6 * a**2, l * (-2 * a + 3 * a**2))
+        T = np.zeros((4, 8))
+        for k in range(4):
+            for c in range(2):
+                T[c, 2 * k + c] = s[k]
+                T[2 + c, 2 * k + c] = ds[k] / l
+        return T
+
     def rotation_angle(self, q, node: int):
         # unchecked like evaluate(): used on whole trajectories, which may hold NaN after a failed solve
         q = np.asarray(q, dtype=float)

@@ -223,6 +223,27 @@ class OmarShabanaBeam(PlanarElement):
             raise ValueError(f"marker: expected unit coordinates (a_m, b_m) in [0, 1] x [-1/2, 1/2], got {marker!r}")
         return self.evaluate("stress", self.check_coordinates(q), self.check_parameters(p), m)["vm"][0]
 
+    def node_interpolation(self, a, l):
+        """Matrix ``T`` (6, 12): node coordinates ``(r, r_xi, r_eta)`` of the element field at ``a = xi/l``.
+
+        Position and ``r_xi`` from the cubic Hermite part on the centerline, ``r_eta``
+        from its linear interpolation; a finer mesh with these nodal values reproduces
+        the element's displacement field exactly.
+        """
+        a, l = float(a), float(l)
+        herm = (1 - 3 * a**2 + 2 * a**3, l * (a - 2 * a**2 + a**3), 3 * a**2 - 2 * a**3, l * (-(a**2) + a**3))
+        dherm = (-6 * a + 6 * a**2, l * (1 - 4 * a + 3 * a**2), 6 * a - 6 * a**2, l * (-2 * a + 3 * a**2))
+        slots = (0, 1, 3, 4)  # r1, r1_xi, r2, r2_xi among the six vector slots of q
+        T = np.zeros((6, 12))
+        for k, slot in enumerate(slots):
+            for c in range(2):
+                T[c, 2 * slot + c] = herm[k]
+                T[2 + c, 2 * slot + c] = dherm[k] / l
+        for c in range(2):
+            T[4 + c, 2 * 2 + c] = 1 - a
+            T[4 + c, 2 * 5 + c] = a
+        return T
+
     def rotation_angle(self, q, node: int):
         # unchecked like evaluate(): used on whole trajectories, which may hold NaN after a failed solve
         q = np.asarray(q, dtype=float)

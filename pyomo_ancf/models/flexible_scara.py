@@ -203,3 +203,47 @@ def rigid_motion_guess(scara_factory, phi_start, phi_final, tf, n=81, **factory_
         control_names=list(system.control_names),
         method=f"rigid motion {phi_start.tolist()} -> {phi_final.tolist()}",
     )
+
+
+def time_optimal_problem(scara: FlexibleScara, control="spline", bounds="penalty", k=10, tf_guess=5.0,
+                         u_max=1.0, mu=50.0):
+    """Publication I, Sect. 4.2: rest-to-rest in minimum time to the TCP at (1, 1) m.
+
+    ``control='spline'`` (``k`` equidistant nodes) or ``'free'``; ``bounds='penalty'``
+    (the papers' ``mu = 50`` penalty on ``|u_i| <= u_max``) or ``'hard'`` (bounds at the
+    mesh points); free final time in ``[0.5, 20]`` s, guess ``tf_guess``.
+    """
+    from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds
+    from pyomo_ancf.problem import OptimalControlProblem
+
+    if control not in ("spline", "free"):
+        raise ValueError(f"time_optimal_problem: control must be 'spline' or 'free', got {control!r}")
+    if bounds not in ("penalty", "hard"):
+        raise ValueError(f"time_optimal_problem: bounds must be 'penalty' or 'hard', got {bounds!r}")
+    x, y = scara.tcp_position
+    vx, vy = scara.tcp_velocity
+    return OptimalControlProblem(
+        dynamics=scara.system,
+        x0=scara.x0,
+        u_lower=-u_max,
+        u_upper=u_max,
+        control=CubicSpline(k) if control == "spline" else FreeControl(),
+        bounds=PenaltyBounds(mu) if bounds == "penalty" else HardBounds("points"),
+        tf=tf_guess,
+        free_final_time=True,
+        tf_bounds=(0.5, 20.0),
+        lagrange=1,
+        final_constraints=[x - 1.0, y - 1.0, vx, vy],
+        name="flexible_scara_time_optimal",
+    )
+
+
+#: absolute arm angles of the two elbow configurations that put the TCP at (1, 1) m
+ELBOW_RIGHT = (0.0, math.pi / 2)
+ELBOW_UP = (math.pi / 2, 0.0)
+
+
+def branch_of(scara: FlexibleScara, x_final) -> str:
+    """Which local optimum a final state belongs to: ``'elbow-right'`` (elbow near (1, 0)) or ``'elbow-up'``."""
+    elbow = scara.system.node_position(np.asarray(x_final, dtype=float), "arm1", -1)
+    return "elbow-right" if elbow[0] > elbow[1] else "elbow-up"

@@ -8,6 +8,13 @@ Build with :class:`MultibodyModel`, call :meth:`MultibodyModel.assemble` to get 
 from pyomo_ancf.multibody.model import Body, MultibodyModel
 from pyomo_ancf.multibody.system import MIN_SLOPE_NORM, FlexibleMultibodySystem
 from pyomo_ancf.multibody.statics import natural_frequencies, solve_static
+from pyomo_ancf.multibody.starts import (
+    RefinedStart,
+    RigidMotion,
+    RobotMismatch,
+    refine_solution,
+    rigid_configuration,
+)
 
 __all__ = [
     "Body",
@@ -16,4 +23,9 @@ __all__ = [
     "MIN_SLOPE_NORM",
     "natural_frequencies",
     "solve_static",
+    "RefinedStart",
+    "RigidMotion",
+    "RobotMismatch",
+    "refine_solution",
+    "rigid_configuration",
 ]

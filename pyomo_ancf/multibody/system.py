@@ -23,6 +23,7 @@ import scipy.sparse as sps
 import sympy as sp
 
 from pyomo_ancf.dynamics import Dynamics
+from pyomo_ancf.solver import FLEXIBLE_MULTIBODY
 from pyomo_ancf import sympy_bridge
 
 #: Smallest admissible norm of a nodal slope vector (dimensionless; 1 when undeformed).
@@ -96,6 +97,9 @@ class FlexibleMultibodySystem(Dynamics):
     gravity : ndarray (2,)
         Gravity vector [m/s^2].
     """
+
+    #: the library's Ipopt settings for ANCF collocations (see pyomo_ancf.solver.FLEXIBLE_MULTIBODY)
+    IPOPT_SETTINGS = dict(FLEXIBLE_MULTIBODY)
 
     def __init__(self, model):
         self.model = model
@@ -572,6 +576,8 @@ class FlexibleMultibodySystem(Dynamics):
         import pyomo.environ as pyo
 
         nq, n = self.n_coordinates, self.n_states
+        # solve_pyomo finds these on the block: a user's own model gets the flexible settings too
+        block.pyomo_ancf_ipopt_settings = self.ipopt_settings()
         wrap, params = self._pyomo_context(block, xi)
         # Mass matrix and gravity: time independent (functions of xi only).
         M, Qg = {}, {}
@@ -715,6 +721,54 @@ class FlexibleMultibodySystem(Dynamics):
                 raise ValueError(f"node {node} of body {body!r} is fixed; a force there does no work")
             Q[v] += F
         return Q
+
+    def body_element_coordinates(self, x, body):
+        """Element coordinate vectors of ``body``: shape (n_elements, nd) for one state
+        (n,) or (N, n_elements, nd) for many, fixed (supported) coordinates included."""
+        X = np.asarray(x, dtype=float)
+        single = X.ndim == 1
+        q = np.atleast_2d(X)[:, : self.n_coordinates]
+        if body not in self.model.bodies:
+            raise ValueError(f"body {body!r} does not exist; bodies: {sorted(self.model.bodies)}")
+        out = []
+        for e in range(self.model.bodies[body].n_elements):
+            g, ge = self._element_of[(body, e)]
+            out.append(np.where(g.valid[ge][None, :], q[:, g.idx_clip[ge]], g.fixed[ge][None, :]))
+        arr = np.stack(out, axis=1)
+        return arr[0] if single else arr
+
+    def coordinates_from_nodes(self, nodes, check_fixed=True, atol=1e-9):
+        """Generalized coordinates ``q`` (nq,) from nodal coordinates of every body.
+
+        Parameters
+        ----------
+        nodes : dict
+            ``{body: array (n_nodes, n_node_dofs)}`` for every body.  Nodes shared by a
+            revolute joint take the position of the body written last (they must agree).
+        check_fixed : bool
+            Refuse values that differ from a support's fixed coordinates by more than ``atol``.
+        """
+        q = np.full(self.n_coordinates, np.nan)
+        for bname, b in self.model.bodies.items():
+            if bname not in nodes:
+                raise ValueError(f"coordinates_from_nodes: no nodal values for body {bname!r}")
+            vals = np.asarray(nodes[bname], dtype=float)
+            if vals.shape != (b.n_nodes, b.element.n_node_dofs):
+                raise ValueError(
+                    f"coordinates_from_nodes: body {bname!r} needs shape {(b.n_nodes, b.element.n_node_dofs)}, "
+                    f"got {vals.shape}"
+                )
+            for k in range(b.n_nodes):
+                for c, (kind, val) in enumerate(self._cmap[(bname, k)]):
+                    if kind == "idx":
+                        q[val] = vals[k, c]
+                    elif check_fixed and abs(vals[k, c] - val) > atol:
+                        name = b.element.node_coordinates[c]
+                        raise ValueError(
+                            f"coordinates_from_nodes: body {bname!r} node {k} coordinate {name!r} is held at "
+                            f"{val!r} by a support, got {vals[k, c]!r}"
+                        )
+        return q
 
     def joint_angles(self, x, joint):
         """Relative cross-section rotation of a joint [rad] (body B minus body A / ground)."""

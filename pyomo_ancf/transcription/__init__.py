@@ -8,5 +8,6 @@ from pyomo_ancf.transcription.initial_guess import (
     SimulationGuess,
     WarmStart,
 )
+from pyomo_ancf.transcription.refinement import MeshRefinement, refine_mesh
 
-__all__ = ["Collocation", "CollocationModel", "Shooting", "ConstantGuess", "LinearGuess", "SimulationGuess", "WarmStart"]
+__all__ = ["Collocation", "CollocationModel", "Shooting", "ConstantGuess", "LinearGuess", "SimulationGuess", "WarmStart", "MeshRefinement", "refine_mesh"]
