@@ -97,8 +97,11 @@ _ALLOWED_LINEAR_SOLVERS = ("mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "par
 #:   with MUMPS' default threshold (1e-6) the factorization accepts tiny pivots, the
 #:   inertia comes out wrong and Ipopt regularizes the Hessian up to 1e14 and stalls.
 #: * ``mumps_pivot_order = 4`` (PORD, built into every MUMPS): with the stricter pivoting
-#:   MUMPS' automatic ordering gives catastrophic fill-in on these KKT matrices (a single
-#:   link with 8 elements: 35 s per iteration against 0.9 s with PORD).
+#:   MUMPS' automatic ordering gives catastrophic fill-in on these KKT matrices.  Measured
+#:   per Ipopt iteration, single link with 8 elements, nfe 30: automatic 35 s, AMD 2.7 s,
+#:   PORD 0.93 s, METIS 0.77 s.  METIS is faster per iteration but was measured to send the
+#:   flexible SCARA's first solve from a rigid motion astray (750 iterations, diverging,
+#:   against 103 with PORD): the ordering changes the pivot sequence and so the path.
 FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5, "mumps_pivot_order": 4})
 
 #: Kept for callers of the earlier name: the flexible settings plus an adaptive barrier.

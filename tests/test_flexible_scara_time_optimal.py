@@ -12,6 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_rigid_motion_guess_is_rest_to_rest_and_reaches_the_target():
+    """The older factory-based guess (kept for its users) agrees with the library's RigidMotion."""
     from pyomo_ancf.models.flexible_scara import flexible_scara, rigid_motion_guess
 
     guess = rigid_motion_guess(flexible_scara, (-np.pi / 4, 0.0), (0.0, np.pi / 2), 5.0, n=401, elements_per_arm=2)
@@ -23,6 +24,10 @@ def test_rigid_motion_guess_is_rest_to_rest_and_reaches_the_target():
     nq = scara.system.n_coordinates
     fd = np.gradient(guess.states[:, :nq], guess.t, axis=0)
     np.testing.assert_allclose(guess.states[5:-5, nq:], fd[5:-5], atol=1e-4)
+    from pyomo_ancf.multibody import RigidMotion
+
+    same = RigidMotion(final=(0.0, np.pi / 2), tf=5.0, controls="zero").solution(scara.system, guess.tau, 5.0)
+    np.testing.assert_allclose(same.states, guess.states, atol=1e-7)
 
 
 def test_quick_case_study_reaches_a_local_optimum_near_the_published_time(require_ipopt, tmp_path):
@@ -46,23 +51,45 @@ def test_quick_case_study_reaches_a_local_optimum_near_the_published_time(requir
 def test_mesh_refinement_converges_to_the_better_local_optimum(require_ipopt):
     """Refining 12 -> 24 -> 48 finite elements warm-starts each mesh from the last and stays fast.
 
-    Before the warm start set the derivative Vars from the collocation equations and
-    the refined meshes used a pivot tolerance of 0.1 in MUMPS, nfe >= 20 stalled
-    (dual infeasibility stuck at 1e-2, regularization 1e17+).  Measured with one
-    element per arm: tf = 3.69177 (nfe 12), 3.69661 (24), 3.66072 (48), 3.63590 (96),
-    3.63740 s (192): the mesh-converged optimum lies 2.45 % below the published
-    3.7289 s, the "better local optimum about 2.5 % below" of the issue.
+    Measured with one element per arm: tf = 3.69177 (nfe 12), 3.69661 (24), 3.66072 (48),
+    3.63590 (96) s; the published 3.7289 s is a different local optimum.
     """
-    sys.path.insert(0, str(ROOT / "case_studies"))
-    from flexible_scara_time_optimal import build_guess, make_problem, solve_from
-
-    from pyomo_ancf.models.flexible_scara import flexible_scara
+    from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
+    from pyomo_ancf.multibody import RigidMotion
+    from pyomo_ancf.solver import IpoptOptions
+    from pyomo_ancf.transcription import refine_mesh
 
     scara = flexible_scara(elements_per_arm=1)
-    problem = make_problem(scara, "spline", "penalty", 10)
+    problem = time_optimal_problem(scara)
     log = []
-    sol = solve_from(problem, build_guess("elbow-right", 1), [12, 24, 48], 3, 1000, False, log.append)
-    assert sol.optimal, log
-    assert len(log) == 3, log
-    assert sol.iterations < 80, log
-    assert sol.tf == pytest.approx(3.66072, rel=1e-3)
+    run = refine_mesh(problem, RigidMotion(final=ELBOW_RIGHT, tf=5.0), coarsest=12, min_nfe=48, max_nfe=48,
+                      options=IpoptOptions(extra={"mu_strategy": "adaptive"}), log=log.append)
+    assert [st.nfe for st in run.steps] == [12, 24, 48], log
+    assert all(st.status == "optimal" for st in run.steps), log
+    assert not run.converged  # tf still moves by 1e-2 between 24 and 48: more meshes are needed
+    assert run.steps[-1].iterations < 80, log
+    assert run.solution.tf == pytest.approx(3.66072, rel=1e-3)
+
+
+def test_four_elements_per_arm_continue_the_one_element_optimum(require_ipopt):
+    """The coarse-mesh optimum carried from 1 to 2 to 4 elements per arm converges in a few
+    iterations each (before the library chose the flexible Ipopt settings, 4 elements per arm
+    had not converged after 25 minutes).  Measured: 3.69177, 3.69986, 3.70030 s."""
+    from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, branch_of, flexible_scara, time_optimal_problem
+    from pyomo_ancf.multibody import RefinedStart, RigidMotion
+    from pyomo_ancf.solver import IpoptOptions
+    from pyomo_ancf.transcription import Collocation
+
+    opts = IpoptOptions(extra={"mu_strategy": "adaptive"})
+    start, tfs = RigidMotion(final=ELBOW_RIGHT, tf=5.0), []
+    for n in (1, 2, 4):
+        scara = flexible_scara(elements_per_arm=n)
+        sol = Collocation(nfe=12, ncp=3).solve(time_optimal_problem(scara), start, opts)
+        assert sol.optimal, (n, sol.status)
+        assert branch_of(scara, sol.states[-1]) == "elbow-right"
+        if n > 1:
+            assert sol.iterations < 40, (n, sol.iterations)
+        tfs.append(sol.tf)
+        start = RefinedStart(sol, scara.system)
+    assert tfs == pytest.approx([3.69177, 3.69986, 3.70030], abs=2e-5)
+    assert abs(tfs[2] - tfs[1]) < 0.1 * abs(tfs[1] - tfs[0])  # converging in the element count

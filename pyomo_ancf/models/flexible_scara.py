@@ -112,6 +112,7 @@ def sizing_scara(
     gravity: float = 9.81,
     marker=(0.0, 0.5),
     element: OmarShabanaBeam | None = None,
+    segments_per_arm: int | None = None,
 ) -> FlexibleScara:
     """Flexible SCARA of Publication III, Sect. 5.3 (Omar–Shabana beams, sizing).
 
@@ -123,13 +124,22 @@ def sizing_scara(
     [N m s/rad], TCP mass ``tip_mass`` [kg], gravity ``gravity`` [m/s^2] along
     -y.  Both arms start hanging vertically down, undeformed, at rest.
 
+    ``segments_per_arm`` (default: ``elements_per_arm``) design heights per arm, each shared
+    by ``elements_per_arm / segments_per_arm`` neighbouring elements: the same design space on
+    a finer mesh (``heights`` then gives one value per segment).
+
     One stress marker per element (``sigma1..``) at unit coordinates ``marker``:
     by default ``(0, 1/2)``, the upper fiber at the element's first node, where
     the bending moment of a hanging or cantilevered arm segment is largest.
     """
     el = element or OmarShabanaBeam(poisson=poisson)
     n = elements_per_arm
-    h = np.broadcast_to(np.asarray(heights, dtype=float).reshape(-1), (2 * n,))
+    segs = n if segments_per_arm is None else int(segments_per_arm)
+    if segs < 1 or n % segs:
+        raise ValueError(f"sizing_scara: segments_per_arm must divide elements_per_arm = {n}, got {segments_per_arm!r}")
+    per = n // segs
+    h_seg = np.broadcast_to(np.asarray(heights, dtype=float).reshape(-1), (2 * segs,))
+    h = np.repeat(h_seg, per)
     mb = MultibodyModel(gravity=gravity)
     down = -math.pi / 2
     common = dict(w=width, rho=rho, E=E, nu=nu)
@@ -142,9 +152,13 @@ def sizing_scara(
     mb.point_mass("arm2", -1, tip_mass)
     k = 0
     for arm in ("arm1", "arm2"):
+        for seg in range(segs):
+            k += 1
+            mb.design_parameter(f"h{k}", arm, "h", elements=list(range(seg * per, (seg + 1) * per)))
+    k = 0
+    for arm in ("arm1", "arm2"):
         for e in range(n):
             k += 1
-            mb.design_parameter(f"h{k}", arm, "h", elements=[e])
             mb.stress_marker(f"sigma{k}", arm, e, marker)
     return _finish(mb)
 

@@ -56,21 +56,24 @@ def robot_signature(system: FlexibleMultibodySystem) -> dict:
             if pname != "l":
                 vals = b.parameter_table[k]
                 params[pname] = tuple(np.round(vals, 12)) if np.ptp(vals) > 0 else round(float(vals[0]), 12)
-        sig[f"body {name!r}"] = (
-            type(b.element).__name__,
-            tuple(sorted(b.element.options.items())),
-            round(b.length, 12),
-            tuple(np.round(b.start, 12)),
-            round(b.angle, 12),
-            params,
-        )
+        sig[f"body {name!r}"] = {
+            "element": type(b.element).__name__,
+            "element options": tuple(sorted(b.element.options.items())),
+            "length": round(b.length, 12),
+            "start": tuple(float(v) for v in np.round(b.start, 12)),
+            "angle": round(b.angle, 12),
+            **params,
+        }
     for j in model.joints.values():
         a = None if j.body_a is None else (j.body_a, _material(model.bodies[j.body_a], j.node_a))
         sig[f"joint {j.name!r}"] = (j.kind, j.body_b, _material(model.bodies[j.body_b], j.node_b), a, j.damping)
     for m in model.motors.values():
         sig[f"motor {m.name!r}"] = (m.joint, m.sign)
     sig["point masses"] = tuple(sorted((b, _material(model.bodies[b], k), m) for b, k, m in model.point_masses))
-    sig["design parameters"] = tuple(model.design_parameters)
+    sig["design parameters"] = tuple(
+        (name, body, par, round(min(els) / model.bodies[body].n_elements, 12), round((max(els) + 1) / model.bodies[body].n_elements, 12))
+        for name, (body, par, els, _) in model.design_parameters.items()
+    )
     return sig
 
 
@@ -86,7 +89,14 @@ def check_same_robot(coarse: FlexibleMultibodySystem, fine: FlexibleMultibodySys
                                 f"got {type(system).__name__}")
     a, b = robot_signature(coarse), robot_signature(fine)
     for key in sorted(set(a) | set(b)):
-        if a.get(key) != b.get(key):
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict) and va != vb:
+            field = next(f for f in list(va) + list(vb) if va.get(f) != vb.get(f))
+            raise RobotMismatch(
+                f"element refinement: not the same robot: {key} has {field} = {va.get(field, 'missing')!r} in the "
+                f"solution's system and {vb.get(field, 'missing')!r} in the target system"
+            )
+        if va != vb:
             raise RobotMismatch(
                 f"element refinement: not the same robot: {key} is {a.get(key, 'missing')!r} in the solution's "
                 f"system and {b.get(key, 'missing')!r} in the target system"

@@ -1,0 +1,99 @@
+#!/usr/bin/env python
+"""How flexible collocations scale with the number of elements per body (a script, not a test).
+
+For the flexible SCARA (Publication I, Sect. 4.2; spline k = 10, penalty mu = 50) with
+N = 1, 2, 4, 8 elements per arm and the single flexible link of docs/flexible_arm.md with
+1 ... 16 elements, on one fixed mesh (Radau, nfe = 48 by default, ncp = 3), each count
+started the library's way (the first from a rigid motion, every further one from the
+previous optimum carried to more elements), prints: states, build time, hand-over time
+(NL writer), Ipopt iterations, time per iteration, solve time and the objective, and the
+iteration and per-iteration ratios against the first count.
+
+    python benchmarks/flexible_scaling.py [--nfe 48] [--scara 1 2 4 8] [--link 1 2 4 8 16]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+from pyomo_ancf.ancf import BerzeriShabanaBeam
+from pyomo_ancf.controls import FreeControl, HardBounds
+from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
+from pyomo_ancf.multibody import MultibodyModel, RefinedStart, RigidMotion
+from pyomo_ancf.problem import OptimalControlProblem
+from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.transcription import Collocation
+
+BEAM = BerzeriShabanaBeam()
+
+
+def flexible_link(n):
+    mb = MultibodyModel(gravity=None)
+    mb.add_body("arm", BEAM, 1.0, n, (0.0, 0.0), 0.0, rhoA=2.0, EA=300.0, EI=3.0)
+    mb.ground_joint("arm", 0, damping=0.1)
+    mb.motor("u", "arm")
+    mb.point_mass("arm", -1, 0.5)
+    return mb.assemble()
+
+
+def link_problem(link, turn=1.0, tf=1.5):
+    X, nq = link.state_symbols, link.n_coordinates
+    x, y = link.node_position_expressions("arm", -1)
+    vx, vy = link.node_velocity_expressions("arm", -1)
+    sx, sy = (link.coordinate_index("arm", 0, c) for c in ("sx", "sy"))
+    c, s = math.cos(turn), math.sin(turn)
+    return OptimalControlProblem(
+        dynamics=link, x0=link.x0, u_lower=-5.0, u_upper=5.0, control=FreeControl(), bounds=HardBounds(),
+        tf=tf, lagrange=link.control_symbols[0] ** 2,
+        final_constraints=[x - c, y - s, vx, vy, X[sy] * c - X[sx] * s, X[nq + sy] * c - X[nq + sx] * s],
+    )
+
+
+def run(label, counts, build, first_start, nfe, options):
+    rows, previous = [], None
+    for n in counts:
+        system, problem = build(n)
+        start = first_start if previous is None else RefinedStart(*previous)
+        t0 = time.perf_counter()
+        model = Collocation(nfe=nfe, ncp=3).transcribe(problem, start)
+        build_s = time.perf_counter() - t0
+        sol = model.solve(options)
+        it = max(sol.iterations, 1)
+        rows.append(dict(n=n, states=system.n_states, build=build_s, handover=sol.handover_seconds, it=sol.iterations,
+                         per_it=sol.solve_seconds / it, solve=sol.solve_seconds, objective=sol.objective,
+                         status=sol.status, tf=sol.tf))
+        print(f"  {label} {n:2d}: {sol.status}, {sol.iterations} iterations", flush=True)
+        if not sol.optimal:
+            break
+        previous = (sol, system)
+    base = rows[0]
+    print(f"\n{label} (nfe = {nfe}, ncp = 3)")
+    print(f"{'N':>3} {'states':>6} {'build s':>8} {'handover s':>10} {'iter':>5} {'s/iter':>7} {'solve s':>8} "
+          f"{'objective':>12} {'tf s':>8} {'iter/iter(1)':>12} {'s/iter per state*nfe vs first':>30}  status")
+    for r in rows:
+        lin = (r["per_it"] / (r["states"] * nfe)) / (base["per_it"] / (base["states"] * nfe))
+        print(f"{r['n']:>3} {r['states']:>6} {r['build']:>8.1f} {r['handover']:>10.1f} {r['it']:>5} {r['per_it']:>7.3f} "
+              f"{r['solve']:>8.1f} {r['objective']:>12.6f} {r['tf']:>8.4f} {r['it'] / max(base['it'], 1):>12.2f} "
+              f"{lin:>30.2f}  {r['status']}")
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--nfe", type=int, default=48)
+    ap.add_argument("--scara", type=int, nargs="*", default=[1, 2, 4, 8])
+    ap.add_argument("--link", type=int, nargs="*", default=[1, 2, 4, 8, 16])
+    args = ap.parse_args(argv)
+    if args.link:
+        run("single link", args.link, lambda n: (lambda s: (s, link_problem(s)))(flexible_link(n)),
+            RigidMotion(final=[1.0]), args.nfe, IpoptOptions())
+    if args.scara:
+        run("flexible SCARA", args.scara,
+            lambda n: (lambda sc: (sc.system, time_optimal_problem(sc)))(flexible_scara(elements_per_arm=n)),
+            RigidMotion(final=ELBOW_RIGHT, tf=5.0), args.nfe, IpoptOptions(extra={"mu_strategy": "adaptive"}))
+
+
+if __name__ == "__main__":
+    main()
