@@ -84,7 +84,7 @@ def table_solves(args):
     for n in args.elements:
         scara = flexible_scara(elements_per_arm=n)
         pb = make_problem(scara, "spline", "penalty", 10)
-        guess = build_guess("elbow-right", n)
+        guess = build_guess("elbow-right")  # a rigid motion, for any element count
         sol = Collocation(nfe=args.solve_nfe, ncp=3).solve(pb, guess, solver_options(max_iter=args.max_iter))
         per = sol.solve_seconds / max(sol.iterations, 1)
         print(f"{n:6d} {scara.system.n_states:6d} {sol.info.get('nl_variables', 0):8d} {sol.build_seconds:9.2f} "

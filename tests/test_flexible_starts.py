@@ -89,10 +89,8 @@ def test_rigid_motion_is_an_undeformed_rest_to_rest_turn_with_the_rigid_body_tor
     np.testing.assert_allclose(sol.states[2:-2, nq:], fd[2:-2], atol=5e-3)
     # inverse dynamics of a rigid link: u = J alpha + d omega, J = rhoA L^3 / 3 + m_tip L^2
     J = RHO_A * LENGTH**3 / 3 + TIP * LENGTH**2
-    s = 3 * tau**2 - 2 * tau**3
     omega = turn * (6 * tau - 6 * tau**2) / tf
     alpha = turn * (6 - 12 * tau) / tf**2
-    del s
     np.testing.assert_allclose(sol.controls[:, 0], J * alpha + DAMPING * omega, rtol=1e-6, atol=1e-6)
 
 
@@ -152,3 +150,49 @@ def test_carried_solution_has_a_small_collocation_residual(require_ipopt):
 
     carried, rigid = max_residual(RefinedStart(sol2, s2)), max_residual(RigidMotion(final=[1.0]))
     assert carried < 0.2 * rigid, (carried, rigid)
+
+
+@pytest.mark.parametrize("element", [BerzeriShabanaBeam(), sizing_scara(elements_per_arm=1).system.model.bodies["arm1"].element],
+                         ids=["berzeri_shabana", "omar_shabana"])
+def test_node_interpolation_slope_rows_are_the_derivative_of_the_position_rows(element):
+    """``T[2:4]`` (axial slope) against central differences of ``T[0:2]`` (position) in x = a l,
+    with a Taylor check: the difference error falls like h^2."""
+    l = 0.37
+    errors = []
+    for h in (1e-3, 5e-4):
+        for a in (0.0, 0.3, 0.8, 1.0):
+            fd = (element.node_interpolation(a + h, l)[:2] - element.node_interpolation(a - h, l)[:2]) / (2 * h * l)
+            errors.append(np.abs(fd - element.node_interpolation(a, l)[2:4]).max())
+    coarse, fine = max(errors[:4]), max(errors[4:])
+    assert fine < 1e-5
+    assert coarse / fine == pytest.approx(4.0, rel=0.05)  # second order: the rows are consistent
+    # at the element ends it picks the element's own nodes
+    nd = element.n_node_dofs
+    np.testing.assert_allclose(element.node_interpolation(0.0, l), np.eye(2 * nd)[:nd], atol=1e-15)
+    np.testing.assert_allclose(element.node_interpolation(1.0, l), np.eye(2 * nd)[nd:], atol=1e-15)
+
+
+def test_a_scaling_factor_suffix_reaches_ipopt(require_ipopt):
+    """solve_pyomo hands a model's scaling_factor Suffix to Ipopt as user scaling (same optimum)."""
+    import pyomo.environ as pyo
+
+    from pyomo_ancf.solver import solve_pyomo
+
+    def model(scaled):
+        m = pyo.ConcreteModel()
+        m.x = pyo.Var(initialize=1.0)
+        m.y = pyo.Var(initialize=1.0)
+        m.c = pyo.Constraint(expr=m.x + 1e3 * m.y == 2.0)
+        m.obj = pyo.Objective(expr=(m.x - 1.0) ** 2 + (1e3 * m.y) ** 2)
+        if scaled:
+            m.scaling_factor = pyo.Suffix(direction=pyo.Suffix.EXPORT)
+            m.scaling_factor[m.y] = 1e3
+        return m
+
+    plain, scaled = model(False), model(True)
+    r0, r1 = solve_pyomo(plain), solve_pyomo(scaled)
+    assert r0.status == r1.status == "optimal"
+    assert "nlp_scaling_method" not in r0.ipopt_options
+    assert r1.ipopt_options["nlp_scaling_method"] == "user-scaling"
+    assert pyo.value(scaled.x) == pytest.approx(pyo.value(plain.x), abs=1e-7)
+    assert pyo.value(scaled.x) == pytest.approx(1.5, abs=1e-7)

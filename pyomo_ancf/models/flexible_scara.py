@@ -183,40 +183,16 @@ def rigid_motion_guess(scara_factory, phi_start, phi_final, tf, n=81, **factory_
     n : int
         Number of samples in normalized time.
     """
-    from pyomo_ancf.solution import Solution
+    from pyomo_ancf.multibody.starts import RigidMotion
 
     if not tf > 0:
         raise ValueError(f"rigid_motion_guess: tf must be positive, got {tf!r}")
     phi_start, phi_final = np.asarray(phi_start, float), np.asarray(phi_final, float)
-    tau = np.linspace(0.0, 1.0, n)
-    s = 3 * tau**2 - 2 * tau**3
-    ds = 6 * tau - 6 * tau**2
-    poses = phi_start + np.outer(s, phi_final - phi_start)
-    first = scara_factory(phi1=poses[0, 0], phi2=poses[0, 1], **factory_kwargs)
-    nq = first.system.n_coordinates
-    Q = np.array([scara_factory(phi1=a, phi2=b, **factory_kwargs).x0[:nq] for a, b in poses])
-    # dq/dt = dq/dphi * dphi/dtau / tf, with dq/dphi from central differences of the pose map
-    h = 1e-6
-    dQ = np.zeros_like(Q)
-    for i, (a, b) in enumerate(poses):
-        rate = (phi_final - phi_start) * ds[i] / tf
-        for j, d in enumerate(np.eye(2) * h):
-            qp = scara_factory(phi1=a + d[0], phi2=b + d[1], **factory_kwargs).x0[:nq]
-            qm = scara_factory(phi1=a - d[0], phi2=b - d[1], **factory_kwargs).x0[:nq]
-            dQ[i] += (qp - qm) / (2 * h) * rate[j]
-    system = first.system
-    return Solution(
-        tau=tau,
-        states=np.hstack([Q, dQ]),
-        controls=np.zeros((n, system.n_controls)),
-        tf=tf,
-        objective=float("nan"),
-        status="guess",
-        xi=np.asarray(system.parameter_values, dtype=float),
-        state_names=list(system.state_names),
-        control_names=list(system.control_names),
-        method=f"rigid motion {phi_start.tolist()} -> {phi_final.tolist()}",
-    )
+    # the library's rigid motion of the robot built in its start pose (same smooth step)
+    system = scara_factory(phi1=phi_start[0], phi2=phi_start[1], **factory_kwargs).system
+    sol = RigidMotion(start=phi_start, final=phi_final, tf=tf, controls="zero").solution(system, np.linspace(0.0, 1.0, n), tf)
+    sol.method = f"rigid motion {phi_start.tolist()} -> {phi_final.tolist()}"
+    return sol
 
 
 def time_optimal_problem(scara: FlexibleScara, control="spline", bounds="penalty", k=10, tf_guess=5.0,
