@@ -86,12 +86,18 @@ class Dynamics(abc.ABC):
     #: Ipopt options this kind of model needs to converge (see :meth:`ipopt_settings`).
     IPOPT_SETTINGS: dict = {}
 
-    def ipopt_settings(self) -> dict:
+    def ipopt_settings(self, n_variables: int | None = None) -> dict:
         """Ipopt options the library chooses for collocations of this model.
 
         :class:`~pyomo_ancf.transcription.Collocation` and
         :func:`~pyomo_ancf.solver.solve_pyomo` apply them under the user's own
         ``IpoptOptions.extra`` (which win).  Empty for ordinary ODE models.
+
+        Parameters
+        ----------
+        n_variables : int, optional
+            Unknowns of the NLP the model ends up in (``solve_pyomo`` passes it), for
+            settings that depend on the size of the problem.
         """
         return dict(self.IPOPT_SETTINGS)
 

@@ -104,6 +104,20 @@ _ALLOWED_LINEAR_SOLVERS = ("mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "par
 #:   against 103 with PORD): the ordering changes the pivot sequence and so the path.
 FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5, "mumps_pivot_order": 4})
 
+#: Above this many NLP unknowns the flexible settings take :data:`FLEXIBLE_MULTIBODY_LARGE`.
+FLEXIBLE_LARGE_NLP = 20000
+
+#: ``mumps_pivot_order = 6`` (QAMD, approximate minimum degree with detection of
+#: quasi-dense rows) for large flexible NLPs.  On the finer time meshes PORD's
+#: factorizations grow far faster than the matrix: flexible SCARA, 1 element per arm,
+#: spline control, nfe 192 (31,000 unknowns): PORD about 40 s per Ipopt iteration and no
+#: convergence from the nfe-96 solution (regularization to 1e8), QAMD 16 iterations in
+#: 43 s; nfe 384 with free control and fixed tf (64,500 unknowns): 3 iterations in
+#: 176 s (PORD) against 19-27 s (QAMD).  On the small first solves PORD stays: from the
+#: rigid start at nfe 12 (2,000 unknowns) it converges in 103 iterations where QAMD
+#: wandered off (300 iterations, tf 4.8 s).
+FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_pivot_order": 6})
+
 #: Kept for callers of the earlier name: the flexible settings plus an adaptive barrier.
 FLEXIBLE_WARM_START = MappingProxyType({**FLEXIBLE_MULTIBODY, "mu_strategy": "adaptive"})
 
@@ -313,18 +327,25 @@ class _Progress:
         return True
 
 
-def model_ipopt_settings(model) -> dict:
+def model_ipopt_settings(model, n_variables: int | None = None) -> dict:
     """Ipopt options that the package's model parts ask for, collected from ``model``.
 
     A system's ``add_to_pyomo`` records its :meth:`~pyomo_ancf.dynamics.Dynamics.ipopt_settings`
-    on the block it writes to (attribute ``pyomo_ancf_ipopt_settings``), so that a user's
-    own Pyomo model with a flexible arm in it is solved with the settings it needs.
+    on the block it writes to (attribute ``pyomo_ancf_ipopt_settings``: a dict, or a
+    callable of the NLP's number of unknowns ``n_variables``), so that a user's own Pyomo
+    model with a flexible arm in it is solved with the settings it needs.
     """
     import pyomo.environ as pyo
 
-    found = dict(getattr(model, "pyomo_ancf_ipopt_settings", None) or {})
+    def settings(owner):
+        entry = getattr(owner, "pyomo_ancf_ipopt_settings", None)
+        if callable(entry):
+            entry = entry(n_variables)
+        return dict(entry or {})
+
+    found = settings(model)
     for blk in model.component_data_objects(pyo.Block, descend_into=True):
-        found.update(getattr(blk, "pyomo_ancf_ipopt_settings", None) or {})
+        found.update(settings(blk))
     return found
 
 
@@ -354,7 +375,7 @@ def solve_pyomo(model, options: IpoptOptions | None = None) -> SolveReport:
         return progress(iter_count, obj_value, inf_pr, inf_du, mu)
 
     problem = CyIpoptNLP(nlp, intermediate_callback=callback)
-    ipopt_options = {**model_ipopt_settings(model), **options.as_ipopt()}
+    ipopt_options = {**model_ipopt_settings(model, nlp.n_primals()), **options.as_ipopt()}
     # A `scaling_factor` Suffix on the model (e.g. written by an ANCF system's add_to_pyomo)
     # is Ipopt's user scaling; CyIpoptNLP reads it but leaves passing it on to the caller.
     obj_s, x_s, g_s = problem.scaling_factors()

@@ -221,3 +221,69 @@ def test_collocation_interpolant_derivative_matches_finite_differences(require_i
     h = 1e-6
     fd = (sol.state_at(s + h) - sol.state_at(s - h)) / (2 * h)
     np.testing.assert_allclose(sol.state_at(s, derivative=1), fd, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("scheme", ["radau", "legendre"])
+def test_compact_form_solves_the_same_discrete_equations(require_ipopt, scheme):
+    """Derivatives as expressions of the states: the same optimum with fewer unknowns and rows."""
+    a, b, q, r = 0.5, 1.0, 2.0, 0.5
+    x, u = sp.symbols("x u")
+    lq = OptimalControlProblem(
+        SymbolicDynamics([x], [u], [a * x + b * u]), x0=[1.0], tf=1.0, lagrange=(q * x**2 + r * u**2) / 2
+    )
+    for pb, guess in ((double_integrator(CubicSpline(6)), LinearGuess()), (lq, None)):
+        classic = Collocation(nfe=12, ncp=3, scheme=scheme, form="classic").solve(pb, guess)
+        compact = Collocation(nfe=12, ncp=3, scheme=scheme, form="compact").solve(pb, guess)
+        assert classic.status == compact.status == "optimal"
+        assert compact.tf == pytest.approx(classic.tf, rel=1e-9)
+        assert compact.objective == pytest.approx(classic.objective, rel=1e-9)
+        np.testing.assert_allclose(compact.states, classic.states, atol=1e-7)
+        np.testing.assert_allclose(compact.costates, classic.costates, atol=1e-5)
+        # one derivative unknown and one row fewer per state and collocation point (and for the cost state)
+        n_rows = 12 * 3 * (pb.n_states + 1)
+        assert classic.info["nl_variables"] - compact.info["nl_variables"] == n_rows
+        assert classic.info["nl_constraints"] - compact.info["nl_constraints"] == n_rows
+
+
+def test_compact_form_keeps_a_users_constraint_on_dx_meaningful(require_ipopt):
+    """A constraint on dx brings back the collocation rows of the dx it uses."""
+    import pyomo.environ as pyo
+
+    results = {}
+    for form in ("classic", "compact"):
+        cm = Collocation(nfe=20, ncp=3, form=form).transcribe(double_integrator(), LinearGuess())
+        m = cm.model
+        # cap the acceleration dv/dtau = tf u at 0.5 tf (u <= 0.5, braking still at -1): accelerate for
+        # t1, brake for t2 = t1 / 2, 0.375 t1^2 = 1, so tf = 1.5 t1 = sqrt(6)
+        pts = [t for t in m.tau if t > 0]
+        m.accel = pyo.Constraint(pts, rule=lambda _m, t: _m.dx[t, 1] <= 0.5 * _m.tf)
+        sol = cm.solve()
+        assert sol.status == "optimal"
+        results[form] = sol.tf
+        # after the solve dx holds the scheme's derivative of the states
+        t = pts[5]
+        assert pyo.value(m.dx[t, 0]) == pytest.approx(pyo.value(m.tf * m.x[t, 1]), rel=1e-7)
+    assert results["compact"] == pytest.approx(results["classic"], rel=1e-9)
+    assert results["compact"] == pytest.approx(np.sqrt(6.0), abs=1e-3)  # the switch falls inside an element
+
+
+def test_flexible_settings_switch_ordering_for_large_nlps():
+    from pyomo_ancf.models.flexible_scara import flexible_scara
+    from pyomo_ancf.solver import FLEXIBLE_LARGE_NLP, FLEXIBLE_MULTIBODY, model_ipopt_settings
+
+    system = flexible_scara(elements_per_arm=1).system
+    assert system.ipopt_settings() == dict(FLEXIBLE_MULTIBODY)
+    assert system.ipopt_settings(FLEXIBLE_LARGE_NLP)["mumps_pivot_order"] == 4  # PORD
+    assert system.ipopt_settings(FLEXIBLE_LARGE_NLP + 1)["mumps_pivot_order"] == 6  # QAMD
+    assert system.ipopt_settings(FLEXIBLE_LARGE_NLP + 1)["mumps_pivtol"] == FLEXIBLE_MULTIBODY["mumps_pivtol"]
+
+    import pyomo.environ as pyo
+
+    m = pyo.ConcreteModel()
+    m.b = pyo.Block()
+    m.b.pyomo_ancf_ipopt_settings = system.ipopt_settings
+    m.c = pyo.Block()
+    m.c.pyomo_ancf_ipopt_settings = {"mu_strategy": "adaptive"}
+    assert model_ipopt_settings(m, 10)["mumps_pivot_order"] == 4
+    big = model_ipopt_settings(m, 10 ** 6)
+    assert big["mumps_pivot_order"] == 6 and big["mu_strategy"] == "adaptive"

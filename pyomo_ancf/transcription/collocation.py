@@ -46,6 +46,7 @@ from pyomo_ancf.solver import IpoptOptions, solve_pyomo
 from pyomo_ancf.transcription.initial_guess import as_guess
 
 _SCHEMES = {"radau": "LAGRANGE-RADAU", "legendre": "LAGRANGE-LEGENDRE"}
+_FORMS = ("compact", "classic")
 
 
 @dataclass(frozen=True)
@@ -59,11 +60,22 @@ class Collocation:
     ncp : int
         Collocation points per element.
     scheme : {'radau', 'legendre'}
+    form : {'classic', 'compact'}
+        How the derivatives enter the NLP.  ``'classic'`` (default): Pyomo.DAE's own
+        form, ``dx`` an unknown with one ``dx_disc_eq`` row per state and point.
+        ``'compact'``: the ODE rows use the derivative as the scheme defines it, a linear
+        combination of the element's states (``model.dx_expr``), so ``dx`` is no unknown
+        of the NLP and its rows ``dx_disc_eq`` are inactive (re-activated where a
+        constraint of the user's refers to ``dx``); ``model.dx`` still exists and holds
+        the derivative values after a solve.  Both solve the same discrete equations.
+        Measured: rigid SCARA nfe 100, 4,221 -> 2,721 unknowns, 44 -> 41 iterations, same
+        tf to 1e-10; the flexible SCARA at nfe 192 converged in the classic form only.
     """
 
     nfe: int = 50
     ncp: int = 3
     scheme: str = "radau"
+    form: str = "classic"
 
     def __post_init__(self):
         if not isinstance(self.nfe, (int, np.integer)) or self.nfe < 1:
@@ -72,6 +84,8 @@ class Collocation:
             raise ValueError(f"Collocation.ncp must be an integer in 1..10, got {self.ncp!r}")
         if self.scheme not in _SCHEMES:
             raise ValueError(f"Collocation.scheme must be one of {sorted(_SCHEMES)}, got {self.scheme!r}")
+        if self.form not in _FORMS:
+            raise ValueError(f"Collocation.form must be one of {_FORMS}, got {self.form!r}")
 
     def transcribe(self, problem: OptimalControlProblem, initial_guess=None) -> "CollocationModel":
         """Build the Pyomo model (not solved)."""
@@ -196,8 +210,10 @@ class CollocationModel:
             m.x[0.0, i].fix(float(pb.x0[i]))
 
         # dynamics, written by the system itself; rows at inactive points are switched off
+        compact = col.form == "compact"
+        dxdt = _compact_derivative(m, "dx", "dx_disc_eq", "dx_expr") if compact else m.dx
         m.ode = pyo.Block()
-        ode = dyn.add_to_pyomo(m.ode, m.tau, m.x, m.dx, m.u, m.xi, m.tf)
+        ode = dyn.add_to_pyomo(m.ode, m.tau, m.x, dxdt, m.u, m.xi, m.tf)
         self.ode = ode
         for t, a in zip(tau, active):
             if not a:
@@ -261,8 +277,9 @@ class CollocationModel:
 
         if has_cost:
             m.cost[0.0].fix(0.0)
+            dcost = _compact_derivative(m, "dcost", "dcost_disc_eq", "dcost_expr") if compact else m.dcost
             m.cost_ode = pyo.Constraint(
-                active_pts, rule=lambda _m, t: _m.dcost[t] == _m.tf * (L(*vals(_m, t)) + penalty(_m, t))
+                active_pts, rule=lambda _m, t: dcost[t] == _m.tf * (L(*vals(_m, t)) + penalty(_m, t))
             )
 
         # final and path constraints
@@ -345,7 +362,13 @@ class CollocationModel:
     # -- solving ---------------------------------------------------------------
     def solve(self, options: IpoptOptions | None = None) -> Solution:
         """Hand the model to Ipopt; return a Solution whose ``status`` says what happened."""
+        if self.collocation.form == "compact":
+            _keep_rows_of_used_derivatives(self.model)
         report = solve_pyomo(self.model, options or IpoptOptions())
+        if self.collocation.form == "compact":
+            # dx is no unknown of the compact NLP: give it the values the scheme defines
+            _assign_from_equations(self.model.dx_disc_eq)
+            _assign_from_equations(getattr(self.model, "dcost_disc_eq", None))
         sol = self.to_solution()
         sol.status = report.status
         sol.message = report.message
@@ -423,6 +446,68 @@ class CollocationModel:
             E = pb.dynamics.mass_matrix(X[r], xi)
             lam[r] = -(E.T @ mu) / self._weights[t]
         return lam
+
+
+class _DerivativeMap:
+    """``d[t, i]``: the scheme's expression where it defines one, else the DerivativeVar.
+
+    The DerivativeVar remains only at points with no collocation row (Radau's
+    ``tau = 0``), where the dynamics' rows are inactive anyway.
+    """
+
+    def __init__(self, expr, var):
+        self._expr, self._var = expr, var
+
+    def __getitem__(self, key):
+        return self._expr[key] if key in self._expr else self._var[key]
+
+
+def _compact_derivative(m, var_name, rows_name, expr_name):
+    """Derivatives as Expressions of the states (the right-hand sides of Pyomo.DAE's rows).
+
+    ``dae.collocation`` writes ``dx[t] == sum_j a_j x[t_j] / h`` for every collocation
+    point; the right-hand side becomes ``model.<expr_name>[t]`` and the row is
+    deactivated, so the NLP carries neither the derivative unknowns nor their rows.
+    """
+    import pyomo.environ as pyo
+
+    rows = getattr(m, rows_name)
+    keys = list(rows.keys())
+    m.add_component(expr_name, pyo.Expression(keys, initialize={k: rows[k].expr.args[1] for k in keys}))
+    rows.deactivate()
+    return _DerivativeMap(getattr(m, expr_name), getattr(m, var_name))
+
+
+def _keep_rows_of_used_derivatives(m) -> None:
+    """Re-activate the collocation row of every ``dx`` a user's own constraint refers to.
+
+    In the compact form ``dx`` is not tied to the states; a constraint a user added on
+    ``dx`` would otherwise constrain a free variable.  Only constraints outside the
+    model's own components are searched.
+    """
+    import pyomo.environ as pyo
+    from pyomo.core.expr.visitor import identify_variables
+
+    own = {"ode", "cost_ode", "final", "path", "u_bound", "slack_up_def", "slack_lo_def", "dx_disc_eq",
+           "dcost_disc_eq", "x_tau_cont_eq", "cost_tau_cont_eq"}
+    derivs = [(m.dx, m.dx_disc_eq)]
+    if hasattr(m, "dcost"):
+        derivs.append((m.dcost, m.dcost_disc_eq))
+    index = {}
+    for var, rows in derivs:
+        for k in rows:
+            index[id(var[k])] = rows[k]
+    for comp in m.component_objects(pyo.Constraint, active=True, descend_into=True):
+        block = comp.parent_block()
+        if (block is m and comp.local_name in own) or (block is not m and block.local_name == "ode"):
+            continue
+        for con in comp.values():
+            if not con.active:
+                continue
+            for v in identify_variables(con.body, include_fixed=False):
+                row = index.get(id(v))
+                if row is not None and not row.active:
+                    row.activate()
 
 
 def _assign_from_equations(con) -> None:
