@@ -42,7 +42,7 @@ import numpy as np
 from pyomo_ancf.case_study import Stopwatch, float_in, format_table, int_at_least, output_directory, positive_float, say, write_summary
 from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
 from pyomo_ancf.models.flexible_scara import sizing_scara
-from pyomo_ancf.models.sizing import GRAVITY, SIGMA_MAX, TARGET, beam_mass, control_stage, sizing_problem
+from pyomo_ancf.models.sizing import GRAVITY, SIGMA_MAX, TARGET, beam_mass, control_stage, sizing_problem, verify_design
 from pyomo_ancf.solver import FLEXIBLE_WARM_START, IpoptOptions
 
 PAPER = {"mass_initial": 0.1040, "mass_final": 0.0450, "reduction_percent": 56.7, "fd_seconds": 592.4, "adjoint_seconds": 52.2}
@@ -220,9 +220,20 @@ def main(argv=None) -> int:
     ap.add_argument("--poisson", choices=("centerline", "plane_stress"), default="centerline",
                     help="Poisson coupling of the Omar-Shabana element (default %(default)s)")
     ap.add_argument("--nu", type=float_in(0.0, 0.5, upper_open=True), default=0.3, help="Poisson ratio (default %(default)s)")
+    ap.add_argument("--verify", action="store_true",
+                    help="re-simulate the sized design on a finer model (see pyomo_ancf.models.sizing.verify_design) and "
+                         "write summary.json 'verification'")
+    ap.add_argument("--verify-elements", type=int_at_least(1), default=None, metavar="N",
+                    help="verifier: elements per arm (default twice the design's 2)")
+    ap.add_argument("--verify-dt", type=positive_float, default=None, help="verifier: time step [s] (default dt / 4)")
+    ap.add_argument("--verify-scheme", choices=("implicit_euler", "trapezoidal"), default="implicit_euler")
     ap.add_argument("--no-figures", action="store_true")
     args = ap.parse_args(argv)
     cfg = settings(args.quick, args)
+    if args.verify_elements is not None and args.verify_elements < 2:
+        ap.error(f"--verify-elements {args.verify_elements} is coarser than the design's 2 elements per arm")
+    if args.verify_dt is not None and args.verify_dt > cfg["dt"]:
+        ap.error(f"--verify-dt {args.verify_dt} s is coarser than the design's dt = {cfg['dt']} s")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     clock = Stopwatch()
@@ -286,6 +297,18 @@ def main(argv=None) -> int:
     summary["gradient_detail"] = gt
     summary["gradient_winner"] = min(("adjoint", "forward"), key=lambda k: gt[k])
     write_summary(out, summary)
+
+    # -- verification on a finer model -------------------------------------------------------------------
+    if args.verify:
+        say("verifying the design on a finer model ...")
+        ver = verify_design(h, sol2.node_values, elements_per_arm=2, dt=cfg["dt"], verify_elements_per_arm=args.verify_elements,
+                            verify_dt=args.verify_dt, scheme=args.verify_scheme, gravity=args.gravity,
+                            scara_kwargs=dict(marker=(args.marker, 0.5), poisson=args.poisson, nu=args.nu))
+        summary["verification"] = ver
+        write_summary(out, summary)
+        say(f"verification ({ver['elements_per_arm']} elements per arm, dt = {ver['dt']:g} s, {ver['scheme']}): "
+            f"{ver['verdict']}; TCP defect {ver['tcp_defect']['position']:.3g} m / {ver['tcp_defect']['velocity']:.3g} m/s, "
+            f"max stress ratio {ver['max_stress_ratio']:.3g}" + "".join(f"\n  - {r}" for r in ver["reasons"]))
 
     # -- collocation ---------------------------------------------------------------------------------
     if args.collocation:

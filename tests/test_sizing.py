@@ -162,8 +162,9 @@ def test_modified_newton_matches_full_newton():
     U = np.column_stack([3 * np.sin(5 * t), -2 * np.sin(5 * t)])
     xi = s.system.parameter_values
     Xm = ImplicitEuler(tol=1e-12, newton="modified").simulate(cd, s.x0, U, xi, 0.01)
-    # full Newton with a residual test reachable for this stiff system (see ImplicitEuler)
-    Xf = ImplicitEuler(tol=1e-7, max_newton=50).simulate(cd, s.x0, U, xi, 0.01)
+    # full Newton, residual test scaled by the size of its terms (reachable for this stiff system; the
+    # absolute test "state" needed tol = 1e-7 here)
+    Xf = ImplicitEuler(tol=1e-12, max_newton=50).simulate(cd, s.x0, U, xi, 0.01)
     assert np.max(np.abs(Xm - Xf)) <= 1e-8 * (1 + np.max(np.abs(Xf)))
 
 
@@ -172,7 +173,7 @@ def test_quick_case_study_converges_with_the_stress_limit_active(tmp_path, requi
     # measured 0.1040 -> 0.0345 kg, heights (10.6, 2.0, 12.0, 2.0) mm
     out = tmp_path / "sizing"
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "case_studies" / "flexible_scara_sizing.py"), "--quick", "--out", str(out)],
+        [sys.executable, str(ROOT / "case_studies" / "flexible_scara_sizing.py"), "--quick", "--verify", "--out", str(out)],
         capture_output=True, text=True, timeout=600,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -194,6 +195,11 @@ def test_quick_case_study_converges_with_the_stress_limit_active(tmp_path, requi
     assert abs(summary["max_stress_ratio"] - 1.0) <= 1e-5
     h = summary["heights"]
     assert h[1] < h[0] and h[3] < h[2]  # within each arm the outer element is the thinner one
+    # the verifier (4 elements per arm, dt / 4) on the marker-constrained design (issue 14)
+    ver = summary["verification"]
+    assert ver["elements_per_arm"] == 4 and ver["dt"] == pytest.approx(0.0025)
+    assert set(ver["tcp_defect"]) == {"position", "velocity"} and ver["verdict"] in ("feasible", "infeasible")
+    assert ver["max_stress_ratio"] > 1.0 and ver["verdict"] == "infeasible"  # the marker misses the bending stress
 
 
 @pytest.mark.parametrize("where, n_points", [("points", 8), ("elements", 5)])

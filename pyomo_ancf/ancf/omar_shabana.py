@@ -223,6 +223,160 @@ class OmarShabanaBeam(PlanarElement):
             raise ValueError(f"marker: expected unit coordinates (a_m, b_m) in [0, 1] x [-1/2, 1/2], got {marker!r}")
         return self.evaluate("stress", self.check_coordinates(q), self.check_parameters(p), m)["vm"][0]
 
+    @staticmethod
+    def check_stress_point(a, b, what: str = "stress point"):
+        """``(a, b)`` as floats, refused with the value named unless ``a in [0, 1]`` and ``b in [-1/2, 1/2]``."""
+        try:
+            a_f, b_f = float(a), float(b)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what}: expected unit coordinates (a, b) as numbers, got ({a!r}, {b!r})") from None
+        if not (0.0 <= a_f <= 1.0):
+            raise ValueError(f"{what}: a = {a_f!r} lies outside the element (unit coordinate along the axis, 0 <= a <= 1)")
+        if not (-0.5 <= b_f <= 0.5):
+            raise ValueError(f"{what}: fibre b = {b_f!r} lies outside the section (unit coordinate across the height, "
+                             f"-1/2 <= b <= 1/2)")
+        return a_f, b_f
+
+    @staticmethod
+    def _centerline_rows(a, l):
+        """Rows ``A1, A2`` (2, 12) with ``r' = A1 q``, ``r'' = A2 q`` at ``a`` (derivatives in ``xi = a l``),
+        and their derivatives with respect to ``l``."""
+        d1 = (-6 * a + 6 * a**2, 1 - 4 * a + 3 * a**2, 6 * a - 6 * a**2, -2 * a + 3 * a**2)
+        d2 = (-6 + 12 * a, -4 + 6 * a, 6 - 12 * a, -2 + 6 * a)
+        slots = (0, 1, 3, 4)  # r1, r1_xi, r2, r2_xi
+        A1, A2, A1l, A2l = (np.zeros((2, 12)) for _ in range(4))
+        for k, slot in enumerate(slots):
+            position = k in (0, 2)
+            # positions carry 1/l (r') and 1/l^2 (r''), slopes 1 and 1/l
+            c1, c2 = (1 / l, 1 / l**2) if position else (1.0, 1 / l)
+            c1l, c2l = (-1 / l**2, -2 / l**3) if position else (0.0, -1 / l**2)
+            for c in range(2):
+                A1[c, 2 * slot + c] = d1[k] * c1
+                A2[c, 2 * slot + c] = d2[k] * c2
+                A1l[c, 2 * slot + c] = d1[k] * c1l
+                A2l[c, 2 * slot + c] = d2[k] * c2l
+        return A1, A2, A1l, A2l
+
+    def beam_stress(self, q, p, a, b, gradients: bool = False):
+        """Axial stress of the centerline's beam kinematics ``sigma = E (eps - b h kappa)`` [Pa].
+
+        Recovered from the element's cubic Hermite centerline ``r(xi)`` alone (no sympy,
+        no cache): axial strain ``eps = |r'| - 1``, signed curvature
+        ``kappa = (r' x r'') / |r'|^3`` (counterclockwise positive), fibre at
+        ``eta = b h`` along the left normal of the centerline (``b = +1/2`` is the fibre
+        on the side of ``r_eta`` in the reference), so ``b = +-1/2`` gives
+        ``sigma = E (eps -+ kappa h / 2)``.  The bending part is linear along the
+        element (``kappa`` of a cubic), unlike the model's own stress, whose bending
+        part comes from the linearly interpolated ``r_eta`` and is constant per element.
+        Shear and transverse stresses vanish at the outer fibres of a beam, so there
+        ``|sigma|`` is the von Mises value.
+
+        Parameters
+        ----------
+        q : (12,) or (12, N)
+        p : (6,)
+            ``(l, h, w, rho, E, nu)``.
+        a, b : float
+            Unit coordinates along the axis ``[0, 1]`` and across the height ``[-1/2, 1/2]``.
+        gradients : bool
+            Also return ``dsigma/dq (12,) or (12, N)`` and ``dsigma/dp (6,) or (6, N)``.
+        """
+        a, b = self.check_stress_point(a, b)
+        Q = np.asarray(q, dtype=float)
+        single = Q.ndim == 1
+        Q = Q.reshape(12, -1)
+        P = np.asarray(p, dtype=float).reshape(-1)
+        l, h, E = P[0], P[1], P[4]
+        A1, A2, A1l, A2l = self._centerline_rows(a, l)
+        s, c = A1 @ Q, A2 @ Q  # (2, N)
+        n = np.sqrt(s[0] ** 2 + s[1] ** 2)
+        cross = s[0] * c[1] - s[1] * c[0]
+        kappa = cross / n**3
+        eps = n - 1.0
+        sig = E * (eps - b * h * kappa)
+        if not gradients:
+            return sig[0] if single else sig
+        # d/ds and d/dc of eps and kappa, (2, N)
+        deps_ds = s / n
+        dk_ds = np.stack([c[1], -c[0]]) / n**3 - 3.0 * cross * s / n**5
+        dk_dc = np.stack([-s[1], s[0]]) / n**3
+        g_s = E * (deps_ds - b * h * dk_ds)
+        g_c = E * (-b * h * dk_dc)
+        dq = A1.T @ g_s + A2.T @ g_c  # (12, N)
+        dp = np.zeros((P.size, Q.shape[1]))
+        dp[0] = np.sum(g_s * (A1l @ Q), axis=0) + np.sum(g_c * (A2l @ Q), axis=0)
+        dp[1] = -E * b * kappa
+        dp[4] = eps - b * h * kappa
+        if single:
+            return sig[0], dq[:, 0], dp[:, 0]
+        return sig, dq, dp
+
+    def axial_stress(self, q, p, a, b, gradients: bool = False):
+        """The model's own axial stress ``S_xx`` at unit coordinates ``(a, b)`` [Pa], in numpy.
+
+        The first component of the second Piola–Kirchhoff stress of the element's
+        energy (``stress`` output of the generated code, same variant): for
+        ``poisson="centerline"`` ``S_xx = E Exx(a, b) + (E/(1-nu^2) - E) Exx(a, 0) + E nu/(1-nu^2) Eyy(a, 0)``,
+        for ``"plane_stress"`` ``S_xx = E/(1-nu^2) (Exx(a, b) + nu Eyy(a, b))``, with the
+        Green–Lagrange strains of ``r_xi(a, b) = r'(a) + b h (t2 - t1)/l`` and
+        ``r_eta(a) = (1-a) t1 + a t2``.  Shapes as in :meth:`beam_stress`.
+        """
+        a, b = self.check_stress_point(a, b)
+        Q = np.asarray(q, dtype=float)
+        single = Q.ndim == 1
+        Q = Q.reshape(12, -1)
+        P = np.asarray(p, dtype=float).reshape(-1)
+        l, h, E, nu = P[0], P[1], P[4], P[5]
+        A1, _, A1l, _ = self._centerline_rows(a, l)
+        G = np.zeros((2, 12))  # (t2 - t1) / l
+        T = np.zeros((2, 12))  # r_eta(a)
+        for c in range(2):
+            G[c, 4 + c], G[c, 10 + c] = -1.0 / l, 1.0 / l
+            T[c, 4 + c], T[c, 10 + c] = 1.0 - a, a
+        Gl = -G / l
+        s0, g, t = A1 @ Q, G @ Q, T @ Q
+        Eyy = 0.5 * (t[0] ** 2 + t[1] ** 2 - 1.0)
+        c_ps = E / (1.0 - nu**2)
+        centerline = self.options["poisson"] == "centerline"
+
+        def exx(bb):
+            sb = s0 + bb * h * g
+            return sb, 0.5 * (sb[0] ** 2 + sb[1] ** 2 - 1.0)
+
+        sb, Exx_b = exx(b)
+        if centerline:
+            sc, Exx_c = s0, 0.5 * (s0[0] ** 2 + s0[1] ** 2 - 1.0)
+            S = E * Exx_b + (c_ps - E) * Exx_c + c_ps * nu * Eyy
+        else:
+            S = c_ps * (Exx_b + nu * Eyy)
+        if not gradients:
+            return S[0] if single else S
+        # dExx(b)/dq = sb^T (A1 + b h G); dEyy/dq = t^T T
+        dExx_b = (A1 + b * h * G).T @ sb
+        dEyy = T.T @ t
+        dp = np.zeros((P.size, Q.shape[1]))
+        dExx_b_l = np.sum(sb * (A1l @ Q + b * h * (Gl @ Q)), axis=0)
+        dExx_b_h = b * np.sum(sb * g, axis=0)
+        dc_E = 1.0 / (1.0 - nu**2)
+        dc_nu = 2.0 * E * nu / (1.0 - nu**2) ** 2
+        if centerline:
+            dExx_c = A1.T @ sc
+            dExx_c_l = np.sum(sc * (A1l @ Q), axis=0)
+            dq = E * dExx_b + (c_ps - E) * dExx_c + c_ps * nu * dEyy
+            dp[0] = E * dExx_b_l + (c_ps - E) * dExx_c_l
+            dp[1] = E * dExx_b_h
+            dp[4] = Exx_b + (dc_E - 1.0) * Exx_c + dc_E * nu * Eyy
+            dp[5] = dc_nu * Exx_c + (dc_nu * nu + c_ps) * Eyy
+        else:
+            dq = c_ps * (dExx_b + nu * dEyy)
+            dp[0] = c_ps * dExx_b_l
+            dp[1] = c_ps * dExx_b_h
+            dp[4] = dc_E * (Exx_b + nu * Eyy)
+            dp[5] = dc_nu * (Exx_b + nu * Eyy) + c_ps * Eyy
+        if single:
+            return S[0], dq[:, 0], dp[:, 0]
+        return S, dq, dp
+
     def node_interpolation(self, a, l):
         """Matrix ``T`` (6, 12): node coordinates ``(r, r_xi, r_eta)`` of the element field at ``a = xi/l``.
 

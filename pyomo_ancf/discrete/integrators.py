@@ -51,7 +51,7 @@ class NewtonConvergenceError(RuntimeError):
     """
 
     def __init__(self, scheme: str, step: int, time: float, residual_norm: float, iterations: int, tol: float,
-                 reason: str | None = None):
+                 reason: str | None = None, scale: str = "state"):
         self.step = step
         self.time = time
         self.residual_norm = residual_norm
@@ -61,7 +61,7 @@ class NewtonConvergenceError(RuntimeError):
         super().__init__(
             f"{scheme}: Newton's method did not converge in step {step} (from t = {time:.6g} s) "
             f"after {iterations} iterations: residual norm {residual_norm:.3e} > tolerance {tol:.1e} "
-            f"(scaled by 1 + |x|){why}; reduce dt or raise max_newton"
+            f"({_SCALE_TEXT.get(scale, scale)}){why}; reduce dt or raise max_newton"
         )
 
 
@@ -85,6 +85,35 @@ class StepSensitivities:
     G1: Optional[np.ndarray]
     Gxi: Optional[np.ndarray]
     D: Optional[np.ndarray] = None
+
+
+_SCALE_TEXT = {
+    "state": "scaled by 1 + |x|",
+    "terms": "per component, scaled by the size of the residual's terms 1 + |y| + |x_base| + h (|f| + |f_x| |y|)",
+    "correction": "on the Newton correction, scaled by 1 + |x|",
+}
+
+#: Residual tests of the implicit schemes' Newton iteration (see :func:`residual_scale`).
+RESIDUAL_TESTS = ("terms", "state")
+
+
+def residual_scale(y, base_abs, f, J, h) -> np.ndarray:
+    """Size of the terms of the step residual ``r = y - base - h f(y)``, per component.
+
+    ``s = 1 + |y| + |base| + h (|f(y)| + |f_x(y)| |y|)``.  The computed residual carries
+    round-off of order ``eps s``: ``f`` of a stiff model is a small difference of large
+    terms (ANCF elastic forces of ``EA ~ 1e4 N`` acting on masses of grams: ``|f_x| |y|``
+    of ``1e9`` and more), which ``|f_x| |y|`` estimates from the linearization.  A test
+    ``|r_i| <= tol s_i`` is therefore reachable whatever the stiffness, and it still
+    bounds the state error: where ``h |f_x|`` dominates ``s_i``, the Newton matrix
+    ``I - h f_x`` divides that residual by the same large factor.
+    """
+    return 1.0 + np.abs(y) + base_abs + h * (np.abs(f) + np.abs(J) @ np.abs(y))
+
+
+def _check_residual(residual, name):
+    if residual not in RESIDUAL_TESTS:
+        raise ValueError(f"{name}.residual must be one of {RESIDUAL_TESTS}, got {residual!r}")
 
 
 def _check_newton(tol, max_newton, name):
@@ -113,33 +142,42 @@ class _OneStep:
         """Solve ``y - residual_base - h f(y, u_next) = 0`` (``h = dt`` or ``dt/2``).
 
         ``rhs(y, u)`` and ``jac(y, u)`` are the compiled ``f`` and ``f_x`` at fixed ``xi``.
-        Returns ``(y, f(y))``.  The residual is checked at every iterate, so the
-        returned ``y`` satisfies the step equation to ``tol * (1 + |y|)``.
+        Returns ``(y, f(y))``.  The residual is checked at every iterate against
+        ``tol`` times the scale of :func:`residual_scale` (``residual="terms"``, the
+        default: the size of the terms the residual is computed from) or ``1 + |y|``
+        (``residual="state"``).
         """
         y = guess
         eye = np.eye(y.size)
         norm = np.inf
         reason = None
+        terms = getattr(self, "residual", "state") == "terms"
+        base_abs = np.abs(residual_base)
+        J = None
         for it in range(self.max_newton + 1):
             try:
                 f = rhs(y, u_next)
+                r = y - residual_base - h * f
+                norm = float(np.max(np.abs(r)))
+                if not np.isfinite(norm):
+                    break
+                if terms and J is None:
+                    J = jac(y, u_next)
+                if terms:
+                    scale = residual_scale(y, base_abs, f, J, h)
+                    if np.all(np.abs(r) <= self.tol * scale):
+                        return y, f
+                elif norm <= self.tol * (1.0 + float(np.max(np.abs(y)))):
+                    return y, f
+                if it == self.max_newton:
+                    break
+                J = jac(y, u_next)
+                y = y - np.linalg.solve(eye - h * J, r)
             except ValueError as err:  # an iterate outside the model's domain
                 reason = str(err)
                 break
-            r = y - residual_base - h * f
-            norm = float(np.max(np.abs(r)))
-            if not np.isfinite(norm):
-                break
-            if norm <= self.tol * (1.0 + float(np.max(np.abs(y)))):
-                return y, f
-            if it == self.max_newton:
-                break
-            try:
-                y = y - np.linalg.solve(eye - h * jac(y, u_next), r)
-            except ValueError as err:
-                reason = str(err)
-                break
-        raise NewtonConvergenceError(self.name, step, t, norm, min(it, self.max_newton), self.tol, reason)
+        raise NewtonConvergenceError(self.name, step, t, norm, min(it, self.max_newton), self.tol, reason,
+                                     scale=getattr(self, "residual", "state"))
 
     # single-step interface (tests and the tutorial use it; the transcription uses the batched one)
     def discrete_map(self, cd, x_i, x_next, u_i, u_next, xi, dt) -> np.ndarray:
@@ -217,9 +255,16 @@ class ImplicitEuler(_OneStep):
     Parameters
     ----------
     tol : float
-        Newton stops when ``max|residual| <= tol (1 + max|x_{i+1}|)``.
+        Newton (``newton='full'``) stops when every component of the residual is at most
+        ``tol`` times its scale (``residual``).
     max_newton : int
         Newton iterations per step before :class:`NewtonConvergenceError`.
+    residual : {'terms', 'state'}
+        Scale of the residual test of full Newton.  ``'terms'`` (default): per component
+        the size of the terms the residual is made of, ``1 + |y| + |x_i| + dt (|f| +
+        |f_x| |y|)`` (:func:`residual_scale`), reachable on stiff models whose residual
+        has a round-off floor far above ``tol``.  ``'state'``: ``max|r| <= tol (1 + max|y|)``,
+        an absolute test on the residual.
 
     newton : {'full', 'modified'}
         ``'full'``: a fresh Newton matrix ``I - dt f_x`` every iteration, stop on the
@@ -238,12 +283,14 @@ class ImplicitEuler(_OneStep):
     tol: float = 1e-12
     max_newton: int = 25
     newton: str = "full"
+    residual: str = "terms"
     name = "implicit_euler"
     order = 1
     implicit = True
 
     def __post_init__(self):
         _check_newton(self.tol, self.max_newton, "ImplicitEuler")
+        _check_residual(self.residual, "ImplicitEuler")
         if self.newton not in ("full", "modified"):
             raise ValueError(f"ImplicitEuler.newton must be 'full' or 'modified', got {self.newton!r}")
 
@@ -374,7 +421,7 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
         if not converged:
             cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
             cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
-            raise NewtonConvergenceError(scheme.name, i, i * dt, rn, it, tol, reason)
+            raise NewtonConvergenceError(scheme.name, i, i * dt, rn, it, tol, reason, scale="correction")
         X[i + 1] = y
     cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
     cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
@@ -394,20 +441,25 @@ class Trapezoidal(_OneStep):
 
     Parameters
     ----------
-    tol, max_newton :
-        As for :class:`ImplicitEuler`.
+    tol, max_newton, residual :
+        As for :class:`ImplicitEuler` (full Newton).  The default residual test
+        ``'terms'`` scales with the size of the residual's terms: with the absolute
+        test (``'state'``) this scheme stopped at step 0 on the sizing robot, whose
+        residual cannot get below ~7e-7 (forces of ``EA ~ 1e4 N`` on gram masses).
 
     Running costs are summed by the trapezoidal rule (the same weights).
     """
 
     tol: float = 1e-12
     max_newton: int = 25
+    residual: str = "terms"
     name = "trapezoidal"
     order = 2
     implicit = True
 
     def __post_init__(self):
         _check_newton(self.tol, self.max_newton, "Trapezoidal")
+        _check_residual(self.residual, "Trapezoidal")
 
     def simulate(self, cd, x0, U, xi, dt):
         N = U.shape[0] - 1

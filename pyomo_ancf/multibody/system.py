@@ -101,6 +101,17 @@ class FlexibleMultibodySystem(Dynamics):
     #: the library's Ipopt settings for ANCF collocations (see pyomo_ancf.solver.FLEXIBLE_MULTIBODY)
     IPOPT_SETTINGS = dict(FLEXIBLE_MULTIBODY)
 
+    def ipopt_settings(self, n_variables=None) -> dict:
+        """:data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY`, with the ordering of
+        :data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY_LARGE` for NLPs of more than
+        :data:`~pyomo_ancf.solver.FLEXIBLE_LARGE_NLP` unknowns."""
+        from pyomo_ancf.solver import FLEXIBLE_LARGE_NLP, FLEXIBLE_MULTIBODY_LARGE
+
+        out = dict(self.IPOPT_SETTINGS)
+        if n_variables is not None and n_variables > FLEXIBLE_LARGE_NLP:
+            out.update(FLEXIBLE_MULTIBODY_LARGE)
+        return out
+
     def __init__(self, model):
         self.model = model
         self.gravity = np.asarray(model.gravity, dtype=float)
@@ -577,7 +588,7 @@ class FlexibleMultibodySystem(Dynamics):
 
         nq, n = self.n_coordinates, self.n_states
         # solve_pyomo finds these on the block: a user's own model gets the flexible settings too
-        block.pyomo_ancf_ipopt_settings = self.ipopt_settings()
+        block.pyomo_ancf_ipopt_settings = self.ipopt_settings  # called with the NLP's size
         wrap, params = self._pyomo_context(block, xi)
         # Mass matrix and gravity: time independent (functions of xi only).
         M, Qg = {}, {}
@@ -838,6 +849,30 @@ class FlexibleMultibodySystem(Dynamics):
     def total_energy(self, x, xi=None):
         """Kinetic plus potential energy [J]."""
         return self.kinetic_energy(x, xi) + self.potential_energy(x, xi)
+
+    # -- per-element access (stress recovery, verification) ----------------------------------------------
+    def element_data(self, x, xi=None):
+        """Every element in body order with its coordinates and parameters.
+
+        Returns a list of dicts with ``body``, ``index`` (element in its body), ``element``,
+        ``q`` (nd, N) element coordinates of the states ``x (n,) or (N, n)`` (fixed ones
+        included), ``p`` (np,) parameters at ``xi``, ``idx`` (nd,) global coordinate index
+        of each element coordinate or -1 (fixed), ``design`` list of ``(k, l)``: element
+        parameter ``k`` is design parameter ``l``.
+        """
+        X, _ = self._states(x)
+        xi_v = self._xi(xi)
+        q = X[:, : self.n_coordinates]
+        out = []
+        for bname, b in self.model.bodies.items():
+            for e in range(b.n_elements):
+                g, ge = self._element_of[(bname, e)]
+                qe = np.where(g.valid[ge][:, None], q.T[g.idx_clip[ge]], g.fixed[ge][:, None])
+                out.append({
+                    "body": bname, "index": e, "element": g.element, "q": qe, "p": g.p_matrix(xi_v)[:, ge].copy(),
+                    "idx": np.where(g.valid[ge], g.idx[ge], -1), "design": [(k, l) for k, ee, l in g.design if ee == ge],
+                })
+        return out
 
     # -- stress markers -------------------------------------------------------------------------------------
     def marker_stress(self, x, xi=None):
