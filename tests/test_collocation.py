@@ -6,6 +6,7 @@ import sympy as sp
 from scipy.integrate import solve_ivp
 
 from pyomo_ancf import CubicSpline, FreeControl, HardBounds, OptimalControlProblem, PiecewiseConstant, SymbolicDynamics
+from pyomo_ancf.solver import IpoptOptions
 from pyomo_ancf.transcription import Collocation, LinearGuess, SimulationGuess
 
 
@@ -232,17 +233,21 @@ def test_compact_form_solves_the_same_discrete_equations(require_ipopt, scheme):
         SymbolicDynamics([x], [u], [a * x + b * u]), x0=[1.0], tf=1.0, lagrange=(q * x**2 + r * u**2) / 2
     )
     for pb, guess in ((double_integrator(CubicSpline(6)), LinearGuess()), (lq, None)):
-        classic = Collocation(nfe=12, ncp=3, scheme=scheme, form="classic").solve(pb, guess)
-        compact = Collocation(nfe=12, ncp=3, scheme=scheme, form="compact").solve(pb, guess)
+        tight = IpoptOptions(tol=1e-11)  # both forms to the same discrete optimum, not just to Ipopt's 1e-8
+        classic = Collocation(nfe=12, ncp=3, scheme=scheme, form="classic").solve(pb, guess, tight)
+        compact = Collocation(nfe=12, ncp=3, scheme=scheme, form="compact").solve(pb, guess, tight)
         assert classic.status == compact.status == "optimal"
         assert compact.tf == pytest.approx(classic.tf, rel=1e-9)
         assert compact.objective == pytest.approx(classic.objective, rel=1e-9)
         np.testing.assert_allclose(compact.states, classic.states, atol=1e-7)
         np.testing.assert_allclose(compact.costates, classic.costates, atol=1e-5)
-        # one derivative unknown and one row fewer per state and collocation point (and for the cost state)
-        n_rows = 12 * 3 * (pb.n_states + 1)
-        assert classic.info["nl_variables"] - compact.info["nl_variables"] == n_rows
-        assert classic.info["nl_constraints"] - compact.info["nl_constraints"] == n_rows
+        # one derivative unknown and one row fewer per state and collocation point (and for the cost
+        # state); minimum time (running cost 1) has no cost state at all: cost and its ODE rows go too
+        points = 12 * 3
+        cost_points = points + (12 if scheme == "legendre" else 0)  # Legendre: also the element ends
+        fewer = points * (pb.n_states + 1) + (cost_points if pb is not lq else 0)
+        assert classic.info["nl_variables"] - compact.info["nl_variables"] == fewer
+        assert classic.info["nl_constraints"] - compact.info["nl_constraints"] == fewer
 
 
 def test_compact_form_keeps_a_users_constraint_on_dx_meaningful(require_ipopt):

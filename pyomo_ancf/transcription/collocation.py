@@ -67,7 +67,9 @@ class Collocation:
         combination of the element's states (``model.dx_expr``), so ``dx`` is no unknown
         of the NLP and its rows ``dx_disc_eq`` are inactive (re-activated where a
         constraint of the user's refers to ``dx``); ``model.dx`` still exists and holds
-        the derivative values after a solve.  Both solve the same discrete equations.
+        the derivative values after a solve; a running cost that is a number ``c``
+        (minimum time) becomes ``c tf`` in the objective, without a cost state.  Both
+        solve the same discrete equations.
         Measured: rigid SCARA nfe 100, 4,221 -> 2,721 unknowns, 44 -> 41 iterations, same
         tf to 1e-10; the flexible SCARA at nfe 192 converged in the classic form only.
     """
@@ -139,7 +141,14 @@ class CollocationModel:
         m.tau = dae.ContinuousSet(bounds=(0.0, 1.0))
         m.x = pyo.Var(m.tau, range(n), initialize=0.0)
         m.dx = dae.DerivativeVar(m.x, wrt=m.tau, initialize=0.0)
-        has_cost = pb.has_penalty or sp_nonzero(pb.lagrange)
+        # a running cost that is a number c (minimum time) integrates to c tf: in the compact
+        # form it needs no cost state
+        import sympy as sp
+
+        time_cost = None
+        if col.form == "compact" and not pb.has_penalty and sp.sympify(pb.lagrange).is_number:
+            time_cost = float(pb.lagrange)
+        has_cost = (pb.has_penalty or sp_nonzero(pb.lagrange)) and time_cost is None
         if has_cost:
             m.cost = pyo.Var(m.tau, initialize=0.0)
             m.dcost = dae.DerivativeVar(m.cost, wrt=m.tau, initialize=0.0)
@@ -293,7 +302,8 @@ class CollocationModel:
         # objective
         E = sympy_bridge.to_pyomo_function((*xs, TF, *ps), pb.mayer)
         mayer_args = [m.x[1.0, i] for i in range(n)] + [m.tf] + [m.xi[l] for l in range(p)]
-        m.obj = pyo.Objective(expr=(m.cost[1.0] if has_cost else 0.0) + E(*mayer_args))
+        running = m.cost[1.0] if has_cost else (time_cost * m.tf if time_cost else 0.0)
+        m.obj = pyo.Objective(expr=running + E(*mayer_args))
         m.dual = pyo.Suffix(direction=pyo.Suffix.IMPORT)
 
     def _initialize(self, guess):
