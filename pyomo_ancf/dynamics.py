@@ -26,6 +26,25 @@ import sympy as sp
 from pyomo_ancf import sympy_bridge
 
 
+class PointScale:
+    """A time scale given per point: ``scale_at(PointScale(m), t) == m[t]``.
+
+    Collocation passes one when ``tf`` is carried as one copy per finite element
+    (``Collocation(lifted=True)``), so that each row refers to its own element's copy.
+    """
+
+    def __init__(self, mapping):
+        self._mapping = mapping
+
+    def __getitem__(self, t):
+        return self._mapping[t]
+
+
+def scale_at(scale, t):
+    """The time scale of the rows at point ``t``: ``scale[t]`` for a :class:`PointScale`, else ``scale``."""
+    return scale[t] if isinstance(scale, PointScale) else scale
+
+
 class Dynamics(abc.ABC):
     """Abstract dynamics ``E(x, xi) dx/dt = F(x, u, xi)``.
 
@@ -75,8 +94,9 @@ class Dynamics(abc.ABC):
         u : indexed by ``(t, j)``, ``j in range(n_controls)``
             Controls (Var or Expression).
         xi : indexed by ``l in range(n_parameters)`` (Var or Param), or an empty list.
-        scale : float or scalar Var
-            ``tf`` when time is normalized, 1 otherwise.
+        scale : float, scalar Var, or PointScale
+            ``tf`` when time is normalized, 1 otherwise; a :class:`PointScale` gives
+            each point its own (equal) copy of ``tf`` (use :func:`scale_at`).
 
         Returns
         -------
@@ -281,7 +301,7 @@ class SymbolicDynamics(Dynamics):
         def rule(b, t, i):
             vals = [x[t, a] for a in range(n)] + [u[t, j] for j in range(m)] + [xi[l] for l in range(p)]
             lhs = sum(E[i][j](*vals) * dxdt[t, j] for j in range(n) if nonzero[i][j])
-            return lhs == scale * F[i](*vals)
+            return lhs == scale_at(scale, t) * F[i](*vals)
 
         con = pyo.Constraint(time, range(n), rule=rule)
         block.add_component(sympy_bridge.unique_name(block, "ode"), con)

@@ -292,3 +292,27 @@ def test_flexible_settings_switch_ordering_for_large_nlps():
     assert model_ipopt_settings(m, 10)["mumps_pivot_order"] == 4
     big = model_ipopt_settings(m, 10 ** 6)
     assert big["mumps_pivot_order"] == 6 and big["mu_strategy"] == "adaptive"
+
+
+@pytest.mark.parametrize("form", ["classic", "compact"])
+def test_lifted_tf_and_spline_nodes_give_the_same_optimum(require_ipopt, form):
+    """One copy of tf and of the spline nodes per element, linked: the same discrete optimum."""
+    tight = IpoptOptions(tol=1e-11)
+    pb = double_integrator(CubicSpline(6))
+    plain = Collocation(nfe=12, ncp=3, form=form).solve(pb, LinearGuess(), tight)
+    cm = Collocation(nfe=12, ncp=3, form=form, lifted=True).transcribe(pb, LinearGuess())
+    lifted = cm.solve(tight)
+    assert plain.status == lifted.status == "optimal"
+    assert lifted.tf == pytest.approx(plain.tf, rel=1e-9)
+    np.testing.assert_allclose(lifted.node_values, plain.node_values, atol=1e-7)
+    np.testing.assert_allclose(lifted.costates, plain.costates, atol=1e-5)
+    # every element's copy equals the problem's unknowns
+    import pyomo.environ as pyo
+
+    m = cm.model
+    assert max(abs(pyo.value(m.tf_elem[e]) - lifted.tf) for e in m.tf_elem) < 1e-9
+    copies = np.array([[[pyo.value(m.u_nodes_elem[e, j, k]) for k in range(6)] for j in range(1)] for e in range(12)])
+    np.testing.assert_allclose(copies, np.broadcast_to(lifted.node_values, copies.shape), atol=1e-9)
+    # 13 more unknowns and rows per element: tf and 6 nodes
+    assert lifted.info["nl_variables"] - plain.info["nl_variables"] == 12 * 7
+    assert lifted.info["nl_constraints"] - plain.info["nl_constraints"] == 12 * 7

@@ -22,7 +22,7 @@ import scipy.linalg as sla
 import scipy.sparse as sps
 import sympy as sp
 
-from pyomo_ancf.dynamics import Dynamics
+from pyomo_ancf.dynamics import Dynamics, scale_at
 from pyomo_ancf.solver import FLEXIBLE_MULTIBODY
 from pyomo_ancf import sympy_bridge
 
@@ -671,10 +671,10 @@ class FlexibleMultibodySystem(Dynamics):
 
         def rule(b, t, i):
             if i < nq:
-                return dxdt[t, i] == scale * x[t, nq + i]
+                return dxdt[t, i] == scale_at(scale, t) * x[t, nq + i]
             I = i - nq
             lhs = sum(val * dxdt[t, nq + J] for J, val in rows.get(I, []))
-            return lhs == scale * Qt[t][I]
+            return lhs == scale_at(scale, t) * Qt[t][I]
 
         con = pyo.Constraint(time, range(n), rule=rule)
         block.add_component(sympy_bridge.unique_name(block, "ode"), con)

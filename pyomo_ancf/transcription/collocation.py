@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pyomo_ancf import sympy_bridge
+from pyomo_ancf.dynamics import PointScale, scale_at
 from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds, PiecewiseConstant
 from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
 from pyomo_ancf.solution import Solution
@@ -72,12 +73,20 @@ class Collocation:
         solve the same discrete equations.
         Measured: rigid SCARA nfe 100, 4,221 -> 2,721 unknowns, 44 -> 41 iterations, same
         tf to 1e-10; the flexible SCARA at nfe 192 converged in the classic form only.
+    lifted : bool
+        Carry a free ``tf`` and the spline nodes as one copy per finite element
+        (``tf_elem[e]``, ``u_nodes_elem[e, j, k]``), each equal to its neighbour's
+        (``tf_link``, ``u_nodes_link``), instead of one unknown that every row refers to.
+        Every row then touches only its own element, the KKT matrix is banded, and the
+        sparse factorization has no dense columns to carry through the whole mesh.
+        ``model.tf`` and ``model.u_nodes`` stay the problem's unknowns (linked to element 0).
     """
 
     nfe: int = 50
     ncp: int = 3
     scheme: str = "radau"
     form: str = "classic"
+    lifted: bool = False
 
     def __post_init__(self):
         if not isinstance(self.nfe, (int, np.integer)) or self.nfe < 1:
@@ -88,6 +97,8 @@ class Collocation:
             raise ValueError(f"Collocation.scheme must be one of {sorted(_SCHEMES)}, got {self.scheme!r}")
         if self.form not in _FORMS:
             raise ValueError(f"Collocation.form must be one of {_FORMS}, got {self.form!r}")
+        if not isinstance(self.lifted, bool):
+            raise ValueError(f"Collocation.lifted must be True or False, got {self.lifted!r}")
 
     def transcribe(self, problem: OptimalControlProblem, initial_guess=None) -> "CollocationModel":
         """Build the Pyomo model (not solved)."""
@@ -186,6 +197,15 @@ class CollocationModel:
         m.tf = pyo.Var(bounds=pb.tf_bounds, initialize=pb.tf)
         if not pb.free_final_time:
             m.tf.fix(pb.tf)
+        elem_of = {float(t): int(e) for t, e in zip(tau, elem)}
+        scale = m.tf
+        if col.lifted and pb.free_final_time:
+            E_ = range(col.nfe)
+            m.tf_elem = pyo.Var(E_, bounds=pb.tf_bounds, initialize=pb.tf)
+            m.tf_link = pyo.Constraint(
+                E_, rule=lambda _m, e: _m.tf_elem[e] == (_m.tf if e == 0 else _m.tf_elem[e - 1])
+            )
+            scale = PointScale({t: m.tf_elem[e] for t, e in elem_of.items()})
         xi0 = pb.xi
         lo, hi = pb.xi_bounds
         m.xi = pyo.Var(
@@ -203,10 +223,20 @@ class CollocationModel:
             self._C = C
             m.u_nodes = pyo.Var(range(mc), range(ctrl.k), initialize=0.0)
             rows = {float(t): C[i] for i, t in enumerate(tau)}
+            if col.lifted:
+                m.u_nodes_elem = pyo.Var(range(col.nfe), range(mc), range(ctrl.k), initialize=0.0)
+                m.u_nodes_link = pyo.Constraint(
+                    range(col.nfe), range(mc), range(ctrl.k),
+                    rule=lambda _m, e, j, k: _m.u_nodes_elem[e, j, k]
+                    == (_m.u_nodes[j, k] if e == 0 else _m.u_nodes_elem[e - 1, j, k]),
+                )
+                node = lambda _m, t, j, k: _m.u_nodes_elem[elem_of[float(t)], j, k]
+            else:
+                node = lambda _m, t, j, k: _m.u_nodes[j, k]
 
             def u_rule(_m, t, j):
                 row = rows[float(t)]
-                return sum(float(row[k]) * _m.u_nodes[j, k] for k in range(ctrl.k) if row[k] != 0.0)
+                return sum(float(row[k]) * node(_m, t, j, k) for k in range(ctrl.k) if row[k] != 0.0)
 
             m.u = pyo.Expression(m.tau, range(mc), rule=u_rule)
         elif isinstance(ctrl, PiecewiseConstant):
@@ -222,7 +252,7 @@ class CollocationModel:
         compact = col.form == "compact"
         dxdt = _compact_derivative(m, "dx", "dx_disc_eq", "dx_expr") if compact else m.dx
         m.ode = pyo.Block()
-        ode = dyn.add_to_pyomo(m.ode, m.tau, m.x, dxdt, m.u, m.xi, m.tf)
+        ode = dyn.add_to_pyomo(m.ode, m.tau, m.x, dxdt, m.u, m.xi, scale)
         self.ode = ode
         for t, a in zip(tau, active):
             if not a:
@@ -288,7 +318,7 @@ class CollocationModel:
             m.cost[0.0].fix(0.0)
             dcost = _compact_derivative(m, "dcost", "dcost_disc_eq", "dcost_expr") if compact else m.dcost
             m.cost_ode = pyo.Constraint(
-                active_pts, rule=lambda _m, t: dcost[t] == _m.tf * (L(*vals(_m, t)) + penalty(_m, t))
+                active_pts, rule=lambda _m, t: dcost[t] == scale_at(scale, t) * (L(*vals(_m, t)) + penalty(_m, t))
             )
 
         # final and path constraints
@@ -315,6 +345,9 @@ class CollocationModel:
         tf = float(np.clip(g.tf, *pb.tf_bounds))
         if pb.free_final_time:
             m.tf.set_value(tf)
+            if hasattr(m, "tf_elem"):
+                for e in m.tf_elem:
+                    m.tf_elem[e].set_value(tf)
         if pb.design:
             for l in range(p):
                 m.xi[l].set_value(float(g.xi[l]))
@@ -340,6 +373,9 @@ class CollocationModel:
             for j in range(mc):
                 for k in range(ctrl.k):
                     m.u_nodes[j, k].set_value(float(nodes[j, k]))
+                    if hasattr(m, "u_nodes_elem"):
+                        for e in range(self.collocation.nfe):
+                            m.u_nodes_elem[e, j, k].set_value(float(nodes[j, k]))
         else:
             for e in range(self.collocation.nfe):
                 pts = self.element_of_point == e
@@ -498,7 +534,7 @@ def _keep_rows_of_used_derivatives(m) -> None:
     import pyomo.environ as pyo
     from pyomo.core.expr.visitor import identify_variables
 
-    own = {"ode", "cost_ode", "final", "path", "u_bound", "slack_up_def", "slack_lo_def", "dx_disc_eq",
+    own = {"ode", "cost_ode", "final", "path", "u_bound", "slack_up_def", "slack_lo_def", "dx_disc_eq", "tf_link", "u_nodes_link",
            "dcost_disc_eq", "x_tau_cont_eq", "cost_tau_cont_eq"}
     derivs = [(m.dx, m.dx_disc_eq)]
     if hasattr(m, "dcost"):
