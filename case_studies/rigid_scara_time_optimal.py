@@ -9,6 +9,10 @@ with the same penalty and with hard bounds |u_i| <= u_i,max.
     python case_studies/rigid_scara_time_optimal.py --table --out results/rigid_table
     python case_studies/rigid_scara_time_optimal.py --demo --out results/demo
 
+--table and --demo run the chain in k as the study ``rigid_scara_k_table``
+(:mod:`pyomo_ancf.study.shipped`) on Dask; its runs are kept in DIR/study and a rerun
+skips the finished ones.
+
 Writes DIR/summary.json, DIR/solution*.json/.npz and PNG figures of the controls and
 the TCP path.  Exits non-zero when a solve does not end at an optimal point (and
 still writes what it has).
@@ -57,6 +61,36 @@ def spline_continuation(k_target, collocation, options, ks=CONTINUATION, bounds=
         out.append(sol)
         guess = sol if sol.optimal else guess
     return out
+
+
+def table_chain(ks, args, out):
+    """The spline chain k = ks[0], ks[1], ... as the shipped study ``rigid_scara_k_table`` (collocation).
+
+    Runs on an embedded Dask cluster (or ``--scheduler``; serially with ``--workers 0`` or
+    without dask); results are kept in ``OUT/study`` and a rerun reuses the finished ones.
+    Each k starts from the last optimal solution before it, as :func:`spline_continuation`.
+    """
+    from pyomo_ancf.study import run_study
+    from pyomo_ancf.study.shipped import rigid_scara_k_table
+
+    workers = args.workers
+    if workers != 0 and not args.scheduler:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            say("  (dask.distributed is not installed: the chain runs serially in this process)")
+            workers = 0
+    study = rigid_scara_k_table(methods=("collocation",), ks=ks, nfe=args.nfe, ncp=args.ncp, scheme=args.scheme)
+    results = run_study(study, out / "study", workers=workers, scheduler=args.scheduler)
+    sols = []
+    for rec in results.records:
+        sol = results.solution(rec)
+        if sol is None:
+            raise SystemExit(f"spline k = {rec['parameters']['k']}: {rec['status']}: {rec.get('error') or rec.get('message')}")
+        say(f"  spline k = {rec['parameters']['k']:3d}: tf = {sol.tf:.5f} s  ({sol.status}, {sol.iterations} iterations, "
+            f"{sol.solve_seconds:.1f} s)")
+        sols.append(sol)
+    return sols
 
 
 def row(sol, case, k, control, bounds):
@@ -112,6 +146,10 @@ def main(argv=None) -> int:
     ap.add_argument("--demo", action="store_true", help="k = 50 spline and both free-control cases, side by side")
     ap.add_argument("--verify", action="store_true", help="judge the solution by Pontryagin's minimum principle")
     ap.add_argument("--progress", action="store_true", help="print a line every 10 Ipopt iterations")
+    ap.add_argument("--workers", type=int_at_least(0), default=None,
+                    help="--table/--demo: Dask workers for the k chain (default: embedded cluster; 0: serial)")
+    ap.add_argument("--scheduler", default=None, metavar="ADDR",
+                    help="--table/--demo: run the k chain on this Dask scheduler (default: $PYOMO_ANCF_SCHEDULER)")
     args = ap.parse_args(argv)
     if args.quick:
         args.nfe = min(args.nfe, 30)
@@ -126,7 +164,7 @@ def main(argv=None) -> int:
     if args.demo or args.table:
         ks = (5, 10) if args.quick else TABLE_KS
         k_top = ks[-1]
-        chain = spline_continuation(k_top, col, opts, ks=ks)
+        chain = table_chain(ks, args, out)
         by_k = {s.node_values.shape[1]: s for s in chain}
         for k in ks:
             rows.append(row(by_k[k], f"spline k={k}", k, "spline", "penalty"))
