@@ -74,18 +74,24 @@ def test_berzeri_shabana_has_no_stress_output(bs):
         bs.function("stress")
 
 
-def test_warm_load_is_fast_in_a_fresh_interpreter():
-    # The fixture above made sure the cache is warm; a new process must only load it.
-    code = (
-        "import time; t=time.perf_counter();"
-        "from pyomo_ancf.ancf import BerzeriShabanaBeam, OmarShabanaBeam;"
-        "els=[BerzeriShabanaBeam().derive(), OmarShabanaBeam().derive()];"
-        "assert all(e.loaded_from_cache for e in els); print(time.perf_counter()-t)"
-    )
+def test_warm_cache_is_only_loaded_in_a_fresh_interpreter():
+    # The fixture above made sure the cache is warm; a new process must only load it: the
+    # derivation and the code generation are made to fail there, so using either fails the test.
+    code = "\n".join([
+        "from pyomo_ancf.ancf import BerzeriShabanaBeam, OmarShabanaBeam",
+        "from pyomo_ancf.ancf.element import PlanarElement",
+        "def refuse(*a, **k):",
+        "    raise AssertionError('derived or generated although the cache is warm')",
+        "PlanarElement._derive_all = refuse",
+        "PlanarElement._generate = refuse",
+        "els = [BerzeriShabanaBeam().derive(), OmarShabanaBeam().derive()]",
+        "assert all(e.loaded_from_cache for e in els)",
+        "print('loaded')",
+    ])
     BerzeriShabanaBeam().derive()
     OmarShabanaBeam().derive()
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert float(out.stdout.strip()) < 2.0
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "loaded", out.stderr[-2000:]
 
 
 def test_cache_key_depends_on_type_options_and_version(monkeypatch):

@@ -408,6 +408,11 @@ class CollocationModel:
     # -- solving ---------------------------------------------------------------
     def solve(self, options: IpoptOptions | None = None) -> Solution:
         """Hand the model to Ipopt; return a Solution whose ``status`` says what happened."""
+        if self.problem.path_outputs and not getattr(self, "path_outputs_constrained", False):
+            # a problem's numeric path outputs are constraints: never solve without them
+            from pyomo_ancf.outputs import add_path_outputs
+
+            add_path_outputs(self)
         if self.collocation.form == "compact":
             _keep_rows_of_used_derivatives(self.model)
         report = solve_pyomo(self.model, options or IpoptOptions())

@@ -120,6 +120,11 @@ class ShootingNLP:
             raise ProblemError(f"problem: expected an OptimalControlProblem, got {type(problem).__name__}")
         if problem.path_constraints:
             raise ProblemError("path_constraints: single shooting here handles final constraints only; use Collocation")
+        if problem.path_outputs:
+            raise ProblemError(
+                f"path_outputs: single shooting here handles final constraints only, got {len(problem.path_outputs)} "
+                "numeric path output(s); use Collocation or DiscreteShooting"
+            )
         if (
             isinstance(problem.bounds, HardBounds)
             and problem.bounds.where == "points"
