@@ -135,6 +135,7 @@ def add_path_outputs(cm, name: str = "path_outputs", where: str = "points"):
             exprs[t, o, k] = e
     con = pyo.Constraint(list(exprs), rule=lambda _m, t, o, k: exprs[t, o, k] <= 0.0)
     m.add_component(name, con)
+    cm.path_outputs_constrained = True  # CollocationModel.solve adds them itself otherwise
     return con
 
 
