@@ -3,13 +3,17 @@ VENV ?= .venv
 PYTHON := $(VENV)/bin/python
 OUT ?= results
 
-.PHONY: install test demo benchmarks docs clean
+.PHONY: install test test-fast demo benchmarks docs clean
 
 install:
 	@bash scripts/install.sh
 
 test: install
 	$(PYTHON) -m pytest -q tests
+
+# Everything but the tests marked slow (long case-study runs, the flexible tutorials, the API build).
+test-fast: install
+	$(PYTHON) -m pytest -q -m "not slow" tests
 
 demo: install
 	$(PYTHON) case_studies/rigid_scara_time_optimal.py --demo --out $(OUT)/rigid_scara_demo

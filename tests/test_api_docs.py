@@ -37,6 +37,7 @@ def built(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_api_reference_builds_without_warnings(built):
     html = (built / "problem.html").read_text()
     # the core classes are there with their numpydoc parameters

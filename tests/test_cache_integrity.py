@@ -396,6 +396,7 @@ def test_both_entries_damaged_means_one_full_derivation(cache, caplog):
     np.testing.assert_array_equal(el.elastic_force(Q, P), ref)
 
 
+@pytest.mark.slow
 def test_the_code_entry_of_a_real_element_is_regenerated_from_a_copy_of_the_warm_cache(cache, caplog, monkeypatch):
     """A copy of the warm Berzeri-Shabana entries; the original cache is not touched."""
     monkeypatch.delenv("PYOMO_ANCF_CACHE")

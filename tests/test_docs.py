@@ -15,7 +15,13 @@ def blocks(page: Path):
     return FENCE.findall(page.read_text())
 
 
-@pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
+SLOW_PAGES = {"flexible_arm.md", "sizing.md", "flexible_scara.md"}  # tens of seconds to minutes each
+
+
+@pytest.mark.parametrize(
+    "page", [pytest.param(p, marks=pytest.mark.slow) if p.name in SLOW_PAGES else p for p in PAGES],
+    ids=[p.name for p in PAGES],
+)
 def test_docs_page_runs(page, tmp_path, monkeypatch, require_ipopt):
     code = blocks(page)
     if not code:

@@ -121,6 +121,7 @@ def _durations(path):
     return out
 
 
+@pytest.mark.slow
 def test_motion_gif_plays_in_real_time(tmp_path):
     times = np.linspace(0.0, 3.7, 38)  # a 3.7 s motion, 0.1 s apart
     frames = [{"arm": np.array([[0.0, 0.0], [np.cos(t), np.sin(t)]])} for t in times]

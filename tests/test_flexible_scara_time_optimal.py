@@ -30,6 +30,7 @@ def test_rigid_motion_guess_is_rest_to_rest_and_reaches_the_target():
     np.testing.assert_allclose(same.states, guess.states, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_quick_case_study_reaches_a_local_optimum_near_the_published_time(require_ipopt, tmp_path):
     out = tmp_path / "flex"
     proc = subprocess.run(
@@ -48,6 +49,7 @@ def test_quick_case_study_reaches_a_local_optimum_near_the_published_time(requir
         assert (out / name).stat().st_size > 1000, name
 
 
+@pytest.mark.slow
 def test_mesh_refinement_converges_to_the_better_local_optimum(require_ipopt):
     """Refining 12 -> 24 -> 48 finite elements warm-starts each mesh from the last and stays fast.
 
@@ -71,6 +73,7 @@ def test_mesh_refinement_converges_to_the_better_local_optimum(require_ipopt):
     assert run.solution.tf == pytest.approx(3.66072, rel=1e-3)
 
 
+@pytest.mark.slow
 def test_four_elements_per_arm_continue_the_one_element_optimum(require_ipopt):
     """The coarse-mesh optimum carried from 1 to 2 to 4 elements per arm converges in a few
     iterations each (before the library chose the flexible Ipopt settings, 4 elements per arm

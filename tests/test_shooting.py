@@ -135,6 +135,7 @@ def test_bad_problems_and_guesses_are_refused():
         Shooting(output_points=1)
 
 
+@pytest.mark.slow
 def test_case_study_quick_writes_summary_and_figures(require_ipopt, tmp_path):
     import json
     import subprocess

@@ -168,6 +168,7 @@ def test_modified_newton_matches_full_newton():
     assert np.max(np.abs(Xm - Xf)) <= 1e-8 * (1 + np.max(np.abs(Xf)))
 
 
+@pytest.mark.slow
 def test_quick_case_study_converges_with_the_stress_limit_active(tmp_path, require_ipopt):
     # the coarse problem (dt = 10 ms, M = 10, 4 nodes per control) solved to Ipopt's optimum:
     # measured 0.1040 -> 0.0345 kg, heights (10.6, 2.0, 12.0, 2.0) mm
