@@ -115,7 +115,10 @@ FLEXIBLE_LARGE_NLP = 20000
 #: 43 s; nfe 384 with free control and fixed tf (64,500 unknowns): 3 iterations in
 #: 176 s (PORD) against 19-27 s (QAMD).  On the small first solves PORD stays: from the
 #: rigid start at nfe 12 (2,000 unknowns) it converges in 103 iterations where QAMD
-#: wandered off (300 iterations, tf 4.8 s).
+#: wandered off (300 iterations, tf 4.8 s).  Not with free design parameters: the sizing
+#: robot's collocation (4 elements per arm, nfe 100, 44,846 unknowns, heights and 42 spline
+#: nodes free) took 110 s of CPU for its first factorization with QAMD against 7.7 s with
+#: PORD, so there PORD stays at any size.
 FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_pivot_order": 6})
 
 #: Kept for callers of the earlier name: the flexible settings plus an adaptive barrier.

@@ -281,6 +281,7 @@ def test_flexible_settings_switch_ordering_for_large_nlps():
     assert system.ipopt_settings(FLEXIBLE_LARGE_NLP)["mumps_pivot_order"] == 4  # PORD
     assert system.ipopt_settings(FLEXIBLE_LARGE_NLP + 1)["mumps_pivot_order"] == 6  # QAMD
     assert system.ipopt_settings(FLEXIBLE_LARGE_NLP + 1)["mumps_pivtol"] == FLEXIBLE_MULTIBODY["mumps_pivtol"]
+    assert system.ipopt_settings(FLEXIBLE_LARGE_NLP + 1, design=True)["mumps_pivot_order"] == 4  # sizing: PORD
 
     import pyomo.environ as pyo
 
@@ -292,6 +293,22 @@ def test_flexible_settings_switch_ordering_for_large_nlps():
     assert model_ipopt_settings(m, 10)["mumps_pivot_order"] == 4
     big = model_ipopt_settings(m, 10 ** 6)
     assert big["mumps_pivot_order"] == 6 and big["mu_strategy"] == "adaptive"
+
+
+def test_the_system_tells_solve_pyomo_whether_its_parameters_are_free():
+    """add_to_pyomo records the settings with the design flag of the xi it was given."""
+    import pyomo.environ as pyo
+
+    from pyomo_ancf.models.sizing import sizing_problem
+    from pyomo_ancf.solver import FLEXIBLE_LARGE_NLP
+
+    case = sizing_problem(k=4, tf=0.2)
+    for design in (True, False):
+        pb = case.problem if design else __import__("dataclasses").replace(case.problem, design=False)
+        cm = Collocation(nfe=2, ncp=2).transcribe(pb)
+        settings = cm.model.ode.pyomo_ancf_ipopt_settings(FLEXIBLE_LARGE_NLP + 1)
+        assert settings["mumps_pivot_order"] == (4 if design else 6), design
+        assert any(not v.fixed for v in cm.model.xi.values()) == design
 
 
 @pytest.mark.parametrize("form", ["classic", "compact"])

@@ -17,6 +17,8 @@ elements of a type and all requested states in one call of the generated code.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sps
@@ -101,14 +103,16 @@ class FlexibleMultibodySystem(Dynamics):
     #: the library's Ipopt settings for ANCF collocations (see pyomo_ancf.solver.FLEXIBLE_MULTIBODY)
     IPOPT_SETTINGS = dict(FLEXIBLE_MULTIBODY)
 
-    def ipopt_settings(self, n_variables=None) -> dict:
+    def ipopt_settings(self, n_variables=None, design: bool = False) -> dict:
         """:data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY`, with the ordering of
         :data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY_LARGE` for NLPs of more than
-        :data:`~pyomo_ancf.solver.FLEXIBLE_LARGE_NLP` unknowns."""
+        :data:`~pyomo_ancf.solver.FLEXIBLE_LARGE_NLP` unknowns without free design
+        parameters (``design``: the element parameters are unknowns of the NLP, as in
+        sizing; there PORD was measured far faster)."""
         from pyomo_ancf.solver import FLEXIBLE_LARGE_NLP, FLEXIBLE_MULTIBODY_LARGE
 
         out = dict(self.IPOPT_SETTINGS)
-        if n_variables is not None and n_variables > FLEXIBLE_LARGE_NLP:
+        if n_variables is not None and n_variables > FLEXIBLE_LARGE_NLP and not design:
             out.update(FLEXIBLE_MULTIBODY_LARGE)
         return out
 
@@ -588,7 +592,9 @@ class FlexibleMultibodySystem(Dynamics):
 
         nq, n = self.n_coordinates, self.n_states
         # solve_pyomo finds these on the block: a user's own model gets the flexible settings too
-        block.pyomo_ancf_ipopt_settings = self.ipopt_settings  # called with the NLP's size
+        # called by solve_pyomo with the NLP's size; free design parameters change the ordering
+        design = any(not getattr(xi[l], "fixed", True) for l in range(self.n_parameters)) if len(xi) else False
+        block.pyomo_ancf_ipopt_settings = functools.partial(self.ipopt_settings, design=design)
         wrap, params = self._pyomo_context(block, xi)
         # Mass matrix and gravity: time independent (functions of xi only).
         M, Qg = {}, {}
