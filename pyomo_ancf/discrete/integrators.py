@@ -343,6 +343,10 @@ class ImplicitEuler(_OneStep):
 
 #: Modified Newton refreshes its matrix when one correction shrinks by less than this factor.
 MODIFIED_NEWTON_THETA = 0.8
+#: The same for the trapezoidal rule, whose undamped stiff modes make a stale matrix contract
+#: slowly: sizing robot, 4 elements per arm, 2000 steps of 1 ms: 16.5 iterations per step with
+#: 0.8, 8.2 with 0.3 (about the same number of factorizations).
+MODIFIED_NEWTON_THETA_TRAPEZOIDAL = 0.3
 
 
 def _predict(X, i):
@@ -355,8 +359,13 @@ def _predict(X, i):
     return X[0].copy()
 
 
-def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
-    """Implicit Euler by modified Newton (see :class:`ImplicitEuler`, ``newton='modified'``).
+def _modified_newton_euler(scheme, cd, x0, U, xi, dt, trapezoidal: bool = False, theta: float = None):
+    """Implicit Euler (or, with ``trapezoidal``, the trapezoidal rule) by modified Newton
+    (see :class:`ImplicitEuler`, ``newton='modified'``).
+
+    A step solves ``y - b_i - h f(y, u_{i+1}) = 0`` with ``b_i = x_i``, ``h = dt`` (implicit
+    Euler) or ``b_i = x_i + dt/2 f(x_i, u_i)``, ``h = dt/2`` (trapezoidal; ``f`` at the new
+    state is evaluated once more after convergence and carried to the next step).
 
     Per iteration one ``f`` evaluation and one pair of triangular solves; the
     Jacobian ``f_x`` and an LU factorization only when convergence slows down.
@@ -377,10 +386,13 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
     tol, max_newton = scheme.tol, scheme.max_newton
     lu = None
     iters = facts = 0
+    h = 0.5 * dt if trapezoidal else dt
+    theta = MODIFIED_NEWTON_THETA if theta is None else theta
+    f_i = rhs(X[0], rows[0]) if trapezoidal else None
     for i in range(N):
         reason = None
         u = rows[i + 1]
-        x_i = X[i]
+        x_i = X[i] + h * f_i if trapezoidal else X[i]
         # first the modified iteration; if it fails, the step again by full Newton
         # (a fresh matrix every iteration) from the same predictor
         for full in (False, True):
@@ -392,10 +404,10 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
             while it < max_newton:
                 try:
                     if lu is None or full:
-                        lu = sla.lu_factor(eye - dt * jac(y, u), check_finite=False)
+                        lu = sla.lu_factor(eye - h * jac(y, u), check_finite=False)
                         facts += 1
                         fresh = True
-                    r = y - x_i - dt * rhs(y, u)
+                    r = y - x_i - h * rhs(y, u)
                 except ValueError as err:  # an iterate outside the model's domain
                     reason = str(err)
                     dn = np.nan
@@ -409,7 +421,7 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
                 y = y - d
                 if dn <= tol * (1.0 + float(np.max(np.abs(y)))):
                     break
-                if not fresh and dn > MODIFIED_NEWTON_THETA * prev:
+                if not fresh and dn > theta * prev:
                     lu = None  # slow contraction: the stored matrix is stale, refresh it at this iterate
                 fresh = False
                 prev = dn
@@ -423,6 +435,8 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt):
             cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
             raise NewtonConvergenceError(scheme.name, i, i * dt, rn, it, tol, reason, scale="correction")
         X[i + 1] = y
+        if trapezoidal:
+            f_i = rhs(y, u)
     cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
     cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
     return X
@@ -446,6 +460,12 @@ class Trapezoidal(_OneStep):
         ``'terms'`` scales with the size of the residual's terms: with the absolute
         test (``'state'``) this scheme stopped at step 0 on the sizing robot, whose
         residual cannot get below ~7e-7 (forces of ``EA ~ 1e4 N`` on gram masses).
+    newton : {'full', 'modified'}
+        As for :class:`ImplicitEuler`: ``'modified'`` keeps the LU factors of
+        ``I - dt/2 f_x`` across iterations and steps and stops on the correction
+        ``|dy| <= tol (1 + |y|)``, refreshing them when a correction contracts by less
+        than :data:`MODIFIED_NEWTON_THETA_TRAPEZOIDAL` (sizing robot, 4 elements per arm,
+        2000 steps of 1 ms: 8.3 s against 20.9 s by full Newton on a loaded machine).
 
     Running costs are summed by the trapezoidal rule (the same weights).
     """
@@ -453,6 +473,7 @@ class Trapezoidal(_OneStep):
     tol: float = 1e-12
     max_newton: int = 25
     residual: str = "terms"
+    newton: str = "full"
     name = "trapezoidal"
     order = 2
     implicit = True
@@ -460,8 +481,12 @@ class Trapezoidal(_OneStep):
     def __post_init__(self):
         _check_newton(self.tol, self.max_newton, "Trapezoidal")
         _check_residual(self.residual, "Trapezoidal")
+        if self.newton not in ("full", "modified"):
+            raise ValueError(f"Trapezoidal.newton must be 'full' or 'modified', got {self.newton!r}")
 
     def simulate(self, cd, x0, U, xi, dt):
+        if self.newton == "modified":
+            return _modified_newton_euler(self, cd, x0, U, xi, dt, trapezoidal=True, theta=MODIFIED_NEWTON_THETA_TRAPEZOIDAL)
         N = U.shape[0] - 1
         X = np.empty((N + 1, cd.n))
         X[0] = x0

@@ -67,13 +67,14 @@ class SizingCase:
     ----------
     scara : FlexibleScara
     problem : OptimalControlProblem
-    stress : MarkerStressRatio or None
-        The stress output (None in stage 1).
+    stress : PathOutput or None
+        The stress output (:class:`MarkerStressRatio` or
+        :class:`~pyomo_ancf.outputs.AggregatedStressRatio`; None in stage 1).
     """
 
     scara: FlexibleScara
     problem: OptimalControlProblem
-    stress: MarkerStressRatio | None
+    stress: object | None
 
     def mass(self, heights) -> float:
         """Beam mass ``rho w sum h_e l_e`` [kg] (without the 1 kg TCP mass)."""
@@ -165,6 +166,8 @@ def sizing_problem(
     heights=H_INITIAL,
     mass_scale: float = 10.0,
     gravity: float = GRAVITY,
+    stress="marker",
+    stress_options: dict | None = None,
 ) -> SizingCase:
     """Stage 2: the combined problem, eqs. 62-67 (design ``h1..h4`` and 2 x ``k`` nodes).
 
@@ -177,10 +180,19 @@ def sizing_problem(
         the optimum does not change).  Reported masses are unscaled.
     gravity : float
         In-plane gravity along ``-y`` [m/s^2] (ignored when ``scara`` is given).
+    stress : {"marker", "aggregate"} or PathOutput
+        The stress constraint.  ``"marker"`` (the paper's eq. 66):
+        :class:`~pyomo_ancf.outputs.MarkerStressRatio`, the model's von Mises value at
+        one marker per element.  ``"aggregate"`` (the resolved problem):
+        :class:`~pyomo_ancf.outputs.AggregatedStressRatio`, a KS aggregate per element of
+        the axial stress recovered from the element middles at ``points`` points along
+        every element and both outer fibres (``stress_options``: ``rho`` (default 100),
+        ``group``, ``points`` (default 5), ``fibres``, ``measure``, ``recovery``); discrete
+        shooting only.  Or any :class:`~pyomo_ancf.outputs.PathOutput` of ``scara.system``.
     """
     scara = scara or sizing_scara(heights=heights, gravity=gravity)
     sysm = scara.system
-    stress = MarkerStressRatio(sysm, sigma_max)
+    stress = stress_output(sysm, stress, sigma_max, stress_options)
     p = sysm.n_parameters
     pb = OptimalControlProblem(
         dynamics=sysm,
@@ -198,6 +210,30 @@ def sizing_problem(
         name="flexible SCARA sizing, stage 2 (combined)",
     )
     return SizingCase(scara, pb, stress)
+
+
+def stress_output(system, stress="marker", sigma_max: float = SIGMA_MAX, options: dict | None = None):
+    """The stress path output of :func:`sizing_problem`: ``"marker"``, ``"aggregate"`` or a given PathOutput."""
+    from pyomo_ancf.outputs import AggregatedStressRatio, PathOutput
+
+    opts = dict(options or {})
+    if isinstance(stress, PathOutput):
+        if opts:
+            raise ValueError(f"sizing_problem: stress_options {sorted(opts)} given with a ready PathOutput {type(stress).__name__}")
+        return stress
+    if stress == "marker":
+        if opts:
+            raise ValueError(f"sizing_problem: stress='marker' takes no stress_options, got {sorted(opts)}")
+        return MarkerStressRatio(system, sigma_max)
+    if stress == "aggregate":
+        allowed = {"rho", "group", "points", "fibres", "measure", "recovery"}
+        unknown = sorted(set(opts) - allowed)
+        if unknown:
+            raise ValueError(f"sizing_problem: unknown stress_options {unknown} for stress='aggregate' (allowed {sorted(allowed)})")
+        opts.setdefault("rho", 100.0)
+        opts.setdefault("points", 5)
+        return AggregatedStressRatio(system, sigma_max, **opts)
+    raise ValueError(f"sizing_problem: stress must be 'marker', 'aggregate' or a PathOutput, got {stress!r}")
 
 
 # -- design verifier ---------------------------------------------------------------------------------------
@@ -222,14 +258,15 @@ def verify_design(
     points: int = 11,
     thresholds: dict | None = None,
     scara_kwargs: dict | None = None,
-) -> dict:
+    return_trajectory: bool = False,
+):
     """Re-simulate a sizing result on a finer model and judge it, like the Pontryagin verifier.
 
     The design was computed with ``elements_per_arm`` elements (its heights one per
     design segment: ``len(heights) / 2`` segments per arm) and step ``dt``; the robot is
     rebuilt with ``verify_elements_per_arm`` (default ``2 x``) elements sharing the same
     heights, the spline controls ``node_values (2, k)`` are simulated with ``scheme``
-    (``"implicit_euler"`` by modified Newton or ``"trapezoidal"``, second order) at
+    (``"implicit_euler"`` or ``"trapezoidal"``, second order; both by modified Newton) at
     ``verify_dt`` (default ``dt / 4``), and reported:
 
     * ``tcp_defect``: ``{"position": |r_TCP(tf) - target| [m], "velocity": |v_TCP(tf)| [m/s]}``;
@@ -243,6 +280,9 @@ def verify_design(
     * ``verdict``: ``"feasible"`` when the position defect <= 1 mm, the velocity defect
       <= 1 cm/s and the stress ratio <= 1.001 (:data:`VERIFY_THRESHOLDS`), else
       ``"infeasible"`` with ``reasons``.
+
+    With ``return_trajectory`` the result is ``(report, (scara, t, X))``: the refined robot,
+    the times and the simulated states (for figures).
 
     Raises
     ------
@@ -284,7 +324,8 @@ def verify_design(
         raise ValueError(f"verify_design: verify_dt = {vdt!r} s does not divide tf = {tf!r} s")
     tau = np.linspace(0.0, 1.0, N + 1)
     U = CubicSpline(nodes.shape[1]).evaluate(tau, nodes)
-    integ = ImplicitEuler(tol=1e-10, max_newton=30, newton="modified") if scheme == "implicit_euler" else Trapezoidal(tol=1e-10, max_newton=30)
+    integ = (ImplicitEuler(tol=1e-10, max_newton=30, newton="modified") if scheme == "implicit_euler"
+             else Trapezoidal(tol=1e-10, max_newton=30, newton="modified"))
     t0 = time.perf_counter()
     X = integ.simulate(CompiledDynamics(sysm), scara.x0, U, h, vdt)
     sim_seconds = time.perf_counter() - t0
@@ -309,7 +350,7 @@ def verify_design(
     if peak["ratio"] > limits["stress_ratio"]:
         reasons.append(f"stress ratio {peak['ratio']:.3g} > {limits['stress_ratio']:g} "
                        f"({peak['body']} element {peak['element']}, a = {peak['a']:g}, fibre {peak['fibre']:+g}, t = {peak['t']:.3f} s)")
-    return {
+    report = {
         "verdict": "feasible" if not reasons else "infeasible",
         "reasons": reasons,
         "tcp_defect": defect,
@@ -330,3 +371,4 @@ def verify_design(
         "stress": "model S_xx, midpoint recovery, both outer fibres",
         "simulation_seconds": sim_seconds,
     }
+    return (report, (scara, t, X)) if return_trajectory else report

@@ -1,0 +1,126 @@
+"""Issue 14, 3(b): the resolved sizing problem -- the KS-aggregated resolved stress as the
+constraint of the discrete shooting on a finer robot, stepped by the trapezoidal rule with
+modified Newton; issue 9, 5: the case study's collocation at more elements per arm."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, Trapezoidal
+from pyomo_ancf.discrete.evaluation import CompiledDynamics
+from pyomo_ancf.models.flexible_scara import sizing_scara
+from pyomo_ancf.models.sizing import sizing_problem, stress_output, verify_design
+from pyomo_ancf.outputs import AggregatedStressRatio, MarkerStressRatio
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_trapezoidal_modified_newton_matches_full_newton_on_the_sizing_robot():
+    sc = sizing_scara(heights=0.02, gravity=0.0)
+    cd, xi = CompiledDynamics(sc.system), sc.system.parameter_values
+    t = np.linspace(0.0, 0.05, 26)
+    U = np.column_stack([3 * np.sin(30 * t) ** 2, -2 * np.sin(30 * t) ** 2])
+    Xf = Trapezoidal(tol=1e-12, max_newton=50).simulate(cd, sc.x0, U, xi, 0.002)
+    cd.stats.clear()
+    Xm = Trapezoidal(tol=1e-12, max_newton=50, newton="modified").simulate(cd, sc.x0, U, xi, 0.002)
+    assert np.max(np.abs(Xm - Xf)) <= 1e-8 * (1 + np.max(np.abs(Xf)))
+    # the matrix was kept across steps: fewer factorizations than steps
+    assert 0 < cd.stats["newton_factorizations"] < 25
+    # each step is the trapezoidal rule to the Newton tolerance (the carried f is the new state's)
+    h = 0.001
+    for i in (0, 11, 24):
+        r = Xm[i + 1] - Xm[i] - h * (cd.rhs(Xm[i], U[i], xi) + cd.rhs(Xm[i + 1], U[i + 1], xi))
+        d = np.linalg.solve(np.eye(Xm.shape[1]) - h * cd.rhs_and_jacobian_x(Xm[i + 1], U[i + 1], xi)[1].reshape(Xm.shape[1], -1), r)
+        assert np.max(np.abs(d)) <= 1e-10 * (1 + np.max(np.abs(Xm[i + 1])))
+    with pytest.raises(ValueError, match=r"Trapezoidal.newton must be 'full' or 'modified', got 'quasi'"):
+        Trapezoidal(newton="quasi")
+
+
+@pytest.fixture(scope="module")
+def resolved_short():
+    """The resolved problem, short: 4 elements per arm (2 height segments), KS per element, trapezoidal."""
+    sc = sizing_scara(heights=0.02, gravity=0.0, elements_per_arm=4, segments_per_arm=2)
+    case = sizing_problem(sc, k=4, tf=0.012, stress="aggregate", stress_options=dict(rho=50.0, points=3))
+    nlp = DiscreteShooting(Trapezoidal(tol=1e-12, max_newton=40, newton="modified"), dt=0.002, macro_intervals=2).transcribe(case.problem)
+    z = nlp.join(np.array([[4.0, 3.0, -2.0, 1.0], [-3.0, 2.0, 4.0, -1.0]]), [0.012, 0.008, 0.01, 0.006])
+    return case, nlp, z
+
+
+def test_resolved_problem_gradients_adjoint_forward_fd_and_taylor(resolved_short):
+    case, nlp, z = resolved_short
+    assert isinstance(case.stress, AggregatedStressRatio)
+    # 4 TCP rows, then 8 elements' KS rows at M + 1 = 3 macro points
+    assert nlp.nz == 12 and nlp.nc == 4 + 8 * 3
+    J, c = nlp.values(z)
+    # undeformed start: no stress, the KS value is its bound ln(2 x 3 points x 2 fibres) / rho above 0
+    assert np.allclose(c[4:12], -1.0 + np.log(12) / 50.0)
+    _, A = nlp.derivatives(z, Adjoint())
+    _, F = nlp.derivatives(z, Forward())
+    scale = np.max(np.abs(F))
+    assert np.max(np.abs(A - F)) <= 1e-10 * scale
+    _, D = nlp.derivatives(z, FiniteDifference(central=True, step=1e-6))
+    assert np.max(np.abs(D - F)[:, 4:]) <= 1e-5 * scale  # nodes
+    assert np.max(np.abs(D - F)[:, :4]) <= 1e-5 * scale  # heights
+    # Taylor test of the stress rows: the remainder falls with the square of the step
+    d = np.concatenate([1e-4 * np.array([1.0, -0.5, 0.7, 0.3]), 0.2 * np.random.default_rng(3).standard_normal(8)])
+    rows = slice(12, None)
+    rem = []
+    for eps in (0.2, 0.1, 0.05):
+        _, ce = nlp.values(z + eps * d)
+        rem.append(np.max(np.abs(ce[rows] - c[rows] - eps * F[rows] @ d)))
+    rem = np.array(rem)
+    assert rem[0] > 0 and np.all(rem[:-1] / rem[1:] > 3.3), rem
+
+
+def test_stress_choice_is_checked_by_name():
+    sc = sizing_scara(heights=0.02, gravity=0.0)
+    assert isinstance(stress_output(sc.system, "marker"), MarkerStressRatio)
+    ag = stress_output(sc.system, "aggregate", options=dict(rho=20.0))
+    assert ag.rho == 20.0 and ag.stress.points.size == 5
+    with pytest.raises(ValueError, match=r"stress must be 'marker', 'aggregate' or a PathOutput, got 'vonmises'"):
+        sizing_problem(sc, stress="vonmises")
+    with pytest.raises(ValueError, match=r"unknown stress_options \['rh'\]"):
+        sizing_problem(sc, stress="aggregate", stress_options={"rh": 10})
+    with pytest.raises(ValueError, match=r"stress='marker' takes no stress_options, got \['rho'\]"):
+        sizing_problem(sc, stress="marker", stress_options={"rho": 10})
+    with pytest.raises(ValueError, match=r"KS aggregate parameter rho: must be a positive number, got -1"):
+        sizing_problem(sc, stress="aggregate", stress_options={"rho": -1})
+
+
+def test_case_study_refuses_coarser_collocation_elements(capsys):
+    sys.path.insert(0, str(ROOT / "case_studies"))
+    try:
+        import flexible_scara_sizing as fss
+    finally:
+        sys.path.pop(0)
+    with pytest.raises(SystemExit):
+        fss.main(["--collocation-elements", "1", "--collocation", "10", "--out", "unused"])
+    assert "--collocation-elements 1 is coarser than the design's 2 elements per arm" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        fss.main(["--collocation-elements", "4", "--out", "unused"])
+    assert "--collocation-elements needs --collocation NFE" in capsys.readouterr().err
+
+
+def test_verifier_returns_its_trajectory_and_the_case_study_draws_both_results(tmp_path):
+    sys.path.insert(0, str(ROOT / "case_studies"))
+    try:
+        import flexible_scara_sizing as fss
+    finally:
+        sys.path.pop(0)
+    h = np.array([0.012, 0.008, 0.01, 0.006])
+    nodes = np.array([[1.0, 0.5, -0.5, 0.0], [-1.0, 0.5, 0.5, 0.0]])
+    rep, (sc, t, X) = verify_design(h, nodes, dt=0.01, verify_dt=0.005, tf=0.02, return_trajectory=True, gravity=0.0)
+    assert X.shape == (5, sc.system.n_states) and t[-1] == pytest.approx(0.02) and rep["steps"] == 4
+    assert rep["elements_per_arm"] == 4 and sc.system.n_parameters == 4
+    # the reported peak is the largest resolved ratio of the returned states
+    from pyomo_ancf.outputs import ResolvedStress
+
+    assert rep["max_stress_ratio"] == pytest.approx(ResolvedStress(sc.system, points=11).ratio(X, h, 1.1e7).max(), rel=1e-12)
+    e = dict(label="a", scara=sc, t=t, X=X, heights=h)
+    files = fss.stress_figures(tmp_path, [e, dict(e, label="b")])
+    assert set(files) == {"stress_resolved", "heights"}
+    assert all(Path(f).stat().st_size > 10_000 for f in files.values())
