@@ -45,7 +45,18 @@ class RigidScaraParameters:
 
 @lru_cache(maxsize=8)
 def rigid_scara_dynamics(params: RigidScaraParameters = RigidScaraParameters()) -> SymbolicDynamics:
-    """Equations of motion ``M(phi) omega' = Q(u) - h(phi, omega)`` in mass-matrix form."""
+    """Equations of motion ``M(phi) omega' = Q(u) - h(phi, omega)`` in mass-matrix form.
+
+    Derived once per machine (Lagrange's equations and ``simplify``, about a second) and
+    cached on disk with the derivation's source in the key (:mod:`pyomo_ancf.symbolic_cache`).
+    """
+    from pyomo_ancf.symbolic_cache import cached_derivation
+
+    states, controls, F, E = cached_derivation(_derive_rigid_scara, params)
+    return SymbolicDynamics(states, controls, F, mass=E, control_units=("N m", "N m"))
+
+
+def _derive_rigid_scara(params: RigidScaraParameters):
     phi1, phi2, w1, w2 = sp.symbols("phi1 phi2 omega1 omega2")
     u1, u2 = sp.symbols("u1 u2")
     t = sp.Symbol("t")
@@ -77,7 +88,7 @@ def rigid_scara_dynamics(params: RigidScaraParameters = RigidScaraParameters()) 
     rest = sp.simplify(rest.subs(subs_order))
     E = sp.diag(sp.eye(2), M)
     F = sp.Matrix([w1, w2, -rest[0], -rest[1]])
-    return SymbolicDynamics([phi1, phi2, w1, w2], [u1, u2], F, mass=E, control_units=("N m", "N m"))
+    return ([phi1, phi2, w1, w2], [u1, u2], F, E)
 
 
 def tcp_position(dyn: SymbolicDynamics, params: RigidScaraParameters = RigidScaraParameters()):
