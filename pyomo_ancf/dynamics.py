@@ -103,6 +103,10 @@ class Dynamics(abc.ABC):
         Constraint indexed by ``(t, i)``: the equation for row ``i`` of ``E dx/dt``.
         """
 
+    #: The collocation form this kind of model is measured to solve best in
+    #: (``Collocation(form="auto")``; see :class:`~pyomo_ancf.transcription.Collocation`).
+    COLLOCATION_FORM: str = "compact"
+
     #: Ipopt options this kind of model needs to converge (see :meth:`ipopt_settings`).
     IPOPT_SETTINGS: dict = {}
 

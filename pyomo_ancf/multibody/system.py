@@ -102,6 +102,9 @@ class FlexibleMultibodySystem(Dynamics):
 
     #: the library's Ipopt settings for ANCF collocations (see pyomo_ancf.solver.FLEXIBLE_MULTIBODY)
     IPOPT_SETTINGS = dict(FLEXIBLE_MULTIBODY)
+    #: the flexible SCARA at nfe 192 converged in the classic form only (the compact one
+    #: stalled with PORD and with QAMD); see Collocation's ``form``
+    COLLOCATION_FORM = "classic"
 
     def ipopt_settings(self, n_variables=None, design: bool = False) -> dict:
         """:data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY`, with the ordering of

@@ -47,7 +47,7 @@ from pyomo_ancf.solver import IpoptOptions, solve_pyomo
 from pyomo_ancf.transcription.initial_guess import as_guess
 
 _SCHEMES = {"radau": "LAGRANGE-RADAU", "legendre": "LAGRANGE-LEGENDRE"}
-_FORMS = ("compact", "classic")
+_FORMS = ("auto", "compact", "classic")
 
 
 @dataclass(frozen=True)
@@ -61,9 +61,10 @@ class Collocation:
     ncp : int
         Collocation points per element.
     scheme : {'radau', 'legendre'}
-    form : {'classic', 'compact'}
-        How the derivatives enter the NLP.  ``'classic'`` (default): Pyomo.DAE's own
-        form, ``dx`` an unknown with one ``dx_disc_eq`` row per state and point.
+    form : {'auto', 'classic', 'compact'}
+        How the derivatives enter the NLP.  ``'auto'`` (default): the form the problem's
+        dynamics ask for (``Dynamics.COLLOCATION_FORM``: compact for ODE models, classic
+        for flexible multibody systems).  ``'classic'``: Pyomo.DAE's own form, ``dx`` an unknown with one ``dx_disc_eq`` row per state and point.
         ``'compact'``: the ODE rows use the derivative as the scheme defines it, a linear
         combination of the element's states (``model.dx_expr``), so ``dx`` is no unknown
         of the NLP and its rows ``dx_disc_eq`` are inactive (re-activated where a
@@ -85,7 +86,7 @@ class Collocation:
     nfe: int = 50
     ncp: int = 3
     scheme: str = "radau"
-    form: str = "classic"
+    form: str = "auto"
     lifted: bool = False
 
     def __post_init__(self):
@@ -157,7 +158,9 @@ class CollocationModel:
         import sympy as sp
 
         time_cost = None
-        if col.form == "compact" and not pb.has_penalty and sp.sympify(pb.lagrange).is_number:
+        form = col.form if col.form != "auto" else getattr(dyn, "COLLOCATION_FORM", "classic")
+        self.form = form
+        if form == "compact" and not pb.has_penalty and sp.sympify(pb.lagrange).is_number:
             time_cost = float(pb.lagrange)
         has_cost = (pb.has_penalty or sp_nonzero(pb.lagrange)) and time_cost is None
         if has_cost:
@@ -249,7 +252,7 @@ class CollocationModel:
             m.x[0.0, i].fix(float(pb.x0[i]))
 
         # dynamics, written by the system itself; rows at inactive points are switched off
-        compact = col.form == "compact"
+        compact = form == "compact"
         dxdt = _compact_derivative(m, "dx", "dx_disc_eq", "dx_expr") if compact else m.dx
         m.ode = pyo.Block()
         ode = dyn.add_to_pyomo(m.ode, m.tau, m.x, dxdt, m.u, m.xi, scale)
@@ -413,10 +416,10 @@ class CollocationModel:
             from pyomo_ancf.outputs import add_path_outputs
 
             add_path_outputs(self)
-        if self.collocation.form == "compact":
+        if self.form == "compact":
             _keep_rows_of_used_derivatives(self.model)
         report = solve_pyomo(self.model, options or IpoptOptions())
-        if self.collocation.form == "compact":
+        if self.form == "compact":
             # dx is no unknown of the compact NLP: give it the values the scheme defines
             _assign_from_equations(self.model.dx_disc_eq)
             _assign_from_equations(getattr(self.model, "dcost_disc_eq", None))
