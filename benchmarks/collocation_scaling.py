@@ -4,7 +4,9 @@
 Prints for nfe = 100, 200, 400, 800 (or --nfe ...): model build time (Pyomo
 construction + dae.collocation), hand-over time (PyomoNLP: NL writing and ASL
 set-up), Ipopt iterations and solve time, tf; and each time per finite element
-relative to the smallest mesh, so linear growth reads as ratios near 1.
+relative to the smallest mesh, so linear growth reads as ratios near 1.  Then the
+same meshes in the classic and the compact collocation form side by side (NLP size,
+iterations, build + hand-over + solve, and compact / classic).
 
     .venv/bin/python benchmarks/collocation_scaling.py [--nfe 100 200 400 800]
 """
@@ -40,7 +42,27 @@ def main():
         r["handover/nfe ratio"] = (r["handover"] / base["handover"]) / scale
         r["solve/iter/nfe ratio"] = (r["solve"] / max(r["iterations"], 1)) / (base["solve"] / max(base["iterations"], 1)) / scale
     cols = ["nfe", "build", "handover", "iterations", "solve", "tf", "status", "build/nfe ratio", "handover/nfe ratio", "solve/iter/nfe ratio"]
+    print("default form (compact for this ODE model)")
     print(format_table(rows, cols))
+
+    forms = []
+    for nfe in args.nfe:
+        r = {"nfe": nfe}
+        for form in ("classic", "compact"):
+            t0 = time.perf_counter()
+            cm = Collocation(nfe=nfe, ncp=3, form=form).transcribe(problem, warm)
+            build = time.perf_counter() - t0
+            sol = cm.solve()
+            r[f"{form} unknowns"] = sol.info["nl_variables"]
+            r[f"{form} it."] = sol.iterations
+            r[f"{form} total"] = build + sol.handover_seconds + sol.solve_seconds
+            r[f"{form} tf"] = sol.tf
+        r["compact / classic"] = r["compact total"] / r["classic total"]
+        r["|tf difference|"] = abs(r["compact tf"] - r["classic tf"])
+        forms.append(r)
+    print("\nclassic and compact form, same problem and start (total = build + hand-over + solve [s])")
+    print(format_table(forms, ["nfe", "classic unknowns", "compact unknowns", "classic it.", "compact it.", "classic total",
+                               "compact total", "compact / classic", "|tf difference|"]))
 
 
 if __name__ == "__main__":
