@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pyomo_ancf.problem import positive_number
+
 
 class PathOutput:
     """Interface of a numeric path output ``g(x, u, xi) <= 0`` with ``r`` components.
@@ -142,16 +144,6 @@ def add_path_outputs(cm, name: str = "path_outputs", where: str = "points"):
 # -- resolved stress: every element, several points, both fibres ------------------------------------------
 STRESS_MEASURES = ("model", "beam")
 STRESS_RECOVERIES = ("midpoint", "pointwise")
-
-
-def _check_positive(what, value):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what}: must be a positive number, got {value!r}") from None
-    if not (np.isfinite(v) and v > 0):
-        raise ValueError(f"{what}: must be a positive number, got {value!r}")
-    return v
 
 
 class ResolvedStress:
@@ -325,7 +317,7 @@ class ResolvedStress:
 
     def ratio(self, X, xi=None, sigma_max: float = 1.0):
         """``|sigma| / sigma_max`` (N, E, P, F)."""
-        return np.abs(self.evaluate(X, xi)) / _check_positive("sigma_max", sigma_max)
+        return np.abs(self.evaluate(X, xi)) / positive_number("sigma_max", sigma_max)
 
     def peak(self, X, xi=None, sigma_max: float = 1.0, t=None) -> dict:
         """Largest ``|sigma| / sigma_max`` and where / when: element (body, index), ``a``, fibre ``b``, step, ``t``."""
@@ -344,7 +336,7 @@ def ks_aggregate(values, rho: float, axis=-1):
     Bound on the true maximum of the ``n`` values: ``max g <= KS <= max g + ln(n) / rho``.
     Returns ``(KS, weights)``: ``dKS/dg = weights`` (a softmax, summing to 1 along ``axis``).
     """
-    rho = _check_positive("KS aggregate parameter rho", rho)
+    rho = positive_number("KS aggregate parameter rho", rho)
     g = np.asarray(values, dtype=float)
     m = np.max(g, axis=axis, keepdims=True)
     e = np.exp(rho * (g - m))
@@ -379,8 +371,8 @@ class AggregatedStressRatio(PathOutput):
 
     def __init__(self, system, sigma_max: float, rho: float = 100.0, group: str = "element", points=5,
                  fibres=(-0.5, 0.5), measure: str = "model", recovery: str = "midpoint"):
-        self.sigma_max = _check_positive("AggregatedStressRatio: sigma_max [Pa]", sigma_max)
-        self.rho = _check_positive("AggregatedStressRatio: KS aggregate parameter rho", rho)
+        self.sigma_max = positive_number("AggregatedStressRatio: sigma_max [Pa]", sigma_max)
+        self.rho = positive_number("AggregatedStressRatio: KS aggregate parameter rho", rho)
         if group not in ("element", "body", "all"):
             raise ValueError(f"group: expected 'element', 'body' or 'all', got {group!r}")
         self.stress = ResolvedStress(system, points, fibres, measure, recovery)

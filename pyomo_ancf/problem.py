@@ -64,8 +64,8 @@ def _vector(name, value, size, allow_inf=False, broadcast=False):
     return arr
 
 
-def _positive_scalar(name, value):
-    """A positive finite number, or a :class:`ProblemError` naming ``name`` and ``value``."""
+def positive_number(name, value) -> float:
+    """A positive finite number, or a :class:`ProblemError` (a ``ValueError``) naming ``name`` and ``value``."""
     if isinstance(value, (str, bytes, bool)) or np.ndim(value) != 0:
         raise ProblemError(f"{name}: must be a positive number, got {value!r}")
     try:
@@ -178,7 +178,7 @@ class OptimalControlProblem:
             self.control, CubicSpline
         ):
             raise ProblemError("bounds: HardBounds(where='nodes') needs control=CubicSpline(k)")
-        self.tf = _positive_scalar("tf", self.tf)
+        self.tf = positive_number("tf", self.tf)
         try:
             lo, hi = (float(b) for b in self.tf_bounds)
         except (TypeError, ValueError):

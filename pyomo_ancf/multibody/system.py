@@ -594,8 +594,8 @@ class FlexibleMultibodySystem(Dynamics):
         import pyomo.environ as pyo
 
         nq, n = self.n_coordinates, self.n_states
-        # solve_pyomo finds these on the block: a user's own model gets the flexible settings too
-        # called by solve_pyomo with the NLP's size; free design parameters change the ordering
+        # solve_pyomo finds these on the block (a user's own model gets the flexible settings too)
+        # and calls them with the NLP's size; free design parameters change the ordering
         design = any(not getattr(xi[l], "fixed", True) for l in range(self.n_parameters)) if len(xi) else False
         block.pyomo_ancf_ipopt_settings = functools.partial(self.ipopt_settings, design=design)
         wrap, params = self._pyomo_context(block, xi)
@@ -753,9 +753,14 @@ class FlexibleMultibodySystem(Dynamics):
         out = []
         for e in range(self.model.bodies[body].n_elements):
             g, ge = self._element_of[(body, e)]
-            out.append(np.where(g.valid[ge][None, :], q[:, g.idx_clip[ge]], g.fixed[ge][None, :]))
+            out.append(self._element_q(g, ge, q))
         arr = np.stack(out, axis=1)
         return arr[0] if single else arr
+
+    @staticmethod
+    def _element_q(g, ge, q):
+        """Coordinates (N, nd) of element ``ge`` of group ``g`` from ``q`` (N, nq), supports filled in."""
+        return np.where(g.valid[ge][None, :], q[:, g.idx_clip[ge]], g.fixed[ge][None, :])
 
     def coordinates_from_nodes(self, nodes, check_fixed=True, atol=1e-9):
         """Generalized coordinates ``q`` (nq,) from nodal coordinates of every body.
@@ -876,7 +881,7 @@ class FlexibleMultibodySystem(Dynamics):
         for bname, b in self.model.bodies.items():
             for e in range(b.n_elements):
                 g, ge = self._element_of[(bname, e)]
-                qe = np.where(g.valid[ge][:, None], q.T[g.idx_clip[ge]], g.fixed[ge][:, None])
+                qe = self._element_q(g, ge, q).T
                 out.append({
                     "body": bname, "index": e, "element": g.element, "q": qe, "p": g.p_matrix(xi_v)[:, ge].copy(),
                     "idx": np.where(g.valid[ge], g.idx[ge], -1), "design": [(k, l) for k, ee, l in g.design if ee == ge],

@@ -64,7 +64,8 @@ class Collocation:
     form : {'auto', 'classic', 'compact'}
         How the derivatives enter the NLP.  ``'auto'`` (default): the form the problem's
         dynamics ask for (``Dynamics.COLLOCATION_FORM``: compact for ODE models, classic
-        for flexible multibody systems).  ``'classic'``: Pyomo.DAE's own form, ``dx`` an unknown with one ``dx_disc_eq`` row per state and point.
+        for flexible multibody systems).  ``'classic'``: Pyomo.DAE's own form, ``dx`` an
+        unknown with one ``dx_disc_eq`` row per state and point.
         ``'compact'``: the ODE rows use the derivative as the scheme defines it, a linear
         combination of the element's states (``model.dx_expr``), so ``dx`` is no unknown
         of the NLP and its rows ``dx_disc_eq`` are inactive (re-activated where a
@@ -244,8 +245,7 @@ class CollocationModel:
             m.u = pyo.Expression(m.tau, range(mc), rule=u_rule)
         elif isinstance(ctrl, PiecewiseConstant):
             m.u_elem = pyo.Var(range(col.nfe), range(mc), initialize=0.0)
-            e_of = {float(t): int(e) for t, e in zip(tau, elem)}
-            m.u = pyo.Expression(m.tau, range(mc), rule=lambda _m, t, j: _m.u_elem[e_of[float(t)], j])
+            m.u = pyo.Expression(m.tau, range(mc), rule=lambda _m, t, j: _m.u_elem[elem_of[float(t)], j])
 
         # initial state
         for i in range(n):
