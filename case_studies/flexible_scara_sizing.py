@@ -293,7 +293,7 @@ def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements", elements_p
     build = time.perf_counter() - t0
     # with Ipopt's defaults this warm start never converged (dual infeasibility 1e9 and more); the
     # MUMPS pivot tolerance and ordering come from the model (FlexibleMultibodySystem.ipopt_settings):
-    # passing them here would override the size-dependent ordering
+    # passing them here would override the model's choice
     sol = cm.solve(IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=progress_every, print_level=print_level,
                                 extra={"mu_strategy": "adaptive", **(ipopt_extra or {})}))
     return cm, sol, build, case
@@ -354,7 +354,7 @@ def main(argv=None) -> int:
                     help="collocation at N elements per arm (same 2 height segments per arm), started from the shooting "
                          "optimum carried onto the finer arms (RefinedStart); default: the shooting's 2")
     ap.add_argument("--collocation-ordering", choices=("library", "pord", "qamd"), default="library",
-                    help="MUMPS ordering of the collocation solve: the library's choice by NLP size (default), or PORD / QAMD")
+                    help="MUMPS ordering of the collocation solve: the library's choice (PORD, default), or PORD / QAMD")
     ap.add_argument("--ncp", type=int_at_least(1), default=2)
     ap.add_argument("--collocation-iter", type=int_at_least(0), default=1000, help="Ipopt iterations of the collocation solve")
     ap.add_argument("--stress-points", choices=("elements", "points"), default="elements",

@@ -104,21 +104,20 @@ _ALLOWED_LINEAR_SOLVERS = ("mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "par
 #:   against 103 with PORD): the ordering changes the pivot sequence and so the path.
 FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5, "mumps_pivot_order": 4})
 
-#: Above this many NLP unknowns the flexible settings take :data:`FLEXIBLE_MULTIBODY_LARGE`.
+#: Kept for callers of the earlier rule; the library no longer switches by size.
 FLEXIBLE_LARGE_NLP = 20000
 
 #: ``mumps_pivot_order = 6`` (QAMD, approximate minimum degree with detection of
-#: quasi-dense rows) for large flexible NLPs.  On the finer time meshes PORD's
-#: factorizations grow far faster than the matrix: flexible SCARA, 1 element per arm,
-#: spline control, nfe 192 (31,000 unknowns): PORD about 40 s per Ipopt iteration and no
-#: convergence from the nfe-96 solution (regularization to 1e8), QAMD 16 iterations in
-#: 43 s; nfe 384 with free control and fixed tf (64,500 unknowns): 3 iterations in
-#: 176 s (PORD) against 19-27 s (QAMD).  On the small first solves PORD stays: from the
-#: rigid start at nfe 12 (2,000 unknowns) it converges in 103 iterations where QAMD
-#: wandered off (300 iterations, tf 4.8 s).  Not with free design parameters: the sizing
-#: robot's collocation (4 elements per arm, nfe 100, 44,846 unknowns, heights and 42 spline
-#: nodes free) took 110 s of CPU for its first factorization with QAMD against 7.7 s with
-#: PORD, so there PORD stays at any size.
+#: quasi-dense rows), to pass yourself (``IpoptOptions(extra=dict(FLEXIBLE_MULTIBODY_LARGE))``)
+#: on long time meshes.  Measured: flexible SCARA, 1 element per arm, spline control,
+#: nfe 192 (31,000 unknowns): PORD about 40 s per Ipopt iteration and no convergence from
+#: the nfe-96 solution (regularization to 1e8), QAMD 16 iterations in 43 s; nfe 384 with
+#: free control and fixed tf: 3 iterations in 176 s (PORD) against 19-27 s (QAMD).  But
+#: PORD won elsewhere, so it stays the default at every size: nfe 48 with 4 elements per
+#: arm (21,000 unknowns) 1.4 s per iteration against 21.8 s with QAMD, 8 elements per arm
+#: 5.0 s against 7.6 s (benchmarks/flexible_scaling.py); the sizing robot's collocation
+#: (4 elements per arm, nfe 100) first factorization 7.7 s against 110 s of CPU; and from
+#: the rigid start at nfe 12 PORD converges in 103 iterations where QAMD wandered off.
 FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_pivot_order": 6})
 
 #: Kept for callers of the earlier name: the flexible settings plus an adaptive barrier.

@@ -272,16 +272,15 @@ def test_compact_form_keeps_a_users_constraint_on_dx_meaningful(require_ipopt):
     assert results["compact"] == pytest.approx(np.sqrt(6.0), abs=1e-3)  # the switch falls inside an element
 
 
-def test_flexible_settings_switch_ordering_for_large_nlps():
+def test_flexible_settings_are_pord_at_every_size_and_reach_solve_pyomo():
     from pyomo_ancf.models.flexible_scara import flexible_scara
     from pyomo_ancf.solver import FLEXIBLE_LARGE_NLP, FLEXIBLE_MULTIBODY, model_ipopt_settings
 
     system = flexible_scara(elements_per_arm=1).system
     assert system.ipopt_settings() == dict(FLEXIBLE_MULTIBODY)
-    assert system.ipopt_settings(FLEXIBLE_LARGE_NLP)["mumps_pivot_order"] == 4  # PORD
-    assert system.ipopt_settings(FLEXIBLE_LARGE_NLP + 1)["mumps_pivot_order"] == 6  # QAMD
-    assert system.ipopt_settings(FLEXIBLE_LARGE_NLP + 1)["mumps_pivtol"] == FLEXIBLE_MULTIBODY["mumps_pivtol"]
-    assert system.ipopt_settings(FLEXIBLE_LARGE_NLP + 1, design=True)["mumps_pivot_order"] == 4  # sizing: PORD
+    for n in (10, FLEXIBLE_LARGE_NLP + 1, 10 ** 6):
+        for design in (False, True):
+            assert system.ipopt_settings(n, design=design)["mumps_pivot_order"] == 4  # PORD
 
     import pyomo.environ as pyo
 
@@ -290,9 +289,8 @@ def test_flexible_settings_switch_ordering_for_large_nlps():
     m.b.pyomo_ancf_ipopt_settings = system.ipopt_settings
     m.c = pyo.Block()
     m.c.pyomo_ancf_ipopt_settings = {"mu_strategy": "adaptive"}
-    assert model_ipopt_settings(m, 10)["mumps_pivot_order"] == 4
-    big = model_ipopt_settings(m, 10 ** 6)
-    assert big["mumps_pivot_order"] == 6 and big["mu_strategy"] == "adaptive"
+    got = model_ipopt_settings(m, 10 ** 6)
+    assert got["mumps_pivot_order"] == 4 and got["mumps_pivtol"] == 0.1 and got["mu_strategy"] == "adaptive"
 
 
 def test_the_system_tells_solve_pyomo_whether_its_parameters_are_free():
@@ -300,14 +298,12 @@ def test_the_system_tells_solve_pyomo_whether_its_parameters_are_free():
     import pyomo.environ as pyo
 
     from pyomo_ancf.models.sizing import sizing_problem
-    from pyomo_ancf.solver import FLEXIBLE_LARGE_NLP
 
     case = sizing_problem(k=4, tf=0.2)
     for design in (True, False):
         pb = case.problem if design else __import__("dataclasses").replace(case.problem, design=False)
         cm = Collocation(nfe=2, ncp=2).transcribe(pb)
-        settings = cm.model.ode.pyomo_ancf_ipopt_settings(FLEXIBLE_LARGE_NLP + 1)
-        assert settings["mumps_pivot_order"] == (4 if design else 6), design
+        assert cm.model.ode.pyomo_ancf_ipopt_settings.keywords == {"design": design}
         assert any(not v.fixed for v in cm.model.xi.values()) == design
 
 

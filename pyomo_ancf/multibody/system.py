@@ -107,17 +107,14 @@ class FlexibleMultibodySystem(Dynamics):
     COLLOCATION_FORM = "classic"
 
     def ipopt_settings(self, n_variables=None, design: bool = False) -> dict:
-        """:data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY`, with the ordering of
-        :data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY_LARGE` for NLPs of more than
-        :data:`~pyomo_ancf.solver.FLEXIBLE_LARGE_NLP` unknowns without free design
-        parameters (``design``: the element parameters are unknowns of the NLP, as in
-        sizing; there PORD was measured far faster)."""
-        from pyomo_ancf.solver import FLEXIBLE_LARGE_NLP, FLEXIBLE_MULTIBODY_LARGE
+        """:data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY` at every size.
 
-        out = dict(self.IPOPT_SETTINGS)
-        if n_variables is not None and n_variables > FLEXIBLE_LARGE_NLP and not design:
-            out.update(FLEXIBLE_MULTIBODY_LARGE)
-        return out
+        ``n_variables`` and ``design`` are accepted for size- and design-dependent
+        rules; none is applied: the QAMD ordering of
+        :data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY_LARGE` won on one long mesh and lost
+        on three other large NLPs (see its comment), so it is the user's choice.
+        """
+        return dict(self.IPOPT_SETTINGS)
 
     def __init__(self, model):
         self.model = model
