@@ -39,7 +39,7 @@ from pyomo_ancf.plots import plot_controls, plot_path
 from pyomo_ancf.simulation import Adaptive
 from pyomo_ancf.solution import write_json
 from pyomo_ancf.solver import IpoptOptions
-from pyomo_ancf.transcription.shooting import Shooting
+from pyomo_ancf.transcription import Shooting, continuation
 
 #: Publication I, Table 1: SQP function evaluations to converge.
 PUBLISHED_EVALUATIONS = {5: {"fd": 579, "adjoint": 107}, 50: {"fd": 38584, "adjoint": 811}}
@@ -87,20 +87,20 @@ def row(sol, k, gradient, start):
     }
 
 
-def continuation(k_target, gradient, options, log=say):
+def k_continuation(k_target, gradient, options, log=say):
     """Solve k = 5, 10, 20, ..., k_target, each from the previous solution; return [(k, problem, sol)]."""
     chain = [k for k in CONTINUATION if k < k_target] + [k_target]
-    guess, out = None, []
-    for k in chain:
-        pb, sol = solve_k(k, gradient, guess, options)
+
+    def report(k, sol):
         log(
             f"  k = {k:3d} ({gradient}): tf = {sol.tf:.5f} s  {sol.status}, {sol.iterations} iterations, "
             f"{sol.info['function_evaluations']} function evaluations, {sol.solve_seconds:.1f} s"
         )
-        out.append((k, pb, sol))
-        if sol.optimal:
-            guess = sol
-    return out
+
+    problems = [(k, problem_for(k)) for k in chain]
+    shooting = Shooting(gradient=gradient_strategy(gradient), integrator=INTEGRATOR)
+    sols = continuation(problems, shooting, None, options, report=report)
+    return [(k, pb, sol) for (k, pb), sol in zip(problems, sols)]
 
 
 def figures(out: Path, pb, sol, summary):
@@ -124,7 +124,7 @@ def table(out: Path, options, quick: bool):
         start_name = "u = 0, tf = 3 s"
         if k > 20:
             say(f"  warm start for k = {k}: continuation to k = 20 with adjoint gradients")
-            start = continuation(20, "adjoint", options)[-1][2]
+            start = k_continuation(20, "adjoint", options)[-1][2]
             start_name = "k = 20 solution"
         for gradient in ("adjoint", "fd"):
             pb, sol = solve_k(k, gradient, start, options)
@@ -175,7 +175,7 @@ def main(argv=None) -> int:
                                                   "iterations", "solve_seconds", "k", "gradient")})
             ok = all(r["status"] == "optimal" for r in rows)
         else:
-            chain = continuation(args.k, args.gradient, options)
+            chain = k_continuation(args.k, args.gradient, options)
             k, pb, sol = chain[-1]
             sol.save(out / "solution")
             r = row(sol, k, args.gradient, "continuation" if len(chain) > 1 else "u = 0, tf = 3 s")

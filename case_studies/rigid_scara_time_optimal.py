@@ -31,7 +31,7 @@ from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBou
 from pyomo_ancf.models.rigid_scara import PUBLISHED_TF, tcp_path, time_optimal_problem
 from pyomo_ancf.plots import plot_controls, plot_path
 from pyomo_ancf.solver import IpoptOptions
-from pyomo_ancf.transcription import Collocation, LinearGuess
+from pyomo_ancf.transcription import Collocation, LinearGuess, continuation
 
 TABLE_KS = (5, 10, 20, 30, 40, 50)
 CONTINUATION = (5, 10, 20, 30, 40, 50)
@@ -54,13 +54,12 @@ def spline_continuation(k_target, collocation, options, ks=CONTINUATION, bounds=
     smaller-k solution is a good guess for the next.
     """
     chain = [k for k in ks if k < k_target] + [k_target]
-    guess, out = LinearGuess(), []
-    for k in chain:
-        sol = solve(make_problem("spline", bounds, k), collocation, guess, options)
+
+    def report(k, sol):
         log(f"  spline k = {k:3d}: tf = {sol.tf:.5f} s  ({sol.status}, {sol.iterations} iterations, {sol.solve_seconds:.1f} s)")
-        out.append(sol)
-        guess = sol if sol.optimal else guess
-    return out
+
+    return continuation([(k, make_problem("spline", bounds, k)) for k in chain], collocation, LinearGuess(), options,
+                        report=report)
 
 
 def table_chain(ks, args, out):
@@ -146,6 +145,7 @@ def main(argv=None) -> int:
     ap.add_argument("--demo", action="store_true", help="k = 50 spline and both free-control cases, side by side")
     ap.add_argument("--verify", action="store_true", help="judge the solution by Pontryagin's minimum principle")
     ap.add_argument("--progress", action="store_true", help="print a line every 10 Ipopt iterations")
+    ap.add_argument("--max-iter", type=int_at_least(0), default=3000, help="Ipopt iterations per solve (default 3000)")
     ap.add_argument("--workers", type=int_at_least(0), default=None,
                     help="--table/--demo: Dask workers for the k chain (default: embedded cluster; 0: serial)")
     ap.add_argument("--scheduler", default=None, metavar="ADDR",
@@ -157,7 +157,7 @@ def main(argv=None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     col = Collocation(nfe=args.nfe, ncp=args.ncp, scheme=args.scheme)
-    opts = IpoptOptions(progress=args.progress)
+    opts = IpoptOptions(progress=args.progress, max_iter=args.max_iter)
     say(f"rigid SCARA time-optimal: collocation {args.scheme}, nfe = {args.nfe}, ncp = {args.ncp}")
 
     rows, sols, labels = [], [], []

@@ -65,18 +65,16 @@ def test_case_study_script_writes_summary_and_figures(require_ipopt, tmp_path):
     assert "spline, penalty" in proc.stdout
 
 
-def test_case_study_exits_nonzero_when_not_optimal(require_ipopt, tmp_path, monkeypatch):
-    sys.path.insert(0, str(ROOT / "case_studies"))
-    try:
-        import rigid_scara_time_optimal as cs
-    finally:
-        sys.path.pop(0)
-    from pyomo_ancf.solver import IpoptOptions
-
-    monkeypatch.setattr(cs, "IpoptOptions", lambda **kw: IpoptOptions(max_iter=3))
-    code = cs.main(["--quick", "--k", "5", "--out", str(tmp_path / "fail")])
-    assert code != 0
-    summary = json.loads((tmp_path / "fail" / "summary.json").read_text())
+def test_case_study_exits_nonzero_when_not_optimal(require_ipopt, tmp_path):
+    """A solve stopped by the iteration limit is reported as such: exit code non-zero, status in summary.json."""
+    out = tmp_path / "fail"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "case_studies" / "rigid_scara_time_optimal.py"), "--quick", "--k", "5",
+         "--max-iter", "3", "--out", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert proc.returncode != 0, proc.stdout + proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "max_iterations"
 
 

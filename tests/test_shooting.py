@@ -161,16 +161,19 @@ def test_case_study_quick_writes_summary_and_figures(require_ipopt, tmp_path):
 
 
 def test_case_study_exits_nonzero_when_not_optimal(require_ipopt, tmp_path):
+    """The shooting script stopped after 2 iterations exits non-zero and still writes its summary."""
     import json
+    import subprocess
     import sys
     from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "case_studies"))
-    try:
-        import rigid_scara_shooting as cs
-    finally:
-        sys.path.pop(0)
-    code = cs.main(["--quick", "--max-iter", "2", "--out", str(tmp_path / "fail")])
-    assert code != 0
-    summary = json.loads((tmp_path / "fail" / "summary.json").read_text())
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "fail"
+    proc = subprocess.run(
+        [sys.executable, str(root / "case_studies" / "rigid_scara_shooting.py"), "--quick", "--max-iter", "2",
+         "--out", str(out)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert proc.returncode != 0, proc.stdout + proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "max_iterations" and summary["iterations"] == 2

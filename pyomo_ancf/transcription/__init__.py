@@ -9,5 +9,6 @@ from pyomo_ancf.transcription.initial_guess import (
     WarmStart,
 )
 from pyomo_ancf.transcription.refinement import MeshRefinement, refine_mesh
+from pyomo_ancf.transcription.continuation import continuation
 
-__all__ = ["Collocation", "CollocationModel", "Shooting", "ConstantGuess", "LinearGuess", "SimulationGuess", "WarmStart", "MeshRefinement", "refine_mesh"]
+__all__ = ["Collocation", "CollocationModel", "Shooting", "ConstantGuess", "LinearGuess", "SimulationGuess", "WarmStart", "MeshRefinement", "refine_mesh", "continuation"]
