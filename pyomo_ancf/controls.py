@@ -59,6 +59,27 @@ class CubicSpline:
         """
         return spline_matrix(tau, self.k, derivative)
 
+    def local_form(self, tau):
+        """The same spline in local form: node values ``y`` and scaled moments ``m``.
+
+        ``u(tau) = wy[:, 0] y[seg] + wy[:, 1] y[seg+1] + wm[:, 0] m[seg] + wm[:, 1] m[seg+1]``,
+        where the moments ``m = (h^2/6) u''`` at the nodes satisfy the ``k`` linear
+        equations ``A m = B y`` (the clamped-spline conditions).  Each ``u(tau)`` then
+        depends on four unknowns of its own segment instead of on all ``k`` nodes, with
+        weights of order one; ``spline_matrix`` is ``wy``/``wm`` with ``m = A^-1 B y``
+        substituted.
+
+        Returns
+        -------
+        seg : ndarray of int, shape (N,)
+            Segment of each ``tau`` (``0 .. k-2``).
+        wy, wm : ndarray, shape (N, 2)
+            Weights of the segment's two node values and two scaled moments.
+        A, B : ndarray, shape (k, k)
+            ``A m = B y``; ``A`` tridiagonal, entries of order one.
+        """
+        return spline_local_form(tau, self.k)
+
     def evaluate(self, tau, u_hat, derivative: int = 0) -> np.ndarray:
         """Controls at ``tau`` from nodes ``u_hat`` of shape ``(m, k)``; returns ``(len(tau), m)``."""
         u_hat = np.atleast_2d(np.asarray(u_hat, dtype=float))
@@ -67,8 +88,8 @@ class CubicSpline:
         return self.matrix(tau, derivative) @ u_hat.T
 
 
-def _spline_system(k: int):
-    """Moments form of the clamped spline: second derivatives ``M = S @ u_hat``."""
+def _spline_conditions(k: int):
+    """The clamped spline's moment conditions ``A M = B y`` (``M`` the second derivatives)."""
     h = 1.0 / (k - 1)
     # Standard tridiagonal system for the second derivatives M_i at the nodes,
     # with clamped ends s'(0) = s'(1) = 0.
@@ -81,7 +102,28 @@ def _spline_system(k: int):
         B[i, i - 1], B[i, i], B[i, i + 1] = 6.0 / h**2, -12.0 / h**2, 6.0 / h**2
     A[k - 1, k - 2], A[k - 1, k - 1] = 1.0, 2.0
     B[k - 1, k - 2], B[k - 1, k - 1] = 6.0 / h**2, -6.0 / h**2
+    return h, A, B
+
+
+def _spline_system(k: int):
+    """Moments form of the clamped spline: second derivatives ``M = S @ u_hat``."""
+    h, A, B = _spline_conditions(k)
     return h, np.linalg.solve(A, B)
+
+
+def spline_local_form(tau, k: int):
+    """See :meth:`CubicSpline.local_form`."""
+    if k < 2:
+        raise ValueError(f"k must be >= 2, got {k}")
+    h, A, B = _spline_conditions(k)
+    tau = np.clip(np.atleast_1d(np.asarray(tau, dtype=float)), 0.0, 1.0)
+    seg = np.minimum((tau / h).astype(int), k - 2)
+    a = tau - seg * h
+    b = h - a
+    wy = np.column_stack([b / h, a / h])
+    # moment weights of spline_matrix (derivative 0) times 6/h^2, for m = (h^2/6) M
+    wm = np.column_stack([(b**3 / (6 * h) - h * b / 6), (a**3 / (6 * h) - h * a / 6)]) * (6.0 / h**2)
+    return seg, wy, wm, A, B * (h**2 / 6.0)
 
 
 _CACHE: dict[int, tuple[float, np.ndarray]] = {}

@@ -329,3 +329,36 @@ def test_lifted_tf_and_spline_nodes_give_the_same_optimum(require_ipopt, form):
     # 13 more unknowns and rows per element: tf and 6 nodes
     assert lifted.info["nl_variables"] - plain.info["nl_variables"] == 12 * 7
     assert lifted.info["nl_constraints"] - plain.info["nl_constraints"] == 12 * 7
+
+
+@pytest.mark.parametrize("form", ["classic", "compact"])
+def test_local_spline_form_gives_the_same_optimum(require_ipopt, form):
+    """The spline as node values plus moments (four unknowns per point): the same discrete optimum."""
+    import pyomo.environ as pyo
+
+    tight = IpoptOptions(tol=1e-11)
+    pb = double_integrator(CubicSpline(6))
+    dense = Collocation(nfe=12, ncp=3, form=form).solve(pb, LinearGuess(), tight)
+    cm = Collocation(nfe=12, ncp=3, form=form, spline_form="local").transcribe(pb, LinearGuess())
+    local = cm.solve(tight)
+    assert dense.status == local.status == "optimal"
+    assert local.tf == pytest.approx(dense.tf, rel=1e-9)
+    np.testing.assert_allclose(local.node_values, dense.node_values, atol=1e-7)
+    np.testing.assert_allclose(local.costates, dense.costates, atol=1e-5)
+    # the moments are the clamped spline's: (h^2/6) u'' at the nodes
+    m = cm.model
+    h = 1.0 / 5
+    moments = np.array([pyo.value(m.u_moments[0, k]) for k in range(6)])
+    second = CubicSpline(6).matrix(np.linspace(0, 1, 6), derivative=2) @ local.node_values[0]
+    np.testing.assert_allclose(moments, h**2 / 6 * second, atol=1e-8)
+    # k more unknowns and rows per control, and every u(t) refers to at most four of them
+    assert local.info["nl_variables"] - dense.info["nl_variables"] == 6
+    assert local.info["nl_constraints"] - dense.info["nl_constraints"] == 6
+    from pyomo.core.expr.visitor import identify_variables
+
+    assert max(len(list(identify_variables(m.u[t, 0].expr))) for t in m.tau) == 4
+
+
+def test_local_spline_form_is_checked():
+    with pytest.raises(ValueError, match=r"Collocation.spline_form must be 'dense' or 'local', got 'banded'"):
+        Collocation(spline_form="banded")

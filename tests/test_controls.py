@@ -72,3 +72,16 @@ def test_penalty_is_the_papers_quadratic_outside_the_bounds():
         e[j] = h
         fd = (pen.value(u + e, lo, hi) - pen.value(u - e, lo, hi)) / (2 * h)
         np.testing.assert_allclose(g[:, j], fd, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("k", [2, 3, 10, 50])
+def test_local_form_is_the_same_spline(k):
+    """Node values and moments with A m = B y reproduce spline_matrix, with weights of order one."""
+    rng = np.random.default_rng(k)
+    tau = np.concatenate([rng.random(200), np.linspace(0, 1, k)])
+    y = rng.standard_normal(k)
+    seg, wy, wm, A, B = CubicSpline(k).local_form(tau)
+    m = np.linalg.solve(A, B @ y)
+    u = wy[:, 0] * y[seg] + wy[:, 1] * y[seg + 1] + wm[:, 0] * m[seg] + wm[:, 1] * m[seg + 1]
+    np.testing.assert_allclose(u, CubicSpline(k).matrix(tau) @ y, atol=1e-12)
+    assert max(abs(wy).max(), abs(wm).max(), abs(A).max(), abs(B).max()) <= 4.0

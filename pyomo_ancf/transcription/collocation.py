@@ -89,6 +89,7 @@ class Collocation:
     scheme: str = "radau"
     form: str = "auto"
     lifted: bool = False
+    spline_form: str = "dense"
 
     def __post_init__(self):
         if not isinstance(self.nfe, (int, np.integer)) or self.nfe < 1:
@@ -99,6 +100,8 @@ class Collocation:
             raise ValueError(f"Collocation.scheme must be one of {sorted(_SCHEMES)}, got {self.scheme!r}")
         if self.form not in _FORMS:
             raise ValueError(f"Collocation.form must be one of {_FORMS}, got {self.form!r}")
+        if self.spline_form not in ("dense", "local"):
+            raise ValueError(f"Collocation.spline_form must be 'dense' or 'local', got {self.spline_form!r}")
         if not isinstance(self.lifted, bool):
             raise ValueError(f"Collocation.lifted must be True or False, got {self.lifted!r}")
 
@@ -227,7 +230,25 @@ class CollocationModel:
             self._C = C
             m.u_nodes = pyo.Var(range(mc), range(ctrl.k), initialize=0.0)
             rows = {float(t): C[i] for i, t in enumerate(tau)}
-            if col.lifted:
+            if col.spline_form == "local" and not col.lifted:
+                # u at each point from its own segment: two node values and two moments
+                seg, wy, wm, A, B = ctrl.local_form(tau)
+                self._spline_moments = np.linalg.solve(A, B)
+                m.u_moments = pyo.Var(range(mc), range(ctrl.k), initialize=0.0)
+                m.u_moment_eq = pyo.Constraint(
+                    range(mc), range(ctrl.k),
+                    rule=lambda _m, j, i: sum(float(A[i, l]) * _m.u_moments[j, l] for l in range(ctrl.k) if A[i, l])
+                    == sum(float(B[i, l]) * _m.u_nodes[j, l] for l in range(ctrl.k) if B[i, l]),
+                )
+                local = {float(t): (int(seg[i]), wy[i], wm[i]) for i, t in enumerate(tau)}
+
+                def u_rule(_m, t, j):
+                    g, a, b = local[float(t)]
+                    return (float(a[0]) * _m.u_nodes[j, g] + float(a[1]) * _m.u_nodes[j, g + 1]
+                            + float(b[0]) * _m.u_moments[j, g] + float(b[1]) * _m.u_moments[j, g + 1])
+
+                m.u = pyo.Expression(m.tau, range(mc), rule=u_rule)
+            elif col.lifted:
                 m.u_nodes_elem = pyo.Var(range(col.nfe), range(mc), range(ctrl.k), initialize=0.0)
                 m.u_nodes_link = pyo.Constraint(
                     range(col.nfe), range(mc), range(ctrl.k),
@@ -237,12 +258,12 @@ class CollocationModel:
                 node = lambda _m, t, j, k: _m.u_nodes_elem[elem_of[float(t)], j, k]
             else:
                 node = lambda _m, t, j, k: _m.u_nodes[j, k]
+            if not hasattr(m, "u"):
+                def u_rule(_m, t, j):
+                    row = rows[float(t)]
+                    return sum(float(row[k]) * node(_m, t, j, k) for k in range(ctrl.k) if row[k] != 0.0)
 
-            def u_rule(_m, t, j):
-                row = rows[float(t)]
-                return sum(float(row[k]) * node(_m, t, j, k) for k in range(ctrl.k) if row[k] != 0.0)
-
-            m.u = pyo.Expression(m.tau, range(mc), rule=u_rule)
+                m.u = pyo.Expression(m.tau, range(mc), rule=u_rule)
         elif isinstance(ctrl, PiecewiseConstant):
             m.u_elem = pyo.Var(range(col.nfe), range(mc), initialize=0.0)
             m.u = pyo.Expression(m.tau, range(mc), rule=lambda _m, t, j: _m.u_elem[elem_of[float(t)], j])
@@ -376,6 +397,8 @@ class CollocationModel:
             for j in range(mc):
                 for k in range(ctrl.k):
                     m.u_nodes[j, k].set_value(float(nodes[j, k]))
+                    if hasattr(m, "u_moments"):
+                        m.u_moments[j, k].set_value(float(self._spline_moments[k] @ nodes[j]))
                     if hasattr(m, "u_nodes_elem"):
                         for e in range(self.collocation.nfe):
                             m.u_nodes_elem[e, j, k].set_value(float(nodes[j, k]))
@@ -542,7 +565,7 @@ def _keep_rows_of_used_derivatives(m) -> None:
     import pyomo.environ as pyo
     from pyomo.core.expr.visitor import identify_variables
 
-    own = {"ode", "cost_ode", "final", "path", "u_bound", "slack_up_def", "slack_lo_def", "dx_disc_eq", "tf_link", "u_nodes_link",
+    own = {"ode", "cost_ode", "final", "path", "u_bound", "slack_up_def", "slack_lo_def", "dx_disc_eq", "tf_link", "u_nodes_link", "u_moment_eq",
            "dcost_disc_eq", "x_tau_cont_eq", "cost_tau_cont_eq"}
     derivs = [(m.dx, m.dx_disc_eq)]
     if hasattr(m, "dcost"):
