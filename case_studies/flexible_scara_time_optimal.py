@@ -6,14 +6,17 @@ Two Berzeri-Shabana ANCF arms (2 kg, 1 m, EA = 300 N, EI = 3 N m^2), joint dampe
 with mu = 50; from the undeformed pose phi = (-pi/4, 0) at rest to the TCP at
 (1, 1) m with zero TCP velocity.  Published: tf* = 3.7289 s (spline, k = 10).
 
-The problem has several local optima.  For the first element count the script
-starts from rigid motions of the undeformed arms into either elbow configuration
-(the paper's u = 0 guess is offered but diverges in collocation); every later
-element count starts from the previous count's solution carried to more
-elements.  Each is solved on nfe = 12 and refined by doubling (each mesh
+The problem has several local optima.  Each start (a rigid motion of the
+undeformed arms into either elbow configuration; the paper's u = 0 guess is
+offered but diverges in collocation) begins a chain over the element counts:
+every later count starts from the previous count's solution carried to more
+elements.  Each count is solved on nfe = 12 and refined by doubling (each mesh
 warm-started from the last) until tf changes by less than --rtol on a mesh of at
-least --nfe elements.  The element-convergence table (tf against elements per
-arm) is printed and written to summary.json; measured numbers are in
+least --nfe elements.  The chains run as the shipped study
+``flexible_scara_elements`` (in parallel on Dask, every finished step kept in
+OUT/study, so a rerun continues where a crash stopped it).  The chain whose first
+count has the smallest optimal tf gives the element-convergence table (tf against
+elements per arm), printed and written to summary.json; measured numbers are in
 docs/flexible_scara.md.
 
     python case_studies/flexible_scara_time_optimal.py --elements-per-arm 1 2 4 8 --out results/flex
@@ -29,11 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from pyomo_ancf.case_study import exit_code, format_table, int_at_least, output_directory, say, write_summary
-from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, ELBOW_UP, branch_of, flexible_scara, time_optimal_problem
-from pyomo_ancf.multibody import RefinedStart, RigidMotion
+from pyomo_ancf.models.flexible_scara import flexible_scara, time_optimal_problem
 from pyomo_ancf.plots import animate_frames, plot_controls, plot_path, plot_snapshots
 from pyomo_ancf.solver import IpoptOptions
-from pyomo_ancf.transcription import ConstantGuess, refine_mesh
+from pyomo_ancf.transcription import refine_mesh
 
 PUBLISHED_TF = 3.7289
 GUESSES = {
@@ -48,13 +50,6 @@ def make_problem(scara, control="spline", bounds="penalty", k=10, tf_guess=5.0):
     return time_optimal_problem(scara, control, bounds, k, tf_guess)
 
 
-def build_guess(name, tf=5.0):
-    """A start for any element count: the paper's zero guess or a rigid motion into one elbow pose."""
-    if name == "zero":
-        return ConstantGuess(0.0)
-    return RigidMotion(final={"elbow-right": ELBOW_RIGHT, "elbow-up": ELBOW_UP}[name], tf=tf)
-
-
 def solver_options(max_iter=1000, progress=False) -> IpoptOptions:
     """Ipopt settings of this problem: the barrier parameter adapts (with the monotone rule
     Ipopt crawls here).  The flexible-model settings (MUMPS pivoting and ordering) come
@@ -66,6 +61,41 @@ def mesh_chain(problem, start, args, log, coarsest=12):
     """Time-mesh refinement of one problem from one start (stops at mesh convergence)."""
     return refine_mesh(problem, start, coarsest=min(coarsest, args.nfe), min_nfe=args.nfe, max_nfe=args.max_nfe,
                        rtol=args.rtol, ncp=args.ncp, options=solver_options(args.max_iter, args.progress), log=log)
+
+
+def element_chains(counts, args, out):
+    """The shipped study ``flexible_scara_elements`` for these counts and starts: ``{start: [(record, Solution)]}``.
+
+    Runs on an embedded Dask cluster (``--workers``, ``--scheduler``; serially with
+    ``--workers 0`` or without dask.distributed) and keeps every finished step in
+    ``OUT/study``, so a rerun after a crash continues where it stopped.
+    """
+    from pyomo_ancf.study import run_study
+    from pyomo_ancf.study.shipped import flexible_scara_elements
+
+    workers = args.workers
+    if workers != 0 and not args.scheduler:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            say("  (dask.distributed is not installed: the chains run serially in this process)")
+            workers = 0
+    for name in args.guesses:
+        say(f"  start {name!r}: {GUESSES[name]}")
+    study = flexible_scara_elements(counts=counts, guesses=args.guesses, nfe=args.nfe, max_nfe=args.max_nfe,
+                                    k=args.k, rtol=args.rtol, ncp=args.ncp, max_iter=args.max_iter)
+    results = run_study(study, out / "study", workers=workers, scheduler=args.scheduler, progress=args.progress)
+    chains = {}
+    for rec in results.records:
+        if rec["status"] == "not run":
+            continue
+        chains.setdefault(rec["parameters"]["guess"], []).append((rec, results.solution(rec)))
+    for name, chain in chains.items():
+        for rec, sol in chain:
+            extra = rec["record"]
+            say(f"  {name}, {rec['parameters']['elements_per_arm']} element(s) per arm: tf = {rec['tf']} s "
+                f"({rec['status']}, nfe {extra.get('nfe')}, iterations per mesh {extra.get('iterations_per_mesh')})")
+    return chains
 
 
 def frames_of(scara, sol, n):
@@ -95,7 +125,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="nfe = 12 only, one guess")
     ap.add_argument("--verify", action="store_true")
     ap.add_argument("--no-animation", action="store_true")
-    ap.add_argument("--progress", action="store_true")
+    ap.add_argument("--progress", action="store_true", help="progress lines of the study")
+    ap.add_argument("--workers", type=int_at_least(0), default=None,
+                    help="Dask workers for the chains (default: embedded cluster sized to the machine; 0: serial)")
+    ap.add_argument("--scheduler", default=None, metavar="ADDR",
+                    help="run the chains on this Dask scheduler (default: $PYOMO_ANCF_SCHEDULER)")
     args = ap.parse_args(argv)
     if not args.rtol > 0:
         ap.error(f"--rtol must be positive, got {args.rtol}")
@@ -114,55 +148,51 @@ def main(argv=None) -> int:
 
     runs, sols, table = [], {}, []
     scara = None
-    previous = None  # (coarsest-mesh solution, system) of the previous element count
     best_name = None
     summary = {"case_study": "flexible_scara_time_optimal", "published_tf": PUBLISHED_TF}
     t_all = time.perf_counter()
     try:
-        for N in counts:
-            scara = flexible_scara(elements_per_arm=N)
-            spline_problem = make_problem(scara, "spline", "penalty", args.k)
-            say(f"\n{N} element(s) per arm: {scara.system.n_states} states")
-            t0 = time.perf_counter()
-            if previous is None:
-                results = {}
-                for name in args.guesses:
-                    say(f"  guess {name!r}: {GUESSES[name]}")
-                    tg = time.perf_counter()
-                    results[name] = mesh_chain(spline_problem, build_guess(name), args, say)
-                    sol = results[name].solution
-                    runs.append({
-                        "guess": name, "tf": sol.tf, "status": sol.status, "iterations": sol.iterations,
-                        "solve_seconds": sol.solve_seconds, "wall_seconds": time.perf_counter() - tg,
-                        "deviation_percent": 100 * (sol.tf - PUBLISHED_TF) / PUBLISHED_TF,
-                        "branch": branch_of(scara, sol.states[-1]), "elements_per_arm": N, "nfe": results[name].nfe,
-                    })
-                    sols[name] = sol
-                    sol.save(out / f"solution_{name}")
-                optimal = [n for n in results if results[n].solution.optimal]
-                best_name = min(optimal or results, key=lambda n: results[n].solution.tf)
-                chain = results[best_name]
-            else:
-                say(f"  start: the {previous[1].n_coordinates}-coordinate solution carried to {N} elements per arm")
-                chain = mesh_chain(spline_problem, RefinedStart(*previous), args, say)
-            sol = chain.solution
-            row = {
-                "elements_per_arm": N, "states": scara.system.n_states, "tf": sol.tf, "status": sol.status,
-                "branch": branch_of(scara, sol.states[-1]), "nfe": chain.nfe, "mesh_converged": chain.converged,
-                "meshes": [st.as_dict() for st in chain.steps],
-                "iterations": [st.iterations for st in chain.steps],
-                "build_seconds": sum(st.build_seconds for st in chain.steps),
-                "handover_seconds": sum(st.handover_seconds for st in chain.steps),
-                "solve_seconds": sum(st.solve_seconds for st in chain.steps),
-                "wall_seconds": time.perf_counter() - t0,
-                "deviation_percent": 100 * (sol.tf - PUBLISHED_TF) / PUBLISHED_TF,
-            }
-            table.append(row)
-            sol.save(out / f"solution_N{N}")
-            if not sol.optimal:
-                say(f"  {N} elements per arm stopped with status {sol.status!r}; no further element counts")
+        # one chain per start (element counts, each mesh-refined), run as a study: chains in parallel,
+        # every finished step kept in OUT/study, a rerun reuses them
+        chains = element_chains(counts, args, out)
+        for name, chain in chains.items():
+            first, first_sol = chain[0]
+            runs.append({
+                "guess": name, "tf": first["tf"], "status": first["status"], "iterations": first["iterations"],
+                "solve_seconds": first["record"].get("solve_seconds_all_meshes"), "wall_seconds": first["wall_seconds"],
+                "deviation_percent": None if first["tf"] is None else 100 * (first["tf"] - PUBLISHED_TF) / PUBLISHED_TF,
+                "branch": first["record"].get("branch"), "elements_per_arm": counts[0],
+                "nfe": first["record"].get("nfe"),
+            })
+            if first_sol is not None:
+                sols[name] = first_sol
+                first_sol.save(out / f"solution_{name}")
+        optimal = [n for n in chains if chains[n][0][0]["status"] == "optimal"]
+        best_name = min(optimal or chains, key=lambda n: chains[n][0][0]["tf"] if chains[n][0][0]["tf"] is not None
+                        else float("inf"))
+        sol = None
+        for rec, sol in chains[best_name]:
+            N = rec["parameters"]["elements_per_arm"]
+            extra = rec["record"]
+            table.append({
+                "elements_per_arm": N, "states": extra.get("states"), "tf": rec["tf"], "status": rec["status"],
+                "branch": extra.get("branch"), "nfe": extra.get("nfe"), "mesh_converged": extra.get("mesh_converged", False),
+                "meshes": extra.get("meshes", []),
+                "iterations": [st["iterations"] for st in extra.get("meshes", [])],
+                "build_seconds": extra.get("build_seconds_all_meshes"),
+                "handover_seconds": extra.get("handover_seconds_all_meshes"),
+                "solve_seconds": extra.get("solve_seconds_all_meshes"),
+                "wall_seconds": rec["wall_seconds"],
+                "deviation_percent": None if rec["tf"] is None else 100 * (rec["tf"] - PUBLISHED_TF) / PUBLISHED_TF,
+            })
+            if sol is not None:
+                sol.save(out / f"solution_N{N}")
+            if rec["status"] != "optimal":
+                say(f"  {N} elements per arm stopped with status {rec['status']!r}; no further element counts")
                 break
-            previous = (chain.solutions[0], scara.system)
+        if sol is None:
+            raise SystemExit(f"no solution from the start {best_name!r}: {chains[best_name][-1][0].get('error')}")
+        scara = flexible_scara(elements_per_arm=table[-1]["elements_per_arm"])
         best = sol
         problem = make_problem(scara, args.control, args.bounds, args.k)
         if (args.control == "free" or args.bounds == "hard") and best.optimal:

@@ -316,7 +316,11 @@ def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-righ
 
     scara = flexible_scara(elements_per_arm=int(elements_per_arm))
     problem = time_optimal_problem(scara, "spline", "penalty", int(k), 5.0)
-    if start is None:
+    if start is None and guess == "zero":
+        from pyomo_ancf.transcription import ConstantGuess
+
+        first = ConstantGuess(0.0)  # the paper's u = 0 guess (diverges in collocation; kept to show it)
+    elif start is None:
         first = RigidMotion(final=_elbow(guess), tf=5.0)
     else:
         previous = int(start.info["study_parameters"]["elements_per_arm"])
@@ -324,10 +328,15 @@ def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-righ
     chain = refine_mesh(problem, first, coarsest=min(12, int(nfe)), min_nfe=int(nfe), max_nfe=int(max_nfe),
                         rtol=float(rtol), ncp=int(ncp), options=_flexible_options(max_iter))
     sol = chain.solution
+    meshes = [{k: (None if isinstance(v, float) and v != v else v) for k, v in st.as_dict().items()}
+              for st in chain.steps]  # NaN (no previous mesh) as null in JSON
     return Outcome(solution=sol, carry=chain.solutions[0], record={
         "states": scara.system.n_states, "branch": branch_of(scara, sol.states[-1]), "nfe": chain.nfe,
         "mesh_converged": chain.converged, "iterations_per_mesh": "/".join(str(s.iterations) for s in chain.steps),
         "solve_seconds_all_meshes": float(sum(s.solve_seconds for s in chain.steps)),
+        "build_seconds_all_meshes": float(sum(s.build_seconds for s in chain.steps)),
+        "handover_seconds_all_meshes": float(sum(s.handover_seconds for s in chain.steps)),
+        "meshes": meshes,
     })
 
 
