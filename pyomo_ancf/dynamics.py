@@ -142,7 +142,12 @@ class Dynamics(abc.ABC):
     def jacobians(self, x, u, xi=None):
         """Return ``(f, f_x, f_u, f_xi)`` with shapes ``(n,), (n, n), (n, m), (n, p)``."""
 
-    def _xi(self, xi):
+    def design_vector(self, xi=None) -> np.ndarray:
+        """The design parameters ``xi`` as a float array of shape ``(p,)``.
+
+        ``None`` gives the nominal :attr:`parameter_values`; any other value must
+        have ``p`` entries (a clear error names the expected parameters).
+        """
         if xi is None:
             return np.asarray(self.parameter_values, dtype=float)
         xi = np.asarray(xi, dtype=float).reshape(-1)
@@ -152,6 +157,9 @@ class Dynamics(abc.ABC):
                 f"{list(self.parameter_names)}, got {xi.size}"
             )
         return xi
+
+    # the short name used throughout the implementations of the protocol
+    _xi = design_vector
 
 
 def control_units_of(dynamics) -> list:

@@ -7,7 +7,7 @@ broadcasts and validates on every call; for one state that bookkeeping costs
 several times the element kernels themselves.  :class:`PointFunctions` does it
 once per design ``xi``: gather indices, scatter targets (``numpy.bincount``
 instead of sparse products), the mass-matrix inverse; the joint torques are the
-vectorized code's own (:meth:`FlexibleMultibodySystem._add_joint_torques`, one row).
+vectorized code's own (:func:`.forces.add_joint_torques`, one row).
 The numbers are the same as the vectorized path's (tested to round-off).
 """
 
@@ -15,14 +15,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from pyomo_ancf.multibody.system import MIN_SLOPE_NORM
+from pyomo_ancf.multibody.forces import add_joint_torques
+from pyomo_ancf.multibody.layout import MIN_SLOPE_NORM
 
 
 class _GroupMaps:
     """Index maps of one element group for a single state."""
 
-    def __init__(self, system, g, xi, nq):
-        self.system = system
+    def __init__(self, g, xi, nq):
         el = g.element
         nd = el.n_dofs
         self.group = g
@@ -54,7 +54,7 @@ class _GroupMaps:
             a, b = qe[self.slope_i], qe[self.slope_j]
             if (a * a + b * b).min() < MIN_SLOPE_NORM**2:
                 # the vectorized check names body, node and slope
-                self.system._check_slopes(self.group, qe[:, :, None])
+                self.group.check_slopes(qe[:, :, None])
 
 
 class PointFunctions:
@@ -75,14 +75,15 @@ class PointFunctions:
 
     def __init__(self, system, xi):
         self.system = system
-        xi = system._xi(xi)
+        xi = system.design_vector(xi)
         self.xi = xi
         nq = system.n_coordinates
         self.nq = nq
-        md = system._mass_data(xi)
+        md = system.mass_data(xi)
         self.Minv = md["Minv"]
         self.Qg = md["Qg"]
-        self.groups = [_GroupMaps(system, g, xi, nq) for g in system._groups]
+        self.layout = system.layout
+        self.groups = [_GroupMaps(g, xi, nq) for g in system.layout.groups]
 
     def _forces(self, x, u, need_q):
         nq = self.nq
@@ -100,7 +101,7 @@ class PointFunctions:
             Q -= np.bincount(gm.vec_tgt, weights=r["Qe"].ravel()[gm.vec_pos], minlength=nq)
         Qq = -K.reshape(nq, nq) if need_q else None
         Qv = np.zeros((nq, nq)) if need_q else None
-        self.system._add_joint_torques(q, v, np.asarray(u, dtype=float), Q, Qq, Qv)
+        add_joint_torques(self.layout, q, v, np.asarray(u, dtype=float), Q, Qq, Qv)
         return Q, Qq, Qv
 
     def rhs(self, x, u):
