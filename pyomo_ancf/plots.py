@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -16,14 +17,19 @@ def _plt():
     return plt
 
 
-def _save(fig, path):
+def _write(fig, path, bbox_inches):
+    """Save ``fig`` as a PNG atomically (a temporary file is renamed) and close it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    fig.savefig(tmp, dpi=120, bbox_inches=bbox_inches)
     tmp.replace(path)
     _plt().close(fig)
     return path
+
+
+def _save(fig, path):
+    return _write(fig, path, bbox_inches="tight")
 
 
 def plot_controls(solutions, path, u_lower=None, u_upper=None, labels=None, title=None, *, problem=None, units=None):
@@ -226,3 +232,116 @@ def animate_frames(frames, path, target=None, fps=20, times=None, speed=1.0):
     images[0].save(tmp, save_all=True, append_images=images[1:], duration=durations.tolist(), loop=0)
     tmp.replace(path)
     return path
+
+
+# -- the verification figure (Publication I, Fig. 2) ---------------------------------------------
+def share_zero(*axes):
+    """Give twin y-axes limits that put ``y = 0`` at the same height (Publication I, Fig. 2)."""
+    ext = []
+    for ax in axes:
+        lo, hi = ax.get_ylim()
+        lo, hi = min(lo, 0.0), max(hi, 0.0)
+        size = max(-lo, hi) or 1.0
+        ext.append((size, -lo / size, hi / size))
+    below = max(e[1] for e in ext)
+    above = max(e[2] for e in ext)
+    for ax, (size, _, _) in zip(axes, ext):
+        ax.set_ylim(-below * size, above * size)
+
+
+def _unit_label(name, unit):
+    return f"{name} [{unit}]" if unit else name
+
+
+def plot_verification(report, path, title: Optional[str] = None) -> Path:
+    """PNG like Publication I, Fig. 2: each control with its switching function, and ``H(t)``.
+
+    Each control panel shows ``u_i`` (left axis, in the control's unit) with its
+    bounds and switch times, and ``h_i`` (right axis, in the cost's unit per
+    control unit) with its roots; both axes put zero at the same height.  For a
+    ``'stationarity'`` control ``-l_u`` is drawn beside ``h_i``: off the bounds the
+    two coincide when ``H_u = 0``.  The last panel is ``H(t)``.
+
+    Parameters
+    ----------
+    report : VerificationReport
+        From :func:`pyomo_ancf.verification.verify`.
+    path : str or Path
+        PNG file to write (atomically: a temporary file is renamed).
+    title : str, optional
+        Figure title; the verdict is always added.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    _plt()
+    fig = verification_figure(report, title)
+    fig.tight_layout()
+    return _write(fig, path, bbox_inches=None)
+
+
+def verification_figure(report, title: Optional[str] = None):
+    """The matplotlib figure of :func:`plot_verification` (not saved, not closed).
+
+    Parameters
+    ----------
+    report : VerificationReport
+    title : str, optional
+    """
+    import matplotlib.pyplot as plt
+
+    m = report.controls.shape[1]
+    t = report.t
+    cu = report.cost_unit or "l"
+    fig, axes = plt.subplots(m + 1, 1, figsize=(7.5, 2.6 * (m + 1)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for i in range(m):
+        ax = axes[i]
+        name = report.control_names[i] if i < len(report.control_names) else f"u{i + 1}"
+        unit = report.control_units[i] if i < len(report.control_units) else ""
+        handles = ax.plot(t, report.controls[:, i], "C0", label=_unit_label(name, unit))
+        bounds = [b_ for b_ in (report.u_lower[i], report.u_upper[i]) if np.isfinite(b_)]
+        for bound in bounds:
+            ax.axhline(bound, color="0.5", ls="--", lw=0.8)
+        if bounds:
+            handles.append(plt.Line2D([], [], color="0.5", ls="--", lw=0.8, label="bounds"))
+        for s in report.switch_times[i]:
+            ax.axvline(s, color="C0", lw=0.6, ls=":")
+        if len(report.switch_times[i]):
+            handles.append(plt.Line2D([], [], color="C0", lw=0.6, ls=":", label=f"switches of {name}"))
+        ax.set_ylabel(_unit_label(name, unit), color="C0")
+        ax2 = ax.twinx()
+        h_unit = f"{cu}/({unit})" if unit else ""
+        handles += ax2.plot(t, report.switching[:, i], "C3", lw=1.0, label=f"h{i + 1}")
+        kind = report.conditions[i] if i < len(report.conditions) else "switching"
+        if kind == "stationarity" and report.stationarity is not None:
+            minus_lu = report.switching[:, i] - report.stationarity[:, i]  # H_u = l_u + h
+            handles += ax2.plot(t, minus_lu, "k--", lw=0.8, label="-l_u")
+        roots = report.root_times[i]
+        if len(roots):
+            handles += ax2.plot(roots, np.zeros(len(roots)), "C3o", ms=3, ls="none", label=f"roots of h{i + 1}")
+        ax2.axhline(0.0, color="C3", lw=0.5, ls=":")
+        ax2.set_ylabel(_unit_label(f"h{i + 1}", h_unit), color="C3")
+        share_zero(ax, ax2)
+        ax.legend(handles=handles, fontsize=7, loc="best", ncol=2)
+        ax.grid(alpha=0.3)
+        if kind == "switching":
+            agree = report.switching_agreement[i]
+            extra = f" (agreement {agree:.3f})" if agree is not None else ""
+        else:
+            rel = report.stationarity_relative[i] if i < len(report.stationarity_relative) else None
+            extra = f" (max |H_u| / max |h| off the bounds = {rel:.2g})" if rel is not None else ""
+        ax.set_title(f"{name} and switching function h{i + 1}{extra}", fontsize=9)
+    axH = axes[m]
+    axH.plot(t, report.hamiltonian, "k", label="H")
+    axH.axhline(0.0, color="0.5", lw=0.5)
+    axH.set_ylabel(_unit_label("H", cu))
+    axH.set_xlabel("t [s]")
+    axH.grid(alpha=0.3)
+    axH.set_title(
+        f"Hamiltonian: max |H| = {report.hamiltonian_max_abs:.2e}, spread {report.hamiltonian_spread:.2e}", fontsize=9
+    )
+    fig.suptitle((f"{title}: " if title else "") + f"verdict {report.verdict}", fontsize=10)
+    return fig

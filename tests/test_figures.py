@@ -71,13 +71,14 @@ def test_multibody_motors_default_to_torques():
 
 
 def test_verification_figure_has_units_legend_and_a_shared_zero():
-    from pyomo_ancf.verification import _verification_figure, verify
+    from pyomo_ancf.plots import verification_figure
+    from pyomo_ancf.verification import verify
 
     tau, X, U, lam = di.bang_bang_solution(401)
     sol = Solution(tau=tau, states=X, controls=U, tf=2.0, objective=2.0, status="optimal", control="free",
                    control_names=["u"], state_names=["x", "v"])
     rep = verify(sol, di.time_optimal_problem(), interpolation="previous")
-    fig = _verification_figure(rep, "double integrator")
+    fig = verification_figure(rep, "double integrator")
     ax, axH, ax2 = fig.axes  # control panel, Hamiltonian panel, the control panel's twin
     assert ax.get_ylabel() == "u [m/s^2]"
     assert ax2.get_ylabel() == "h1 [1/(m/s^2)]"  # time-optimal: l = 1 is dimensionless
@@ -96,13 +97,13 @@ def test_verification_figure_has_units_legend_and_a_shared_zero():
 def test_share_zero_keeps_all_data_visible():
     import matplotlib.pyplot as plt
 
-    from pyomo_ancf.verification import _share_zero
+    from pyomo_ancf.plots import share_zero
 
     fig, a = plt.subplots()
     b = a.twinx()
     a.set_ylim(-1.0, 4.0)  # zero at 20 %
     b.set_ylim(-30.0, 10.0)  # zero at 75 %
-    _share_zero(a, b)
+    share_zero(a, b)
     (a0, a1), (b0, b1) = a.get_ylim(), b.get_ylim()
     assert a0 <= -1.0 and a1 >= 4.0 and b0 <= -30.0 and b1 >= 10.0
     assert -a0 / (a1 - a0) == pytest.approx(-b0 / (b1 - b0))
