@@ -14,6 +14,7 @@ call for a single state of a 4-element mesh (arguments ``(nd, 4, 1)`` and
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import tempfile
 import time
@@ -67,7 +68,8 @@ def main(argv=None):
         row = []
         for fn in fns:
             for backend in ("numpy", "auto"):
-                row.append(_time_per_call(lambda: el.evaluate(fn, Q, p, backend=backend), 5) / N * 1e6)
+                call = functools.partial(el.evaluate, fn, Q, p, backend=backend)
+                row.append(_time_per_call(call, 5) / N * 1e6)
         label = f"{type(el).__name__}{el.options}"
         line = f"{label[:40]:40s} {cold:9.2f} {warm:9.3f} {c_warm:10.3f}"
         for k in range(0, len(row), 2):
@@ -81,8 +83,8 @@ def main(argv=None):
         Ps = np.broadcast_to(p[:, None, None], (len(p), E, 1))
         srow = []
         for fn in fns:
-            t_np = _time_per_call(lambda: el.evaluate(fn, Qs, Ps, backend="numpy"), 200)
-            t_c = _time_per_call(lambda: el.evaluate(fn, Qs, Ps, backend="auto"), 2000)
+            t_np = _time_per_call(functools.partial(el.evaluate, fn, Qs, Ps, backend="numpy"), 200)
+            t_c = _time_per_call(functools.partial(el.evaluate, fn, Qs, Ps, backend="auto"), 2000)
             srow.append((t_np * 1e6, t_c * 1e6))
         single_rows.append((label, el.backend(fns[0]), srow))
     print()

@@ -24,14 +24,11 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "case_studies"))
 
 
 def model_size(scara, nfe, ncp=3):
     import pyomo.environ as pyo
-
     from flexible_scara_time_optimal import make_problem
 
     from pyomo_ancf.transcription import Collocation, ConstantGuess

@@ -28,13 +28,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from pyomo_ancf.discrete import Adjoint, Auto, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
 from pyomo_ancf.models.sizing import sizing_problem
-
 
 DISCRETIZATIONS = ("published", "resolved")
 

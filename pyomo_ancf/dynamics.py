@@ -328,7 +328,9 @@ class SymbolicDynamics(Dynamics):
         Fx = self.F.jacobian(xs) if xs else sp.zeros(self.n_states, 0)
         Fu = self.F.jacobian(us) if us else sp.zeros(self.n_states, 0)
         Fp = self.F.jacobian(ps) if ps else sp.zeros(self.n_states, 0)
-        lam = lambda M: sympy_bridge.to_numpy_function(args, M)
+        def lam(M):
+            return sympy_bridge.to_numpy_function(args, M)
+
         num = {"F": lam(self.F), "Fx": lam(Fx), "Fu": lam(Fu), "Fp": lam(Fp)}
         if not self.identity_mass:
             num["E"] = lam(self.E)

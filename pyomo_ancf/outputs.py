@@ -218,7 +218,7 @@ class ResolvedStress:
         for i, d in enumerate(data):
             by_body.setdefault(d["body"], []).append(i)
         self._body_of = [by_body[d["body"]] for d in data]
-        for i, d in enumerate(data):
+        for d in data:
             members = by_body[d["body"]]
             n = len(members)
             W = np.zeros((a.size, n))

@@ -133,7 +133,7 @@ def plot_snapshots(frames, path, target=None, title="Motion snapshots", times=No
     cmap = plt.get_cmap("viridis")
     for i, frame in enumerate(frames):
         color = cmap(i / max(1, len(frames) - 1))
-        for j, (name, pts) in enumerate(frame.items()):
+        for j, pts in enumerate(frame.values()):
             ax.plot(pts[:, 0], pts[:, 1], "-", color=color, lw=1.5,
                     label=(f"t = {times[i]:.2f} s" if times is not None and j == 0 else None))
             ax.plot(pts[[0, -1], 0], pts[[0, -1], 1], "o", color=color, ms=3)

@@ -6,7 +6,6 @@ Derivations come from the on-disk cache (the first run derives and stores them).
 from __future__ import annotations
 
 import math
-import os
 import pickle
 import subprocess
 import sys
@@ -188,7 +187,7 @@ def test_stiffness_is_the_exact_derivative_of_the_elastic_force(bs, os_el):
         q = deformed(el, l)
         K = el.stiffness(q, p)
         dq = RNG.standard_normal(el.n_dofs)
-        rem = taylor_remainders(lambda z: el.elastic_force(z, p), K, q, dq, hs)
+        rem = taylor_remainders(lambda z, el=el, p=p: el.elastic_force(z, p), K, q, dq, hs)
         assert_second_order(rem, hs)
         # and the force is the gradient of the energy: central differences
         e = 1e-6

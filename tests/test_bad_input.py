@@ -17,8 +17,6 @@ import sympy as sp
 
 from pyomo_ancf import (
     TF,
-    CubicSpline,
-    HardBounds,
     IpoptOptions,
     OptimalControlProblem,
     PenaltyBounds,

@@ -295,7 +295,6 @@ def test_flexible_settings_are_pord_at_every_size_and_reach_solve_pyomo():
 
 def test_the_system_tells_solve_pyomo_whether_its_parameters_are_free():
     """add_to_pyomo records the settings with the design flag of the xi it was given."""
-    import pyomo.environ as pyo
 
     from pyomo_ancf.models.sizing import sizing_problem
 

@@ -43,7 +43,9 @@ def test_spline_derivatives_match_finite_differences():
 def test_spline_reproduces_a_clamped_cubic():
     # A cubic with zero end slopes lies in the spline space and must be reproduced exactly.
     k = 4
-    f = lambda s: 3 * s**2 - 2 * s**3  # f'(0) = f'(1) = 0
+    def f(s):  # f'(0) = f'(1) = 0
+        return 3 * s**2 - 2 * s**3
+
     nodes = np.linspace(0, 1, k)
     tau = np.linspace(0, 1, 101)
     np.testing.assert_allclose(spline_matrix(tau, k) @ f(nodes), f(tau), atol=1e-12)

@@ -18,7 +18,6 @@ from pyomo_ancf.problem import ProblemError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import IpoptOptions
 
-
 # -- bad input -------------------------------------------------------------------------
 
 

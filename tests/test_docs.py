@@ -1,6 +1,5 @@
 """Every ```python block in docs/ runs, in order, one namespace per page."""
 
-import os
 import re
 from pathlib import Path
 

@@ -7,8 +7,7 @@ import pytest
 import sympy as sp
 from PIL import Image
 
-from pyomo_ancf import OptimalControlProblem, Solution, SymbolicDynamics
-from pyomo_ancf import plots
+from pyomo_ancf import OptimalControlProblem, Solution, SymbolicDynamics, plots
 from pyomo_ancf.dynamics import control_units_of
 from pyomo_ancf.models import double_integrator as di
 from pyomo_ancf.models.rigid_scara import time_optimal_problem

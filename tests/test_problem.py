@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from pyomo_ancf import CubicSpline, HardBounds, OptimalControlProblem, PenaltyBounds, ProblemError, Solution, SymbolicDynamics
+from pyomo_ancf import (
+    HardBounds,
+    OptimalControlProblem,
+    PenaltyBounds,
+    ProblemError,
+    Solution,
+    SymbolicDynamics,
+)
 from pyomo_ancf.transcription import Collocation
 
 x, v, u = sp.symbols("x v u")

@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from pyomo_ancf import CubicSpline, FreeControl, HardBounds, OptimalControlProblem, PenaltyBounds, PiecewiseConstant
-from pyomo_ancf import SymbolicDynamics
+from pyomo_ancf import (
+    CubicSpline,
+    FreeControl,
+    OptimalControlProblem,
+    PenaltyBounds,
+    PiecewiseConstant,
+    SymbolicDynamics,
+)
 from pyomo_ancf.controls import spline_matrix
 from pyomo_ancf.models import double_integrator as di
 from pyomo_ancf.simulation import (

@@ -16,7 +16,6 @@ import pytest
 
 from pyomo_ancf.study import Chain, Grid, ListOf, RandomStarts, Study, StudyError, run_study
 from pyomo_ancf.study.report import cluster_optima
-from pyomo_ancf.study.store import StudyStore
 
 try:
     import cloudpickle

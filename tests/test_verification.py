@@ -19,7 +19,7 @@ from pyomo_ancf import (
 )
 from pyomo_ancf.models import double_integrator as di
 from pyomo_ancf.models.rigid_scara import time_optimal_problem
-from pyomo_ancf.verification import Thresholds, VerificationReport, plot_verification, verify
+from pyomo_ancf.verification import Thresholds, plot_verification, verify
 
 KEYS = {
     "verdict",

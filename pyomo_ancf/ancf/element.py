@@ -149,7 +149,6 @@ def quadrature_forces(points, q, p):
     K = sp.zeros(nd, nd)
     Qp = sp.zeros(nd, npar)
     for c, J, W, X in points:
-        Xv = sp.Matrix(X)
         WX = sp.Matrix([W.diff(x) for x in X])
         WXX = WX.jacobian(X)
         sub = dict(zip(X, list(J * qv)))
@@ -356,7 +355,6 @@ class PlanarElement:
 
     def _derive_all(self) -> dict:
         sym = self._derive()
-        nd, npar = self.n_dofs, self.n_parameters
         q, p = self.q_symbols, self.p_symbols
         # Design sensitivities are derived symbolically from the same expressions.
         M, Ng, m = sym["M"], sym["Ng"], sym["m"]
@@ -376,7 +374,6 @@ class PlanarElement:
             for o in outs:
                 val = sym[o]
                 if isinstance(val, list):
-                    arr = [list(mat) for mat in val]
                     shape = (len(val),) + tuple(val[0].shape) if val else (0,)
                     flat.extend(e for mat in val for e in mat)
                 elif o in SYMMETRIC_OUTPUTS:

@@ -132,7 +132,9 @@ class OmarShabanaBeam(PlanarElement):
         l, h, w, rho, E, nu = self.p_symbols
         a, b = sp.symbols("a b")
         s = self.shape_functions(a, b, l, h)
-        integ = lambda e: sp.integrate(sp.integrate(e, (a, 0, 1)), (b, -sp.Rational(1, 2), sp.Rational(1, 2)))
+        def integ(e):
+            return sp.integrate(sp.integrate(e, (a, 0, 1)), (b, -sp.Rational(1, 2), sp.Rational(1, 2)))
+
         Mbar, vbar = shape_integrals(s, integ)
         M = rho * w * l * h * kron_identity2(Mbar)
         Ng = rho * w * l * h * gravity_matrix(vbar)
@@ -144,7 +146,9 @@ class OmarShabanaBeam(PlanarElement):
         centerline = self.options["poisson"] == "centerline"
         W_bulk = (eps.T * (D0 if centerline else D) * eps)[0] / 2
         W_center = (eps.T * (D - D0) * eps)[0] / 2
-        Jat = lambda ag, bg: sp.Matrix.vstack(S_a.subs({a: ag, b: bg}), S_b.subs({a: ag, b: bg}))
+        def Jat(ag, bg):
+            return sp.Matrix.vstack(S_a.subs({a: ag, b: bg}), S_b.subs({a: ag, b: bg}))
+
         points = []
         xa, wa = gauss_legendre_01(self.options["axial_order"])
         xb, wb = gauss_legendre_01(self.options["height_order"])

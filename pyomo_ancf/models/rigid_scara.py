@@ -17,7 +17,7 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.controls import CubicSpline, HardBounds, PenaltyBounds
+from pyomo_ancf.controls import CubicSpline, PenaltyBounds
 from pyomo_ancf.dynamics import SymbolicDynamics
 from pyomo_ancf.problem import OptimalControlProblem
 
@@ -62,12 +62,16 @@ def _derive_rigid_scara(params: RigidScaraParameters):
     t = sp.Symbol("t")
     p1, p2 = sp.Function("p1")(t), sp.Function("p2")(t)
     m1, m2, m3, l1, l2 = (sp.nsimplify(v) for v in (params.m1, params.m2, params.m3, params.l1, params.l2))
-    e = lambda a: sp.Matrix([sp.cos(a), sp.sin(a)])
+    def e(a):
+        return sp.Matrix([sp.cos(a), sp.sin(a)])
+
     c1 = l1 / 2 * e(p1)
     c2 = l1 * e(p1) + l2 / 2 * e(p2)
     tcp = l1 * e(p1) + l2 * e(p2)
     J1, J2 = m1 * l1**2 / 12, m2 * l2**2 / 12
-    v = lambda r: r.diff(t)
+    def v(r):
+        return r.diff(t)
+
     T = (
         m1 * v(c1).dot(v(c1)) / 2
         + J1 * p1.diff(t) ** 2 / 2
@@ -82,7 +86,6 @@ def _derive_rigid_scara(params: RigidScaraParameters):
     acc = [p1.diff(t, 2), p2.diff(t, 2)]
     M = sp.Matrix(2, 2, lambda i, j: sp.expand(eqs[i]).coeff(acc[j]))
     rest = sp.Matrix([sp.expand(eqs[i] - sum(M[i, j] * acc[j] for j in range(2))) for i in range(2)])
-    subs = {p1.diff(t): w1, p2.diff(t): w2, p1: phi1, p2: phi2}
     subs_order = [(p1.diff(t), w1), (p2.diff(t), w2), (p1, phi1), (p2, phi2)]
     M = sp.simplify(M.subs(subs_order))
     rest = sp.simplify(rest.subs(subs_order))

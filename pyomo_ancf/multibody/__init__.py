@@ -6,8 +6,6 @@ Build with :class:`MultibodyModel`, call :meth:`MultibodyModel.assemble` to get 
 """
 
 from pyomo_ancf.multibody.model import Body, MultibodyModel
-from pyomo_ancf.multibody.system import MIN_SLOPE_NORM, FlexibleMultibodySystem
-from pyomo_ancf.multibody.statics import natural_frequencies, solve_static
 from pyomo_ancf.multibody.starts import (
     RefinedStart,
     RigidMotion,
@@ -15,6 +13,8 @@ from pyomo_ancf.multibody.starts import (
     refine_solution,
     rigid_configuration,
 )
+from pyomo_ancf.multibody.statics import natural_frequencies, solve_static
+from pyomo_ancf.multibody.system import MIN_SLOPE_NORM, FlexibleMultibodySystem
 
 __all__ = [
     "Body",

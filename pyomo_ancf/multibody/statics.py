@@ -33,7 +33,7 @@ def solve_static(system, load, q_start=None, u=None, xi=None, load_steps=1, tol=
     load = np.asarray(load, dtype=float)
     for step in range(1, load_steps + 1):
         f_ext = load * step / load_steps
-        for it in range(max_iter):
+        for _ in range(max_iter):
             x = np.concatenate([q, np.zeros(nq)])
             r = system.generalized_forces(x, u, xi, jacobians=True)
             R = r["Q"][0] + f_ext

@@ -1,7 +1,6 @@
 """Transcriptions of an optimal control problem into a finite-dimensional NLP."""
 
 from pyomo_ancf.transcription.collocation import Collocation, CollocationModel
-from pyomo_ancf.transcription.shooting import Shooting
 from pyomo_ancf.transcription.initial_guess import (
     ConstantGuess,
     LinearGuess,
@@ -9,5 +8,6 @@ from pyomo_ancf.transcription.initial_guess import (
     WarmStart,
 )
 from pyomo_ancf.transcription.refinement import MeshRefinement, refine_mesh
+from pyomo_ancf.transcription.shooting import Shooting
 
 __all__ = ["Collocation", "CollocationModel", "Shooting", "ConstantGuess", "LinearGuess", "SimulationGuess", "WarmStart", "MeshRefinement", "refine_mesh"]
