@@ -40,8 +40,21 @@ def main():
         scale = r["nfe"] / base["nfe"]
         r["build/nfe ratio"] = (r["build"] / base["build"]) / scale
         r["handover/nfe ratio"] = (r["handover"] / base["handover"]) / scale
-        r["solve/iter/nfe ratio"] = (r["solve"] / max(r["iterations"], 1)) / (base["solve"] / max(base["iterations"], 1)) / scale
-    cols = ["nfe", "build", "handover", "iterations", "solve", "tf", "status", "build/nfe ratio", "handover/nfe ratio", "solve/iter/nfe ratio"]
+        r["solve/iter/nfe ratio"] = (
+            (r["solve"] / max(r["iterations"], 1)) / (base["solve"] / max(base["iterations"], 1)) / scale
+        )
+    cols = [
+        "nfe",
+        "build",
+        "handover",
+        "iterations",
+        "solve",
+        "tf",
+        "status",
+        "build/nfe ratio",
+        "handover/nfe ratio",
+        "solve/iter/nfe ratio",
+    ]
     print("default form (compact for this ODE model)")
     print(format_table(rows, cols))
 
@@ -61,8 +74,22 @@ def main():
         r["|tf difference|"] = abs(r["compact tf"] - r["classic tf"])
         forms.append(r)
     print("\nclassic and compact form, same problem and start (total = build + hand-over + solve [s])")
-    print(format_table(forms, ["nfe", "classic unknowns", "compact unknowns", "classic it.", "compact it.", "classic total",
-                               "compact total", "compact / classic", "|tf difference|"]))
+    print(
+        format_table(
+            forms,
+            [
+                "nfe",
+                "classic unknowns",
+                "compact unknowns",
+                "classic it.",
+                "compact it.",
+                "classic total",
+                "compact total",
+                "compact / classic",
+                "|tf difference|",
+            ],
+        )
+    )
 
 
 if __name__ == "__main__":

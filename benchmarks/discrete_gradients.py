@@ -99,7 +99,10 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     args = ap.parse_args(argv)
     rows = {}
-    head = f"{'case':22s} {'nz':>4s} {'nc':>5s} {'N':>6s} {'simulate':>9s} {'adjoint':>9s} {'forward':>9s} {'fd':>9s} {'auto':>8s} {'adj-fwd':>8s} {'adj-fd':>8s}"
+    head = (
+        f"{'case':22s} {'nz':>4s} {'nc':>5s} {'N':>6s} {'simulate':>9s} {'adjoint':>9s} {'forward':>9s} "
+        f"{'fd':>9s} {'auto':>8s} {'adj-fwd':>8s} {'adj-fd':>8s}"
+    )
     print(head)
     print("-" * len(head))
     for name in args.cases:
@@ -108,7 +111,8 @@ def main(argv=None) -> int:
         rows[name] = r
         print(
             f"{name:22s} {r['nz']:4d} {r['nc']:5d} {r['steps']:6d} {r['simulate']:8.3f}s {r['adjoint']:8.3f}s "
-            f"{r['forward']:8.3f}s {r['fd']:8.3f}s {r['auto']:>8s} {r['adjoint_vs_forward']:8.1e} {r['adjoint_vs_fd']:8.1e}",
+            f"{r['forward']:8.3f}s {r['fd']:8.3f}s {r['auto']:>8s} "
+            f"{r['adjoint_vs_forward']:8.1e} {r['adjoint_vs_fd']:8.1e}",
             flush=True,
         )
     if args.json:

@@ -65,8 +65,11 @@ def table_sizes(args):
             scara = make(n)
             build, write, size, nv, nc = model_size(scara, args.nfe)
             el = 2 * n
-            print(f"{name:15s} {n:6d} {scara.system.n_coordinates:4d} {build:9.2f} {write:12.2f} {size / 1e3:8.0f} "
-                  f"{1e3 * build / points / el:16.3f} {size / 1e3 / points / el:13.2f} {nv / points:8.1f} {nc / points:8.1f}")
+            print(
+                f"{name:15s} {n:6d} {scara.system.n_coordinates:4d} {build:9.2f} {write:12.2f} {size / 1e3:8.0f} "
+                f"{1e3 * build / points / el:16.3f} {size / 1e3 / points / el:13.2f} "
+                f"{nv / points:8.1f} {nc / points:8.1f}"
+            )
 
 
 def table_solves(args):
@@ -75,7 +78,8 @@ def table_solves(args):
     from pyomo_ancf.models.flexible_scara import flexible_scara
     from pyomo_ancf.transcription import Collocation
 
-    print(f"\nTable 2: flexible SCARA time-optimal, spline k = 10, Radau nfe = {args.solve_nfe}, ncp = 3, guess elbow-right")
+    print(f"\nTable 2: flexible SCARA time-optimal, spline k = 10, Radau nfe = {args.solve_nfe}, ncp = 3, "
+          "guess elbow-right")
     print(f"{'el/arm':>6s} {'states':>6s} {'NL vars':>8s} {'build [s]':>9s} {'hand-over [s]':>13s} {'solve [s]':>9s} "
           f"{'iter':>5s} {'s/iter':>7s} {'tf [s]':>9s} status")
     for n in args.elements:
@@ -84,9 +88,12 @@ def table_solves(args):
         guess = build_guess("elbow-right")  # a rigid motion, for any element count
         sol = Collocation(nfe=args.solve_nfe, ncp=3).solve(pb, guess, solver_options(max_iter=args.max_iter))
         per = sol.solve_seconds / max(sol.iterations, 1)
-        print(f"{n:6d} {scara.system.n_states:6d} {sol.info.get('nl_variables', 0):8d} {sol.build_seconds:9.2f} "
-              f"{sol.handover_seconds:13.2f} {sol.solve_seconds:9.2f} {sol.iterations:5d} {per:7.3f} {sol.tf:9.5f} {sol.status}",
-              flush=True)
+        print(
+            f"{n:6d} {scara.system.n_states:6d} {sol.info.get('nl_variables', 0):8d} {sol.build_seconds:9.2f} "
+            f"{sol.handover_seconds:13.2f} {sol.solve_seconds:9.2f} {sol.iterations:5d} {per:7.3f} "
+            f"{sol.tf:9.5f} {sol.status}",
+            flush=True,
+        )
 
 
 def main(argv=None):

@@ -74,9 +74,11 @@ def run(label, counts, build, first_start, nfe, options):
           f"{'objective':>12} {'tf s':>8} {'iter/iter(1)':>12} {'s/iter per state*nfe vs first':>30}  status")
     for r in rows:
         lin = (r["per_it"] / (r["states"] * nfe)) / (base["per_it"] / (base["states"] * nfe))
-        print(f"{r['n']:>3} {r['states']:>6} {r['build']:>8.1f} {r['handover']:>10.1f} {r['it']:>5} {r['per_it']:>7.3f} "
-              f"{r['solve']:>8.1f} {r['objective']:>12.6f} {r['tf']:>8.4f} {r['it'] / max(base['it'], 1):>12.2f} "
-              f"{lin:>30.2f}  {r['status']}")
+        print(
+            f"{r['n']:>3} {r['states']:>6} {r['build']:>8.1f} {r['handover']:>10.1f} {r['it']:>5} {r['per_it']:>7.3f} "
+            f"{r['solve']:>8.1f} {r['objective']:>12.6f} {r['tf']:>8.4f} {r['it'] / max(base['it'], 1):>12.2f} "
+            f"{lin:>30.2f}  {r['status']}"
+        )
     return rows
 
 

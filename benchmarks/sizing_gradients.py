@@ -127,12 +127,19 @@ def main(argv=None) -> int:
     for n in names:
         r = results[n]
         best = min(r["adjoint"], r["forward"])
-        fd = f", FD / adjoint = {r['fd'] / r['adjoint']:.1f}, FD / forward = {r['fd'] / r['forward']:.1f}" if "fd" in r else ""
+        fd = (
+            f", FD / adjoint = {r['fd'] / r['adjoint']:.1f}, FD / forward = {r['fd'] / r['forward']:.1f}"
+            if "fd" in r
+            else ""
+        )
         print(f"{n}: cheaper exact mode = {best / r['simulation']:.2f} simulations (target <= 3): "
               f"{'met' if best <= 3 * r['simulation'] else 'NOT met'}{fd}")
         t = r["single_state"]
-        print(f"  one state: rhs {1e6 * t['rhs vectorized']:.1f} us vectorized vs {1e6 * t['rhs point']:.1f} us point path; "
-              f"f_x {1e6 * t['f_x vectorized']:.1f} vs {1e6 * t['f_x point']:.1f} us")
+        print(
+            f"  one state: rhs {1e6 * t['rhs vectorized']:.1f} us vectorized vs {1e6 * t['rhs point']:.1f} us "
+            "point path; "
+            f"f_x {1e6 * t['f_x vectorized']:.1f} vs {1e6 * t['f_x point']:.1f} us"
+        )
     return 0
 
 

@@ -88,8 +88,13 @@ def main(argv=None) -> int:
                 rows.append({"how": f"LocalCluster, {w} worker{'s' if w > 1 else ''}", "wall": total, "study": t_study,
                              "start": t_up, "speedup": t_serial / total, "speedup_study": t_serial / t_study})
                 print(f"   {w} worker(s): {total:.1f} s (cluster start {t_up:.1f} s)", flush=True)
-            print(format_table(rows, ["how", "wall", "start", "study", "speedup", "speedup_study"],
-                               ["", "wall [s]", "cluster start [s]", "study alone [s]", "speed-up", "speed-up (study alone)"]))
+            print(
+                format_table(
+                    rows,
+                    ["how", "wall", "start", "study", "speedup", "speedup_study"],
+                    ["", "wall [s]", "cluster start [s]", "study alone [s]", "speed-up", "speed-up (study alone)"],
+                )
+            )
             solve = sum(r["wall_seconds"] for r in res.records)
             cpu = sum(r["cpu_seconds"] for r in res.records)
             print(f"   2 workers: sum of the 8 run wall times {solve:.1f} s, of their CPU times {cpu:.1f} s; "
@@ -102,7 +107,9 @@ def main(argv=None) -> int:
         t_serial = serial(small)
         per_serial = t_serial / n
         # distinct runs: the same parameters would be one run
-        study = Study("rigid_overhead", rigid_scara_spline_tagged, ListOf([{"k": 10, "nfe": 30, "tag": i} for i in range(n)]))
+        study = Study(
+            "rigid_overhead", rigid_scara_spline_tagged, ListOf([{"k": 10, "nfe": 30, "tag": i} for i in range(n)])
+        )
         client, cluster = connect(workers=1)
         try:
             run_study(Study("warmup", rigid_scara_spline_tagged, ListOf([{"k": 10, "nfe": 30, "tag": -1}])),
@@ -123,13 +130,26 @@ def main(argv=None) -> int:
         rows = [
             {"what": "serial solve (this process)", "seconds": per_serial, "percent": 100.0},
             {"what": "study on 1 worker, per run", "seconds": per_study, "percent": 100 * per_study / per_serial},
-            {"what": "  of it: the run function on the worker", "seconds": in_run, "percent": 100 * in_run / per_serial},
-            {"what": "  machinery (scheduling, pickling, files)", "seconds": per_study - in_run,
-             "percent": 100 * (per_study - in_run) / per_serial},
-            {"what": "overhead against serial", "seconds": per_study - per_serial,
-             "percent": 100 * (per_study - per_serial) / per_serial},
-            {"what": f"report at the end (table, CSV, JSON; {n} runs, once)", "seconds": t_report,
-             "percent": 100 * t_report / t_serial},
+            {
+                "what": "  of it: the run function on the worker",
+                "seconds": in_run,
+                "percent": 100 * in_run / per_serial,
+            },
+            {
+                "what": "  machinery (scheduling, pickling, files)",
+                "seconds": per_study - in_run,
+                "percent": 100 * (per_study - in_run) / per_serial,
+            },
+            {
+                "what": "overhead against serial",
+                "seconds": per_study - per_serial,
+                "percent": 100 * (per_study - per_serial) / per_serial,
+            },
+            {
+                "what": f"report at the end (table, CSV, JSON; {n} runs, once)",
+                "seconds": t_report,
+                "percent": 100 * t_report / t_serial,
+            },
         ]
         print(format_table(rows, ["what", "seconds", "percent"], ["per run", "time [s]", "% of a serial solve"]))
     finally:

@@ -119,7 +119,9 @@ def int_at_least(lower: int):
 
 def float_in(lower: float = -math.inf, upper: float = math.inf, lower_open: bool = False, upper_open: bool = False):
     """argparse ``type``: a finite float in the given interval (the error names the value)."""
-    rng = f"{'(' if lower_open or lower == -math.inf else '['}{lower:g}, {upper:g}{')' if upper_open or upper == math.inf else ']'}"
+    left = "(" if lower_open or lower == -math.inf else "["
+    right = ")" if upper_open or upper == math.inf else "]"
+    rng = f"{left}{lower:g}, {upper:g}{right}"
 
     def parse(text):
         try:

@@ -91,7 +91,11 @@ class MarkerStressRatio(PathOutput):
     def jacobians(self, X, U, xi):
         X = np.atleast_2d(X)
         sig, dx, dxi = self.system.marker_stress_jacobian(X, xi)
-        sig, dx, dxi = np.atleast_2d(sig), dx.reshape(X.shape[0], -1, X.shape[1]), dxi.reshape(X.shape[0], len(self.names), -1)
+        sig, dx, dxi = (
+            np.atleast_2d(sig),
+            dx.reshape(X.shape[0], -1, X.shape[1]),
+            dxi.reshape(X.shape[0], len(self.names), -1),
+        )
         s = 1.0 / self.sigma_max
         du = np.zeros((X.shape[0], len(self.names), np.atleast_2d(U).shape[1]))
         return sig * s - 1.0, dx * s, du, dxi * s
@@ -204,7 +208,9 @@ class ResolvedStress:
         for d in data:
             el = d["element"]
             if not hasattr(el, "axial_stress"):
-                raise ValueError(f"ResolvedStress: body {d['body']!r} has {type(el).__name__} elements without an axial stress")
+                raise ValueError(
+                    f"ResolvedStress: body {d['body']!r} has {type(el).__name__} elements without an axial stress"
+                )
             for aa in a:
                 el.check_stress_point(aa, 0.0, what="ResolvedStress point")
             for bb in b:
@@ -323,8 +329,15 @@ class ResolvedStress:
         """Largest ``|sigma| / sigma_max`` and where / when: element (body, index), ``a``, fibre ``b``, step, ``t``."""
         R = self.ratio(X, xi, sigma_max)
         i = np.unravel_index(int(np.argmax(R)), R.shape)
-        out = {"ratio": float(R[i]), "step": int(i[0]), "body": self.labels[i[1]][0], "element": int(self.labels[i[1]][1]),
-               "element_global": int(i[1]), "a": float(self.points[i[2]]), "fibre": float(self.fibres[i[3]])}
+        out = {
+            "ratio": float(R[i]),
+            "step": int(i[0]),
+            "body": self.labels[i[1]][0],
+            "element": int(self.labels[i[1]][1]),
+            "element_global": int(i[1]),
+            "a": float(self.points[i[2]]),
+            "fibre": float(self.fibres[i[3]]),
+        }
         if t is not None:
             out["t"] = float(np.asarray(t)[i[0]])
         return out
@@ -425,4 +438,6 @@ class AggregatedStressRatio(PathOutput):
         return v, dx, du, dp
 
     def add_to_pyomo(self, block, points, x, u, xi):
-        raise NotImplementedError("AggregatedStressRatio: not available in collocation yet; use MarkerStressRatio there")
+        raise NotImplementedError(
+            "AggregatedStressRatio: not available in collocation yet; use MarkerStressRatio there"
+        )

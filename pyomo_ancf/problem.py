@@ -228,7 +228,9 @@ class OptimalControlProblem:
         self.path_outputs = tuple(self.path_outputs or ())
         for i, out in enumerate(self.path_outputs):
             if not isinstance(out, PathOutput):
-                raise ProblemError(f"path_outputs[{i}]: expected a pyomo_ancf.outputs.PathOutput, got {type(out).__name__}")
+                raise ProblemError(
+                    f"path_outputs[{i}]: expected a pyomo_ancf.outputs.PathOutput, got {type(out).__name__}"
+                )
         if len(self.final_constraints) > n:
             raise ProblemError(f"final_constraints: {len(self.final_constraints)} constraints on only {n} states")
         self._check_minimum_time_is_bounded()
@@ -279,7 +281,9 @@ class OptimalControlProblem:
         E_fn = sympy_bridge.to_numpy_function(syms, dyn.E.subs({u: 0 for u in dyn.control_symbols}))
         E = np.asarray(E_fn(*self.x0, *dyn.parameter_values), dtype=float).reshape(dyn.n_states, dyn.n_states)
         if not np.all(np.isfinite(E)):
-            raise ProblemError(f"dynamics: the mass matrix E(x0) is not finite at x0 = {self.x0.tolist()}: {E.tolist()}")
+            raise ProblemError(
+                f"dynamics: the mass matrix E(x0) is not finite at x0 = {self.x0.tolist()}: {E.tolist()}"
+            )
         rank = np.linalg.matrix_rank(E)
         if rank < E.shape[0]:
             raise ProblemError(

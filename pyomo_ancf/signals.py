@@ -325,7 +325,9 @@ def signal_for(problem, parameters, intervals: Optional[int] = None) -> Signal:
     if isinstance(ctrl, PiecewiseConstant):
         N = arr.shape[1] if intervals is None else int(intervals)
         if arr.shape != (m, N):
-            raise ValueError(f"node_values: expected shape ({m}, {N}) for {N} piecewise-constant intervals, got {arr.shape}")
+            raise ValueError(
+                f"node_values: expected shape ({m}, {N}) for {N} piecewise-constant intervals, got {arr.shape}"
+            )
         return PiecewiseConstantSignal(arr)
     if isinstance(ctrl, FreeControl):
         raise ValueError(

@@ -168,7 +168,18 @@ def test_too_short_argument_group_raises_like_the_numpy_path():
 def test_translation_of_powers_and_constants(tmp_path, monkeypatch):
     monkeypatch.setenv("PYOMO_ANCF_CACHE", str(tmp_path))
     x, y = sp.symbols("x y")
-    outs = [x**2, x**3 * y, 1 / x, x**-3, sp.sqrt(x + y), (x + y) ** sp.Rational(3, 2), x**7, sp.Rational(1, 3), 2.5, -x / 3]
+    outs = [
+        x**2,
+        x**3 * y,
+        1 / x,
+        x**-3,
+        sp.sqrt(x + y),
+        (x + y) ** sp.Rational(3, 2),
+        x**7,
+        sp.Rational(1, 3),
+        2.5,
+        -x / 3,
+    ]
     src = _codegen.generate("demo", {"a": (x, y)}, outs)
     kern = _ccompile.compile_function("demo", src)
     assert kern is not None and kern.compiled

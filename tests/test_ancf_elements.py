@@ -191,7 +191,9 @@ def test_stiffness_is_the_exact_derivative_of_the_elastic_force(bs, os_el):
         assert_second_order(rem, hs)
         # and the force is the gradient of the energy: central differences
         e = 1e-6
-        Qfd = np.array([(el.strain_energy(q + e * d, p) - el.strain_energy(q - e * d, p)) / (2 * e) for d in np.eye(el.n_dofs)])
+        Qfd = np.array(
+            [(el.strain_energy(q + e * d, p) - el.strain_energy(q - e * d, p)) / (2 * e) for d in np.eye(el.n_dofs)]
+        )
         assert np.allclose(Qfd, el.elastic_force(q, p), rtol=1e-6, atol=1e-7 * abs(Qfd).max())
 
 
@@ -232,9 +234,20 @@ def test_rotation_gradient_and_its_derivative(bs, os_el):
         cq = el.evaluate("rotation_q", q)["c_q"]
         e = 1e-6
         for node in range(2):
-            fd = np.array([(el.rotation_angle(q + e * d, node) - el.rotation_angle(q - e * d, node)) / (2 * e) for d in np.eye(el.n_dofs)])
+            fd = np.array(
+                [
+                    (el.rotation_angle(q + e * d, node) - el.rotation_angle(q - e * d, node)) / (2 * e)
+                    for d in np.eye(el.n_dofs)
+                ]
+            )
             assert np.allclose(c[node], fd, atol=1e-8)
-            fdq = np.array([(el.evaluate("rotation", q + e * d)["c"][node] - el.evaluate("rotation", q - e * d)["c"][node]) / (2 * e) for d in np.eye(el.n_dofs)]).T
+            fdq = np.array(
+                [
+                    (el.evaluate("rotation", q + e * d)["c"][node] - el.evaluate("rotation", q - e * d)["c"][node])
+                    / (2 * e)
+                    for d in np.eye(el.n_dofs)
+                ]
+            ).T
             assert np.allclose(cq[node], fdq, atol=1e-7)
         # angle of the undeformed element equals its axis angle
         q0 = el.reference_coordinates(l, angle=0.9)
@@ -279,7 +292,9 @@ def test_von_mises_gradients_match_finite_differences(os_el):
     marker = (0.0, 0.5)
     r = os_el.evaluate("stress_grad", q, p, marker)
     e = 1e-7
-    fd = np.array([(os_el.von_mises(q + e * d, p, marker) - os_el.von_mises(q - e * d, p, marker)) / (2 * e) for d in np.eye(12)])
+    fd = np.array(
+        [(os_el.von_mises(q + e * d, p, marker) - os_el.von_mises(q - e * d, p, marker)) / (2 * e) for d in np.eye(12)]
+    )
     assert np.allclose(r["vm_q"], fd, rtol=1e-6, atol=1e-6 * abs(fd).max())
     for k in range(6):
         dp = np.zeros(6)

@@ -54,11 +54,18 @@ MIN_TIME = dict(free_final_time=True, tf=1.0, lagrange=1)
         (dict(tf_bounds=(math.nan, 2.0)), r"tf_bounds: need 0 < lower <= upper, got \(nan, 2\.0\)"),
         (dict(tf_bounds=5.0), r"tf_bounds: expected \(lower, upper\), got 5\.0"),
         (dict(free_final_time="no"), r"free_final_time: expected True or False, got 'no'"),
-        (dict(u_lower=-math.inf, u_upper=math.inf, **MIN_TIME), r"minimum-time problem with unbounded controls \['u'\]"),
-        (dict(u_lower=-math.inf, u_upper=math.inf, free_final_time=True, mayer=2 * TF),
-         r"minimum-time problem with unbounded controls \['u'\].*tf_bounds floor 0\.001"),
-        (dict(u_lower=-math.inf, u_upper=math.inf, bounds=PenaltyBounds(10.0), lagrange=u**2),
-         r"bounds: PenaltyBounds\(mu=10\.0\) penalizes control 'u' .*\[-inf, inf\].*the penalty is zero"),
+        (
+            dict(u_lower=-math.inf, u_upper=math.inf, **MIN_TIME),
+            r"minimum-time problem with unbounded controls \['u'\]",
+        ),
+        (
+            dict(u_lower=-math.inf, u_upper=math.inf, free_final_time=True, mayer=2 * TF),
+            r"minimum-time problem with unbounded controls \['u'\].*tf_bounds floor 0\.001",
+        ),
+        (
+            dict(u_lower=-math.inf, u_upper=math.inf, bounds=PenaltyBounds(10.0), lagrange=u**2),
+            r"bounds: PenaltyBounds\(mu=10\.0\) penalizes control 'u' .*\[-inf, inf\].*the penalty is zero",
+        ),
         (dict(xi_bounds=[1.0]), r"xi_bounds: expected \(lower, upper\), got \[1\.0\]"),
     ],
     ids=lambda p: str(p)[:40] if isinstance(p, dict) else None,
@@ -124,25 +131,60 @@ BS_P = dict(l=0.5, rhoA=2.0, EA=300.0, EI=3.0)
 @pytest.mark.parametrize(
     "call, message",
     [
-        (lambda el, p, q: el.elastic_force(np.zeros(8), p), r"q: the slope r_x of node 0 \(coordinates 2, 3\) vanishes"),
+        (
+            lambda el, p, q: el.elastic_force(np.zeros(8), p),
+            r"q: the slope r_x of node 0 \(coordinates 2, 3\) vanishes",
+        ),
         (lambda el, p, q: el.stiffness(q, np.array([0.0, 2.0, 300.0, 3.0])), r"p: parameter l .* got 0\.0"),
         (lambda el, p, q: el.strain_energy(q, np.array([0.5, 2.0, math.nan, 3.0])), r"p: parameter EA .* got nan"),
         (lambda el, p, q: el.mass_matrix(np.array([0.5, -2.0, 300.0, 3.0])), r"p: parameter rhoA .* got -2\.0"),
         (lambda el, p, q: el.elastic_force(np.r_[q[:7], math.inf], p), r"q: coordinate 7 \(node 1 sy\) is not finite"),
         (lambda el, p, q: el.elastic_force(q[:6], p), r"q: expected 8 element coordinates, got shape \(6,\)"),
         (lambda el, p, q: el.parameter_vector(**{**BS_P, "l": 0.0}), r"parameter_vector: parameter l .* got 0\.0"),
-        (lambda el, p, q: el.parameter_vector(**{**BS_P, "EA": math.nan}), r"parameter_vector: parameter EA .* got nan"),
-        (lambda el, p, q: el.parameter_vector(**{**BS_P, "EI": "3"}), r"parameter_vector: EI: expected numbers, got the string '3'"),
-        (lambda el, p, q: el.reference_coordinates(-1.0), r"reference_coordinates: length must be a positive finite number \[m\], got -1\.0"),
+        (
+            lambda el, p, q: el.parameter_vector(**{**BS_P, "EA": math.nan}),
+            r"parameter_vector: parameter EA .* got nan",
+        ),
+        (
+            lambda el, p, q: el.parameter_vector(**{**BS_P, "EI": "3"}),
+            r"parameter_vector: EI: expected numbers, got the string '3'",
+        ),
+        (
+            lambda el, p, q: el.reference_coordinates(-1.0),
+            r"reference_coordinates: length must be a positive finite number \[m\], got -1\.0",
+        ),
         (lambda el, p, q: el.reference_coordinates(0.0), r"length must be a positive finite number \[m\], got 0\.0"),
-        (lambda el, p, q: el.reference_coordinates(math.nan), r"length must be a positive finite number \[m\], got nan"),
-        (lambda el, p, q: el.reference_coordinates(0.5, start=(math.nan, 0.0)), r"start must be two finite numbers \(x, y\) \[m\], got \(nan, 0\.0\)"),
-        (lambda el, p, q: el.reference_coordinates(0.5, angle=math.inf), r"angle must be a finite number \[rad\], got inf"),
+        (
+            lambda el, p, q: el.reference_coordinates(math.nan),
+            r"length must be a positive finite number \[m\], got nan",
+        ),
+        (
+            lambda el, p, q: el.reference_coordinates(0.5, start=(math.nan, 0.0)),
+            r"start must be two finite numbers \(x, y\) \[m\], got \(nan, 0\.0\)",
+        ),
+        (
+            lambda el, p, q: el.reference_coordinates(0.5, angle=math.inf),
+            r"angle must be a finite number \[rad\], got inf",
+        ),
         (lambda el, p, q: el.rotation_gradient(q, 2), r"node: expected 0 or 1"),
     ],
-    ids=["q = 0", "l = 0", "EA = nan", "rhoA < 0", "q inf", "q short", "parameter_vector l = 0",
-         "parameter_vector EA = nan", "parameter_vector text", "length -1", "length 0", "length nan", "start nan",
-         "angle inf", "node 2"],
+    ids=[
+        "q = 0",
+        "l = 0",
+        "EA = nan",
+        "rhoA < 0",
+        "q inf",
+        "q short",
+        "parameter_vector l = 0",
+        "parameter_vector EA = nan",
+        "parameter_vector text",
+        "length -1",
+        "length 0",
+        "length nan",
+        "start nan",
+        "angle inf",
+        "node 2",
+    ],
 )
 def test_element_functions(bs, call, message):
     p = bs.parameter_vector(**BS_P)
@@ -171,7 +213,10 @@ def test_element_functions_of_the_fully_parameterized_element():
 @pytest.mark.parametrize(
     "kw, message",
     [
-        (dict(start=(math.nan, 0.0)), r"body 'arm': start must be two finite numbers \(x, y\) \[m\], got \(nan, 0\.0\)"),
+        (
+            dict(start=(math.nan, 0.0)),
+            r"body 'arm': start must be two finite numbers \(x, y\) \[m\], got \(nan, 0\.0\)",
+        ),
         (dict(angle=math.inf), r"body 'arm': angle must be a finite number \[rad\], got inf"),
         (dict(start=(0.0,)), r"body 'arm': start must be two finite numbers"),
     ],
@@ -189,7 +234,10 @@ def test_body_placement(bs, kw, message):
         (dict(tol=math.nan), r"IpoptOptions\.tol must be a positive finite number, got nan"),
         (dict(acceptable_tol=0.0), r"IpoptOptions\.acceptable_tol must be a positive finite number, got 0\.0"),
         (dict(progress_every=0), r"IpoptOptions\.progress_every must be an integer >= 1, got 0"),
-        (dict(extra={"print_level": [1]}), r"IpoptOptions\.extra\['print_level'\]: Ipopt options take a string or a number"),
+        (
+            dict(extra={"print_level": [1]}),
+            r"IpoptOptions\.extra\['print_level'\]: Ipopt options take a string or a number",
+        ),
         (dict(extra={3: 1}), r"IpoptOptions\.extra: option names must be non-empty strings, got 3"),
     ],
 )
@@ -201,9 +249,15 @@ def test_ipopt_options(kw, message):
 @pytest.mark.parametrize(
     "extra, message",
     [
-        ({"bogus_option": 1}, r"IpoptOptions\.extra\['bogus_option'\] = 1: Ipopt refuses it: .*bogus_option.*not a valid option"),
+        (
+            {"bogus_option": 1},
+            r"IpoptOptions\.extra\['bogus_option'\] = 1: Ipopt refuses it: .*bogus_option.*not a valid option",
+        ),
         ({"max_iter": "many"}, r"IpoptOptions\.extra\['max_iter'\] = 'many': Ipopt refuses it: .*of type Integer"),
-        ({"mu_strategy": "fast"}, r"IpoptOptions\.extra\['mu_strategy'\] = 'fast': Ipopt refuses it: .*not a valid setting"),
+        (
+            {"mu_strategy": "fast"},
+            r"IpoptOptions\.extra\['mu_strategy'\] = 'fast': Ipopt refuses it: .*not a valid setting",
+        ),
     ],
 )
 def test_ipopt_options_unknown_to_ipopt(require_ipopt, extra, message, capfd):
@@ -267,11 +321,23 @@ def case_study(name):
     [
         ("spring_pendulum_energy", ["--k", "0"], r"argument --k: must be an integer >= 2, got '0'"),
         ("spring_pendulum_energy", ["--max-iter", "-5"], r"argument --max-iter: must be an integer >= 0, got '-5'"),
-        ("spring_pendulum_energy", ["--tol", "nan"], r"argument --tol: must be a finite number in \(0, inf\), got 'nan'"),
+        (
+            "spring_pendulum_energy",
+            ["--tol", "nan"],
+            r"argument --tol: must be a finite number in \(0, inf\), got 'nan'",
+        ),
         ("rigid_scara_shooting", ["--max-iter", "-5"], r"argument --max-iter: must be an integer >= 0, got '-5'"),
         ("rigid_scara_time_optimal", ["--nfe", "0"], r"argument --nfe: must be an integer >= 1, got '0'"),
-        ("oscillator_sensitivity", ["--f-max", "-1"], r"argument --f-max: must be a finite number in \(0, inf\), got '-1'"),
-        ("flexible_scara_sizing", ["--nu", "0.5"], r"argument --nu: must be a finite number in \[0, 0\.5\), got '0\.5'"),
+        (
+            "oscillator_sensitivity",
+            ["--f-max", "-1"],
+            r"argument --f-max: must be a finite number in \(0, inf\), got '-1'",
+        ),
+        (
+            "flexible_scara_sizing",
+            ["--nu", "0.5"],
+            r"argument --nu: must be a finite number in \[0, 0\.5\), got '0\.5'",
+        ),
         ("flexible_scara_sizing", ["--dt", "0"], r"argument --dt: must be a finite number in \(0, inf\), got '0'"),
     ],
 )
@@ -312,7 +378,9 @@ def test_case_study_out_must_be_a_writable_folder(tmp_path, capsys, script, wher
 def test_oscillator_force_limit(f_max):
     from pyomo_ancf.models.oscillator import sensitivity_problem
 
-    with pytest.raises(ValueError, match=r"f_max: the reaction-force limit must be a positive finite number \[N\], got"):
+    with pytest.raises(
+        ValueError, match=r"f_max: the reaction-force limit must be a positive finite number \[N\], got"
+    ):
         sensitivity_problem(f_max=f_max)
 
 

@@ -53,7 +53,9 @@ def test_piecewise_constant_control_is_constant_per_element(require_ipopt):
 
 def riccati_lq(a=0.5, b=1.0, q=2.0, r=0.5, tf=1.0):
     """Riccati solution P(t) of the scalar LQ problem, P(tf) = 0."""
-    sol = solve_ivp(lambda t, P: -(2 * a * P - b**2 * P**2 / r + q), (tf, 0.0), [0.0], rtol=1e-12, atol=1e-12, dense_output=True)
+    sol = solve_ivp(
+        lambda t, P: -(2 * a * P - b**2 * P**2 / r + q), (tf, 0.0), [0.0], rtol=1e-12, atol=1e-12, dense_output=True
+    )
     return lambda t: sol.sol(t)[0]
 
 

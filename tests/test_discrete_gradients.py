@@ -276,7 +276,9 @@ def test_map_partials_match_finite_differences(scheme):
             minus[name] = val.copy()
             plus[name][j] += h
             minus[name][j] -= h
-            cols.append((scheme.discrete_map(cd, *plus.values(), dt) - scheme.discrete_map(cd, *minus.values(), dt)) / (2 * h))
+            cols.append(
+                (scheme.discrete_map(cd, *plus.values(), dt) - scheme.discrete_map(cd, *minus.values(), dt)) / (2 * h)
+            )
         np.testing.assert_allclose(P[name], np.column_stack(cols), rtol=1e-8, atol=1e-10, err_msg=name)
 
 

@@ -38,7 +38,9 @@ def final_state(scheme, N):
 
 
 @pytest.mark.parametrize(
-    "scheme, order", [(ExplicitEuler(), 1), (ImplicitEuler(), 1), (Trapezoidal(), 2)], ids=["explicit", "implicit", "trapezoidal"]
+    "scheme, order",
+    [(ExplicitEuler(), 1), (ImplicitEuler(), 1), (Trapezoidal(), 2)],
+    ids=["explicit", "implicit", "trapezoidal"],
 )
 def test_convergence_order(scheme, order, reference):
     Ns = np.array([50, 100, 200, 400, 800])
@@ -52,7 +54,10 @@ def test_schemes_agree_with_each_other_on_the_pendulum():
     cd = CompiledDynamics(spring_pendulum_dynamics())
     N = 400
     U = np.zeros((N + 1, 3))
-    xs = [s.simulate(cd, np.array(X0), U, np.zeros(0), 1.0 / N)[-1] for s in (ExplicitEuler(), ImplicitEuler(), Trapezoidal())]
+    xs = [
+        s.simulate(cd, np.array(X0), U, np.zeros(0), 1.0 / N)[-1]
+        for s in (ExplicitEuler(), ImplicitEuler(), Trapezoidal())
+    ]
     # both first-order schemes are O(dt) away from the second-order one, on opposite sides
     d_exp, d_imp = xs[0] - xs[2], xs[1] - xs[2]
     assert np.max(np.abs(d_exp)) < 0.2 and np.max(np.abs(d_imp)) < 0.2

@@ -137,7 +137,9 @@ def test_oscillator_design_solve_with_trapezoidal_rule(require_ipopt):
     (u,) = pb.dynamics.control_symbols
     m, d, c = pb.dynamics.parameter_symbols
     pb = pb.replace(final_constraints=[x - 1, v], lagrange=u**2 / 2, mayer=(c - 1) ** 2 + (m - 1) ** 2 + (d - 0.5) ** 2)
-    sol = DiscreteShooting(Trapezoidal(), dt=1e-2, macro_intervals=20, gradient="adjoint").solve(pb, options=IpoptOptions(tol=1e-9))
+    sol = DiscreteShooting(Trapezoidal(), dt=1e-2, macro_intervals=20, gradient="adjoint").solve(
+        pb, options=IpoptOptions(tol=1e-9)
+    )
     assert sol.status == "optimal", sol.message
     assert sol.info["final_defect"] < 1e-8
     lo, hi = pb.xi_bounds

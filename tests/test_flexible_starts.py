@@ -80,7 +80,9 @@ def test_rigid_motion_is_an_undeformed_rest_to_rest_turn_with_the_rigid_body_tor
     tau = np.linspace(0.0, 1.0, 41)
     sol = RigidMotion(final=[turn], tf=tf).solution(system, tau, tf)
     np.testing.assert_allclose(sol.states[0], system.x0, atol=1e-12)
-    np.testing.assert_allclose(sol.states[-1, : system.n_coordinates], link(n, turn).x0[: system.n_coordinates], atol=1e-12)
+    np.testing.assert_allclose(
+        sol.states[-1, : system.n_coordinates], link(n, turn).x0[: system.n_coordinates], atol=1e-12
+    )
     assert np.max(np.abs(system.strain_energy(sol.states))) < 1e-20  # rigid: no strain anywhere
     np.testing.assert_allclose(system.node_velocity(sol.states[[0, -1]], "arm", -1), 0.0, atol=1e-9)
     # velocities are the time derivative of the positions
@@ -152,8 +154,11 @@ def test_carried_solution_has_a_small_collocation_residual(require_ipopt):
     assert carried < 0.2 * rigid, (carried, rigid)
 
 
-@pytest.mark.parametrize("element", [BerzeriShabanaBeam(), sizing_scara(elements_per_arm=1).system.model.bodies["arm1"].element],
-                         ids=["berzeri_shabana", "omar_shabana"])
+@pytest.mark.parametrize(
+    "element",
+    [BerzeriShabanaBeam(), sizing_scara(elements_per_arm=1).system.model.bodies["arm1"].element],
+    ids=["berzeri_shabana", "omar_shabana"],
+)
 def test_node_interpolation_slope_rows_are_the_derivative_of_the_position_rows(element):
     """``T[2:4]`` (axial slope) against central differences of ``T[0:2]`` (position) in x = a l,
     with a Taylor check: the difference error falls like h^2."""

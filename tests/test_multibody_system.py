@@ -193,7 +193,10 @@ def test_material_and_length_design_parameters_have_exact_sensitivities():
     _, _, _, fxi = s.jacobians(x, u, xi)
     rel = 1e-6
     fd = np.column_stack(
-        [(s.rhs(x, u, xi + rel * xi[k] * d) - s.rhs(x, u, xi - rel * xi[k] * d)) / (2 * rel * xi[k]) for k, d in enumerate(np.eye(3))]
+        [
+            (s.rhs(x, u, xi + rel * xi[k] * d) - s.rhs(x, u, xi - rel * xi[k] * d)) / (2 * rel * xi[k])
+            for k, d in enumerate(np.eye(3))
+        ]
     )
     for k in range(3):
         scale = abs(fd[:, k]).max()
@@ -249,11 +252,15 @@ def test_marker_stress_gradients_match_finite_differences(sizing):
     x = perturbed(s, 0.005)
     sig, dx, dxi = s.marker_stress_jacobian(x)
     e = 1e-7
-    fd = np.column_stack([(s.marker_stress(x + e * d) - s.marker_stress(x - e * d)) / (2 * e) for d in np.eye(s.n_states)])
+    fd = np.column_stack(
+        [(s.marker_stress(x + e * d) - s.marker_stress(x - e * d)) / (2 * e) for d in np.eye(s.n_states)]
+    )
     assert np.allclose(dx, fd, rtol=1e-5, atol=1e-6 * abs(dx).max())
     e = 1e-6  # relative step 5e-5: smaller steps drown in the cancellation of (|r_xi|^2 - 1)/2
     xi = s.parameter_values
-    fd = np.column_stack([(s.marker_stress(x, xi + e * d) - s.marker_stress(x, xi - e * d)) / (2 * e) for d in np.eye(4)])
+    fd = np.column_stack(
+        [(s.marker_stress(x, xi + e * d) - s.marker_stress(x, xi - e * d)) / (2 * e) for d in np.eye(4)]
+    )
     assert np.allclose(dxi, fd, rtol=1e-5, atol=1e-6 * abs(dxi).max())
 
 
@@ -311,7 +318,9 @@ def test_undamped_free_vibration_conserves_energy():
     nq = s.n_coordinates
     x0 = sc.x0.copy()
     x0[nq:] = 0.3 * RNG.standard_normal(nq)
-    sol = solve_ivp(lambda t, x: s.rhs(x, [0.0, 0.0]), (0.0, 1.0), x0, method="DOP853", rtol=1e-11, atol=1e-11, dense_output=True)
+    sol = solve_ivp(
+        lambda t, x: s.rhs(x, [0.0, 0.0]), (0.0, 1.0), x0, method="DOP853", rtol=1e-11, atol=1e-11, dense_output=True
+    )
     assert sol.success
     E = s.total_energy(sol.sol(np.linspace(0, 1, 21)).T)
     assert abs(E - E[0]).max() < 1e-8 * (s.kinetic_energy(x0) + 1.0)
@@ -325,7 +334,9 @@ def test_gravity_force_is_minus_the_gradient_of_the_potential(sizing):
     nq = s.n_coordinates
     x[nq:] = 0.0
     e = 1e-7
-    dV = np.array([(s.potential_energy(x + e * d) - s.potential_energy(x - e * d)) / (2 * e) for d in np.eye(s.n_states)[:nq]])
+    dV = np.array(
+        [(s.potential_energy(x + e * d) - s.potential_energy(x - e * d)) / (2 * e) for d in np.eye(s.n_states)[:nq]]
+    )
     Q = s.generalized_forces(x, [0, 0])["Q"][0]
     assert np.allclose(-dV, Q, rtol=1e-5, atol=1e-6 * abs(Q).max())
 

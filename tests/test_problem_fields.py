@@ -31,4 +31,6 @@ def test_collocation_constrains_path_outputs_the_user_did_not_add(require_ipopt,
     assert isinstance(con, pyo.Constraint) and len(con) == 4 * len(cm._active_pts)
     # solving again does not add them twice
     cm.solve(IpoptOptions(max_iter=0))
-    assert [c.name for c in cm.model.component_objects(pyo.Constraint) if c.name.startswith("path_outputs")] == ["path_outputs"]
+    assert [c.name for c in cm.model.component_objects(pyo.Constraint) if c.name.startswith("path_outputs")] == [
+        "path_outputs"
+    ]

@@ -27,7 +27,8 @@ def test_equations_of_motion_conserve_energy_without_torque():
 
 
 def test_mass_matrix_matches_hand_derivation():
-    """M11 = J1 + m1 l1^2/4 + (m2 + m3) l1^2, M22 = J2 + m2 l2^2/4 + m3 l2^2, M12 = (m2/2 + m3) l1 l2 cos(phi1 - phi2)."""
+    """M11 = J1 + m1 l1^2/4 + (m2 + m3) l1^2, M22 = J2 + m2 l2^2/4 + m3 l2^2,
+    M12 = (m2/2 + m3) l1 l2 cos(phi1 - phi2)."""
     dyn = rigid_scara_dynamics()
     phi1, phi2 = 0.4, -1.1
     M = dyn.mass_matrix([phi1, phi2, 0, 0])[2:, 2:]
@@ -52,8 +53,18 @@ def test_spline_k10_reproduces_publication_ii(require_ipopt):
 def test_case_study_script_writes_summary_and_figures(require_ipopt, tmp_path):
     out = tmp_path / "rigid"
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "case_studies" / "rigid_scara_time_optimal.py"), "--quick", "--k", "5", "--out", str(out)],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            str(ROOT / "case_studies" / "rigid_scara_time_optimal.py"),
+            "--quick",
+            "--k",
+            "5",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads((out / "summary.json").read_text())

@@ -98,9 +98,15 @@ def test_a_save_interrupted_between_its_two_files_is_refused(tmp_path, monkeypat
 @pytest.mark.parametrize(
     "damage, match",
     [
-        (lambda p: p.write_text(p.read_text()[:40]), r"s\.json: not a valid Solution JSON file \(truncated or damaged\?\)"),
+        (
+            lambda p: p.write_text(p.read_text()[:40]),
+            r"s\.json: not a valid Solution JSON file \(truncated or damaged\?\)",
+        ),
         (lambda p: p.write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff"), r"s\.json: not a Solution JSON file \(not UTF-8"),
-        (lambda p: p.write_text("[1, 2, 3]"), r"s\.json: not a Solution JSON file: expected a JSON object, got a JSON array"),
+        (
+            lambda p: p.write_text("[1, 2, 3]"),
+            r"s\.json: not a Solution JSON file: expected a JSON object, got a JSON array",
+        ),
         (lambda p: p.write_text(""), r"s\.json: is empty"),
     ],
     ids=["truncated", "garbage", "a list", "empty"],

@@ -70,7 +70,9 @@ def test_gradient_modes_reach_the_same_optimum(require_ipopt, gradient):
     if isinstance(gradient, FiniteDifferenceGradient):
         nz = 1 + 6
         # FD pays two function values per perturbed point on top of Ipopt's own calls
-        extra = sol.info["function_evaluations"] - sol.info["ipopt_objective_calls"] - sol.info["ipopt_constraint_calls"]
+        extra = (
+            sol.info["function_evaluations"] - sol.info["ipopt_objective_calls"] - sol.info["ipopt_constraint_calls"]
+        )
         assert extra == 2 * 2 * nz * sol.info["fd_gradients"]
         assert sol.info["fd_gradients"] <= sol.info["ipopt_gradient_calls"]
     assert sol.info["gradient"] == ("adjoint" if gradient == "auto" else gradient.name)

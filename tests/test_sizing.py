@@ -78,7 +78,9 @@ def test_stress_output_jacobian_matches_finite_differences():
     assert g.shape == (3, 4) and gx.shape == (3, 4, X.shape[1]) and gxi.shape == (3, 4, 4)
     assert np.all(gu == 0)
     h = 1e-7
-    fdx = np.stack([(out.values(X + h * e, U, xi) - out.values(X - h * e, U, xi)) / (2 * h) for e in np.eye(X.shape[1])], axis=2)
+    fdx = np.stack(
+        [(out.values(X + h * e, U, xi) - out.values(X - h * e, U, xi)) / (2 * h) for e in np.eye(X.shape[1])], axis=2
+    )
     assert np.max(np.abs(fdx - gx)) <= 1e-5 * np.max(np.abs(gx))
     fdp = np.stack([(out.values(X, U, xi + h * e) - out.values(X, U, xi - h * e)) / (2 * h) for e in np.eye(4)], axis=2)
     assert np.max(np.abs(fdp - gxi)) <= 1e-5 * np.max(np.abs(gxi))
@@ -88,9 +90,9 @@ def test_stress_output_jacobian_matches_finite_differences():
 def short_sizing():
     """A short sizing problem: tf = 0.2 s, dt = 0.01 s, 4 macro intervals, 4 nodes per control."""
     case = sizing_problem(k=4, tf=0.2, heights=[0.02, 0.016, 0.012, 0.01])
-    nlp = DiscreteShooting(ImplicitEuler(tol=1e-12, max_newton=40, newton="modified"), dt=0.01, macro_intervals=4).transcribe(
-        case.problem
-    )
+    nlp = DiscreteShooting(
+        ImplicitEuler(tol=1e-12, max_newton=40, newton="modified"), dt=0.01, macro_intervals=4
+    ).transcribe(case.problem)
     nodes = np.array([[4.0, 3.0, -2.0, 1.0], [-3.0, 2.0, 4.0, -1.0]])
     z = nlp.join(nodes, [0.02, 0.016, 0.012, 0.01])
     return nlp, z
@@ -139,7 +141,9 @@ def test_heights_outside_bounds_are_refused_before_simulating(short_sizing):
 
 def test_newton_failure_names_step_and_residual():
     case = sizing_problem(k=4, tf=0.2)
-    nlp = DiscreteShooting(ImplicitEuler(tol=1e-12, max_newton=1, newton="modified"), dt=0.05, macro_intervals=4).transcribe(case.problem)
+    nlp = DiscreteShooting(
+        ImplicitEuler(tol=1e-12, max_newton=1, newton="modified"), dt=0.05, macro_intervals=4
+    ).transcribe(case.problem)
     z = nlp.join(np.full((2, 4), 5.0))
     with pytest.raises(NewtonConvergenceError, match=r"step \d+ .*residual norm"):
         nlp.values(z)
@@ -147,7 +151,9 @@ def test_newton_failure_names_step_and_residual():
 
 def test_a_start_point_that_cannot_be_simulated_is_refused_before_ipopt():
     case = sizing_problem(k=4, tf=0.2)
-    nlp = DiscreteShooting(ImplicitEuler(tol=1e-12, max_newton=1, newton="modified"), dt=0.05, macro_intervals=4).transcribe(case.problem)
+    nlp = DiscreteShooting(
+        ImplicitEuler(tol=1e-12, max_newton=1, newton="modified"), dt=0.05, macro_intervals=4
+    ).transcribe(case.problem)
     with pytest.raises(RuntimeError, match=r"initial_guess: the simulation of the start point fails.*step \d+"):
         nlp.solve(nlp.join(np.full((2, 4), 5.0)))
 
@@ -174,8 +180,17 @@ def test_quick_case_study_converges_with_the_stress_limit_active(tmp_path, requi
     # measured 0.1040 -> 0.0345 kg, heights (10.6, 2.0, 12.0, 2.0) mm
     out = tmp_path / "sizing"
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "case_studies" / "flexible_scara_sizing.py"), "--quick", "--verify", "--out", str(out)],
-        capture_output=True, text=True, timeout=600,
+        [
+            sys.executable,
+            str(ROOT / "case_studies" / "flexible_scara_sizing.py"),
+            "--quick",
+            "--verify",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())

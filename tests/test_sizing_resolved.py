@@ -87,8 +87,12 @@ def test_stress_gradients_match_finite_differences_and_pass_the_taylor_test(whic
     s, dq, dp = fn(q, P_EL, a, b, gradients=True)
     fd_q = np.array([(fn(q + 1e-7 * e, P_EL, a, b) - fn(q - 1e-7 * e, P_EL, a, b)) / 2e-7 for e in np.eye(12)])
     assert np.max(np.abs(fd_q - dq)) <= 1e-6 * np.max(np.abs(dq))
-    fd_p = np.array([(fn(q, P_EL + 1e-5 * P_EL[i] * e, a, b) - fn(q, P_EL - 1e-5 * P_EL[i] * e, a, b)) / (2e-5 * P_EL[i])
-                     for i, e in enumerate(np.eye(6))])
+    fd_p = np.array(
+        [
+            (fn(q, P_EL + 1e-5 * P_EL[i] * e, a, b) - fn(q, P_EL - 1e-5 * P_EL[i] * e, a, b)) / (2e-5 * P_EL[i])
+            for i, e in enumerate(np.eye(6))
+        ]
+    )
     assert np.max(np.abs(fd_p - dp)) <= 1e-6 * np.max(np.abs(dp))
     rng = np.random.default_rng(4)
     rem = _taylor(lambda x: fn(x, P_EL, a, b), dq, q, rng.standard_normal(12))
@@ -113,7 +117,9 @@ def test_resolved_stress_jacobians_match_finite_differences(robot4, recovery):
     rs = ResolvedStress(sc.system, points=3, recovery=recovery)
     sig, dx, dp = rs.evaluate(X, xi, gradients=True)
     assert sig.shape == (2, 8, 3, 2)
-    fdx = np.stack([(rs.evaluate(X + 1e-7 * e, xi) - rs.evaluate(X - 1e-7 * e, xi)) / 2e-7 for e in np.eye(X.shape[1])], -1)
+    fdx = np.stack(
+        [(rs.evaluate(X + 1e-7 * e, xi) - rs.evaluate(X - 1e-7 * e, xi)) / 2e-7 for e in np.eye(X.shape[1])], -1
+    )
     fdp = np.stack([(rs.evaluate(X, xi + 1e-8 * e) - rs.evaluate(X, xi - 1e-8 * e)) / 2e-8 for e in np.eye(4)], -1)
     assert np.max(np.abs(fdx - dx)) <= 1e-6 * np.max(np.abs(dx))
     assert np.max(np.abs(fdp - dp)) <= 1e-5 * np.max(np.abs(dp))
@@ -124,7 +130,9 @@ def test_aggregate_jacobians_taylor_test_and_bound(robot4):
     ag = AggregatedStressRatio(sc.system, 1.1e7, rho=50.0, group="body", points=3)
     v, dx, du, dp = ag.jacobians(X, np.zeros((2, 2)), xi)
     assert v.shape == (2, 2) and du.shape == (2, 2, 2)
-    fdx = np.stack([(ag.values(X + 1e-7 * e, None, xi) - ag.values(X - 1e-7 * e, None, xi)) / 2e-7 for e in np.eye(X.shape[1])], -1)
+    fdx = np.stack(
+        [(ag.values(X + 1e-7 * e, None, xi) - ag.values(X - 1e-7 * e, None, xi)) / 2e-7 for e in np.eye(X.shape[1])], -1
+    )
     assert np.max(np.abs(fdx - dx)) <= 1e-6 * np.max(np.abs(dx))
     d = np.zeros(X.shape[1])
     d[: sc.system.n_coordinates] = np.random.default_rng(5).standard_normal(sc.system.n_coordinates)
@@ -210,16 +218,27 @@ def test_verifier_at_the_design_resolution_reproduces_the_shooting_simulation():
 @pytest.mark.parametrize(
     "call, message",
     [
-        (lambda s: OmarShabanaBeam().axial_stress(_deformed(OmarShabanaBeam()), P_EL, 1.5, 0.5), r"a = 1\.5 lies outside the element"),
-        (lambda s: OmarShabanaBeam().beam_stress(_deformed(OmarShabanaBeam()), P_EL, 0.5, 0.7), r"fibre b = 0\.7 lies outside the section"),
+        (
+            lambda s: OmarShabanaBeam().axial_stress(_deformed(OmarShabanaBeam()), P_EL, 1.5, 0.5),
+            r"a = 1\.5 lies outside the element",
+        ),
+        (
+            lambda s: OmarShabanaBeam().beam_stress(_deformed(OmarShabanaBeam()), P_EL, 0.5, 0.7),
+            r"fibre b = 0\.7 lies outside the section",
+        ),
         (lambda s: ResolvedStress(s, points=[0.0, -0.2]), r"a = -0\.2 lies outside the element"),
         (lambda s: ResolvedStress(s, fibres=(0.5, -0.6)), r"fibre b = -0\.6 lies outside the section"),
         (lambda s: AggregatedStressRatio(s, 1.1e7, rho=0.0), r"rho: must be a positive number, got 0\.0"),
         (lambda s: AggregatedStressRatio(s, 1.1e7, rho=-5), r"rho: must be a positive number, got -5"),
         (lambda s: ks_aggregate([1.0, 2.0], float("nan")), r"rho: must be a positive number, got nan"),
-        (lambda s: verify_design(HEIGHTS, NODES, elements_per_arm=2, verify_elements_per_arm=1),
-         r"verify_elements_per_arm = 1 is coarser than the design's elements_per_arm = 2"),
-        (lambda s: verify_design(HEIGHTS, NODES, dt=1e-3, verify_dt=2e-3), r"verify_dt = 0\.002 s is coarser than the design's dt = 0\.001 s"),
+        (
+            lambda s: verify_design(HEIGHTS, NODES, elements_per_arm=2, verify_elements_per_arm=1),
+            r"verify_elements_per_arm = 1 is coarser than the design's elements_per_arm = 2",
+        ),
+        (
+            lambda s: verify_design(HEIGHTS, NODES, dt=1e-3, verify_dt=2e-3),
+            r"verify_dt = 0\.002 s is coarser than the design's dt = 0\.001 s",
+        ),
     ],
 )
 def test_bad_stress_and_verifier_input_is_named(call, message):

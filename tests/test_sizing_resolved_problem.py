@@ -34,7 +34,9 @@ def test_trapezoidal_modified_newton_matches_full_newton_on_the_sizing_robot():
     h = 0.001
     for i in (0, 11, 24):
         r = Xm[i + 1] - Xm[i] - h * (cd.rhs(Xm[i], U[i], xi) + cd.rhs(Xm[i + 1], U[i + 1], xi))
-        d = np.linalg.solve(np.eye(Xm.shape[1]) - h * cd.rhs_and_jacobian_x(Xm[i + 1], U[i + 1], xi)[1].reshape(Xm.shape[1], -1), r)
+        d = np.linalg.solve(
+            np.eye(Xm.shape[1]) - h * cd.rhs_and_jacobian_x(Xm[i + 1], U[i + 1], xi)[1].reshape(Xm.shape[1], -1), r
+        )
         assert np.max(np.abs(d)) <= 1e-10 * (1 + np.max(np.abs(Xm[i + 1])))
     with pytest.raises(ValueError, match=r"Trapezoidal.newton must be 'full' or 'modified', got 'quasi'"):
         Trapezoidal(newton="quasi")
@@ -45,7 +47,9 @@ def resolved_short():
     """The resolved problem, short: 4 elements per arm (2 height segments), KS per element, trapezoidal."""
     sc = sizing_scara(heights=0.02, gravity=0.0, elements_per_arm=4, segments_per_arm=2)
     case = sizing_problem(sc, k=4, tf=0.012, stress="aggregate", stress_options=dict(rho=50.0, points=3))
-    nlp = DiscreteShooting(Trapezoidal(tol=1e-12, max_newton=40, newton="modified"), dt=0.002, macro_intervals=2).transcribe(case.problem)
+    nlp = DiscreteShooting(
+        Trapezoidal(tol=1e-12, max_newton=40, newton="modified"), dt=0.002, macro_intervals=2
+    ).transcribe(case.problem)
     z = nlp.join(np.array([[4.0, 3.0, -2.0, 1.0], [-3.0, 2.0, 4.0, -1.0]]), [0.012, 0.008, 0.01, 0.006])
     return case, nlp, z
 
@@ -119,7 +123,9 @@ def test_verifier_returns_its_trajectory_and_the_case_study_draws_both_results(t
     # the reported peak is the largest resolved ratio of the returned states
     from pyomo_ancf.outputs import ResolvedStress
 
-    assert rep["max_stress_ratio"] == pytest.approx(ResolvedStress(sc.system, points=11).ratio(X, h, 1.1e7).max(), rel=1e-12)
+    assert rep["max_stress_ratio"] == pytest.approx(
+        ResolvedStress(sc.system, points=11).ratio(X, h, 1.1e7).max(), rel=1e-12
+    )
     e = dict(label="a", scara=sc, t=t, X=X, heights=h)
     files = fss.stress_figures(tmp_path, [e, dict(e, label="b")])
     assert set(files) == {"stress_resolved", "heights"}

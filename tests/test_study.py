@@ -26,7 +26,9 @@ try:
 except ImportError:  # pragma: no cover
     HAVE_DASK = False
 
-needs_dask = pytest.mark.skipif(not HAVE_DASK and os.environ.get("CI") != "true", reason="dask.distributed not installed")
+needs_dask = pytest.mark.skipif(
+    not HAVE_DASK and os.environ.get("CI") != "true", reason="dask.distributed not installed"
+)
 
 
 # -- run functions (module level: they travel to the workers) ----------------------------------------
@@ -40,7 +42,9 @@ def double_integrator(nfe, ncp=3, scheme="radau", max_iter=3000, log=None, start
         with open(log, "a") as fh:
             fh.write(f"{nfe} {ncp}\n")
     guess = start if start is not None else LinearGuess()
-    return Collocation(nfe=nfe, ncp=ncp, scheme=scheme).solve(time_optimal_problem(), guess, IpoptOptions(max_iter=max_iter))
+    return Collocation(nfe=nfe, ncp=ncp, scheme=scheme).solve(
+        time_optimal_problem(), guess, IpoptOptions(max_iter=max_iter)
+    )
 
 
 def chain_step(nfe, ncp=3, start=None):
@@ -97,7 +101,12 @@ def test_cluster_gives_the_serial_results(tmp_path, client, require_ipopt):
     assert len(par.records) == 6 and par.all_optimal
     for a, b in zip(serial.records, par.records):
         assert a["parameters"] == b["parameters"]
-        assert (a["status"], a["tf"], a["objective"], a["iterations"]) == (b["status"], b["tf"], b["objective"], b["iterations"])
+        assert (a["status"], a["tf"], a["objective"], a["iterations"]) == (
+            b["status"],
+            b["tf"],
+            b["objective"],
+            b["iterations"],
+        )
         sa, sb = serial.solution(a), par.solution(b)
         np.testing.assert_array_equal(sa.states, sb.states)
         np.testing.assert_array_equal(sa.controls, sb.controls)
@@ -240,7 +249,10 @@ def test_clustering_separates_local_optima_and_ignores_failures():
             ((4.3034, "elbow-up"), (3.6374, "elbow-right"), (3.63745, "elbow-right"), (4.3035, "elbow-up"))]
     recs.append({"status": "max_iterations", "objective": 3.0, "tf": 3.0, "record": {}})
     opt = cluster_optima(recs, rtol=1e-3)
-    assert [(round(o.tf, 4), o.count, o.labels["branch"]) for o in opt] == [(3.6374, 2, "elbow-right"), (4.3034, 2, "elbow-up")]
+    assert [(round(o.tf, 4), o.count, o.labels["branch"]) for o in opt] == [
+        (3.6374, 2, "elbow-right"),
+        (4.3034, 2, "elbow-up"),
+    ]
     assert opt[0].runs == [1, 2] and opt[0].best == 1
 
 
@@ -379,7 +391,9 @@ def test_rigid_table_script_runs_the_study_with_the_numbers_of_its_old_loop(tmp_
     rows = json.loads((tmp_path / "t" / "summary.json").read_text())["runs"]
     loop = cs.spline_continuation(10, Collocation(nfe=30, ncp=3, scheme="radau"), IpoptOptions(), ks=(5, 10),
                                   log=lambda *a: None)
-    assert [r["tf"] for r in rows] == [s.tf for s in loop] and [r["iterations"] for r in rows] == [s.iterations for s in loop]
+    assert [r["tf"] for r in rows] == [s.tf for s in loop] and [r["iterations"] for r in rows] == [
+        s.iterations for s in loop
+    ]
     assert (tmp_path / "t" / "study" / "results.csv").exists()
     # a second run reuses the study's results
     assert cs.main(["--table", "--quick", "--workers", "0", "--out", str(tmp_path / "t")]) == 0

@@ -71,5 +71,7 @@ def test_cached_rigid_scara_equals_the_derived_one(fresh_cache, monkeypatch):
     loaded = rigid_scara.rigid_scara_dynamics()
     assert symbolic_cache.STATS == {"derived": 1, "loaded": 1}
     x, u = np.array([0.3, -0.2, 1.1, 0.4]), np.array([1.5, -0.7])
-    np.testing.assert_allclose(loaded.rhs(x, u, loaded.parameter_values), first.rhs(x, u, first.parameter_values), rtol=1e-14)
+    np.testing.assert_allclose(
+        loaded.rhs(x, u, loaded.parameter_values), first.rhs(x, u, first.parameter_values), rtol=1e-14
+    )
     rigid_scara.rigid_scara_dynamics.cache_clear()

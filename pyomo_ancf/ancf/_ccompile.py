@@ -326,9 +326,15 @@ def elf_problem(data: bytes):
         for k in range(phnum):
             at = phoff + k * phentsize
             if cls == 2:
-                p_offset, p_filesz = struct.unpack_from(end + "Q", data, at + 8)[0], struct.unpack_from(end + "Q", data, at + 32)[0]
+                p_offset, p_filesz = (
+                    struct.unpack_from(end + "Q", data, at + 8)[0],
+                    struct.unpack_from(end + "Q", data, at + 32)[0],
+                )
             else:
-                p_offset, p_filesz = struct.unpack_from(end + "I", data, at + 4)[0], struct.unpack_from(end + "I", data, at + 16)[0]
+                p_offset, p_filesz = (
+                    struct.unpack_from(end + "I", data, at + 4)[0],
+                    struct.unpack_from(end + "I", data, at + 16)[0],
+                )
             if p_offset + p_filesz > n:
                 return f"truncated ELF file ({n} bytes, segment {k} ends at byte {p_offset + p_filesz})"
     except struct.error:

@@ -496,7 +496,10 @@ class PlanarElement:
                 out[:] = fn(*[a.tolist() for a in arrays], _identity)
             elif nb <= SMALL_BATCH:
                 # Few evaluations: Python floats beat numpy's per-operation overhead ~10x.
-                full = [np.broadcast_to(a.reshape(a.shape + (1,) * (1 + len(batch) - a.ndim)), (a.shape[0],) + batch) for a in arrays]
+                full = [
+                    np.broadcast_to(a.reshape(a.shape + (1,) * (1 + len(batch) - a.ndim)), (a.shape[0],) + batch)
+                    for a in arrays
+                ]
                 for b in np.ndindex(batch):
                     sl = (slice(None),) + b
                     out[sl] = fn(*[a[sl].tolist() for a in full], _identity)
@@ -522,7 +525,9 @@ class PlanarElement:
     def _evaluate_kernel(kern, name, arrays, batch, nb, total):
         """Run compiled ``kern``: ``(total,) + batch`` output array (see :mod:`._ccompile`)."""
         if len(arrays) != len(kern.groups):
-            raise TypeError(f"{name}() takes {len(kern.groups)} argument groups ({', '.join(kern.groups)}), got {len(arrays)}")
+            raise TypeError(
+                f"{name}() takes {len(kern.groups)} argument groups ({', '.join(kern.groups)}), got {len(arrays)}"
+            )
         if total != kern.n_outputs:
             raise RuntimeError(f"{name}: compiled kernel has {kern.n_outputs} outputs, expected {total}")
         for a, need, gname in zip(arrays, kern.min_sizes, kern.groups):
@@ -581,7 +586,9 @@ class PlanarElement:
         finite = np.isfinite(arr)
         if not np.all(finite):
             k = int(np.argwhere(~finite.reshape(self.n_dofs, -1))[0][0])
-            raise ValueError(f"{what}: coordinate {k} ({self._coordinate_name(k)}) is not finite: {np.ravel(arr[k])[:3].tolist()}")
+            raise ValueError(
+                f"{what}: coordinate {k} ({self._coordinate_name(k)}) is not finite: {np.ravel(arr[k])[:3].tolist()}"
+            )
         for sname, (i, j) in self.slope_coordinates:
             norm = np.hypot(arr[i], arr[j])
             if np.any(norm < 1e-12):

@@ -189,7 +189,10 @@ class OmarShabanaBeam(PlanarElement):
         vm = sp.sqrt(vm2s)
         vm_q = (Jm.T * g_X.xreplace(sub)) / (2 * vm)
         vm_p = sp.Matrix(
-            [(vm2.diff(pk).xreplace(sub) + (g_X.T * (Jm.diff(pk) * q))[0].xreplace(sub)) / (2 * vm) for pk in self.p_symbols]
+            [
+                (vm2.diff(pk).xreplace(sub) + (g_X.T * (Jm.diff(pk) * q))[0].xreplace(sub)) / (2 * vm)
+                for pk in self.p_symbols
+            ]
         )
         sig = sig.xreplace(sub)
         eps_m = self._strain(Xm).xreplace(sub)
@@ -223,7 +226,11 @@ class OmarShabanaBeam(PlanarElement):
     def von_mises(self, q, p, marker=(0.0, 0.5)):
         """Equivalent stress ``sigma_V`` [Pa] at unit coordinates ``marker = (a_m, b_m)``."""
         m = np.asarray(marker, dtype=float)
-        if m.ndim == 0 or m.shape[0] != 2 or not (np.all((0.0 <= m[0]) & (m[0] <= 1.0)) and np.all(np.abs(m[1]) <= 0.5)):
+        if (
+            m.ndim == 0
+            or m.shape[0] != 2
+            or not (np.all((0.0 <= m[0]) & (m[0] <= 1.0)) and np.all(np.abs(m[1]) <= 0.5))
+        ):
             raise ValueError(f"marker: expected unit coordinates (a_m, b_m) in [0, 1] x [-1/2, 1/2], got {marker!r}")
         return self.evaluate("stress", self.check_coordinates(q), self.check_parameters(p), m)["vm"][0]
 
@@ -235,7 +242,9 @@ class OmarShabanaBeam(PlanarElement):
         except (TypeError, ValueError):
             raise ValueError(f"{what}: expected unit coordinates (a, b) as numbers, got ({a!r}, {b!r})") from None
         if not (0.0 <= a_f <= 1.0):
-            raise ValueError(f"{what}: a = {a_f!r} lies outside the element (unit coordinate along the axis, 0 <= a <= 1)")
+            raise ValueError(
+                f"{what}: a = {a_f!r} lies outside the element (unit coordinate along the axis, 0 <= a <= 1)"
+            )
         if not (-0.5 <= b_f <= 0.5):
             raise ValueError(f"{what}: fibre b = {b_f!r} lies outside the section (unit coordinate across the height, "
                              f"-1/2 <= b <= 1/2)")

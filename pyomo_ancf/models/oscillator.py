@@ -49,7 +49,9 @@ class OscillatorParameters:
 
 
 @lru_cache(maxsize=8)
-def oscillator_dynamics(params: OscillatorParameters = OscillatorParameters(), design: bool = False) -> SymbolicDynamics:
+def oscillator_dynamics(
+    params: OscillatorParameters = OscillatorParameters(), design: bool = False
+) -> SymbolicDynamics:
     """``diag(1, m) d(x, v)/dt = (v, u - d v - c x)``; with ``design`` the coefficients are parameters."""
     x, v, u = sp.symbols("x v u")
     if design:

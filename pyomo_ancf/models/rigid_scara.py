@@ -107,7 +107,10 @@ def tcp_path(states: np.ndarray, params: RigidScaraParameters = RigidScaraParame
     """TCP positions ``(N, 2)`` from states ``(N, 4)``."""
     s = np.atleast_2d(states)
     return np.column_stack(
-        [params.l1 * np.cos(s[:, 0]) + params.l2 * np.cos(s[:, 1]), params.l1 * np.sin(s[:, 0]) + params.l2 * np.sin(s[:, 1])]
+        [
+            params.l1 * np.cos(s[:, 0]) + params.l2 * np.cos(s[:, 1]),
+            params.l1 * np.sin(s[:, 0]) + params.l2 * np.sin(s[:, 1]),
+        ]
     )
 
 

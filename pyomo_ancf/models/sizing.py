@@ -219,7 +219,9 @@ def stress_output(system, stress="marker", sigma_max: float = SIGMA_MAX, options
     opts = dict(options or {})
     if isinstance(stress, PathOutput):
         if opts:
-            raise ValueError(f"sizing_problem: stress_options {sorted(opts)} given with a ready PathOutput {type(stress).__name__}")
+            raise ValueError(
+                f"sizing_problem: stress_options {sorted(opts)} given with a ready PathOutput {type(stress).__name__}"
+            )
         return stress
     if stress == "marker":
         if opts:
@@ -229,7 +231,9 @@ def stress_output(system, stress="marker", sigma_max: float = SIGMA_MAX, options
         allowed = {"rho", "group", "points", "fibres", "measure", "recovery"}
         unknown = sorted(set(opts) - allowed)
         if unknown:
-            raise ValueError(f"sizing_problem: unknown stress_options {unknown} for stress='aggregate' (allowed {sorted(allowed)})")
+            raise ValueError(
+                f"sizing_problem: unknown stress_options {unknown} for stress='aggregate' (allowed {sorted(allowed)})"
+            )
         opts.setdefault("rho", 100.0)
         opts.setdefault("points", 5)
         return AggregatedStressRatio(system, sigma_max, **opts)
@@ -307,7 +311,9 @@ def verify_design(
         raise ValueError(f"verify_design: verify_elements_per_arm = {nv!r} is coarser than the design's "
                          f"elements_per_arm = {elements_per_arm!r}")
     if nv % segs:
-        raise ValueError(f"verify_design: verify_elements_per_arm = {nv!r} must be a multiple of the {segs} segments per arm")
+        raise ValueError(
+            f"verify_design: verify_elements_per_arm = {nv!r} must be a multiple of the {segs} segments per arm"
+        )
     vdt = verify_dt if verify_dt is not None else dt / 4.0
     if not (isinstance(vdt, (int, float)) and np.isfinite(vdt) and 0 < vdt):
         raise ValueError(f"verify_design: verify_dt must be a positive number, got {verify_dt!r}")
@@ -331,7 +337,10 @@ def verify_design(
     sim_seconds = time.perf_counter() - t0
     t = tau * tf
     pos, vel = scara.tcp(X[-1]), scara.tcp_dot(X[-1])
-    defect = {"position": float(np.linalg.norm(pos - np.asarray(target, dtype=float))), "velocity": float(np.linalg.norm(vel))}
+    defect = {
+        "position": float(np.linalg.norm(pos - np.asarray(target, dtype=float))),
+        "velocity": float(np.linalg.norm(vel)),
+    }
     rs = ResolvedStress(sysm, points=points, fibres=(-0.5, 0.5))
     peak = rs.peak(X, h, sigma_max, t=t)
     marker = float(np.max(sysm.marker_stress(X, h)) / sigma_max)
@@ -348,8 +357,11 @@ def verify_design(
     if defect["velocity"] > limits["tcp_velocity"]:
         reasons.append(f"TCP velocity defect {defect['velocity']:.3g} m/s > {limits['tcp_velocity']:g} m/s")
     if peak["ratio"] > limits["stress_ratio"]:
-        reasons.append(f"stress ratio {peak['ratio']:.3g} > {limits['stress_ratio']:g} "
-                       f"({peak['body']} element {peak['element']}, a = {peak['a']:g}, fibre {peak['fibre']:+g}, t = {peak['t']:.3f} s)")
+        reasons.append(
+            f"stress ratio {peak['ratio']:.3g} > {limits['stress_ratio']:g} "
+            f"({peak['body']} element {peak['element']}, a = {peak['a']:g}, fibre {peak['fibre']:+g}, "
+            f"t = {peak['t']:.3f} s)"
+        )
     report = {
         "verdict": "feasible" if not reasons else "infeasible",
         "reasons": reasons,

@@ -232,7 +232,9 @@ class MultibodyModel:
     def _check_free(self, body, node):
         for j in self.joints.values():
             if j.body_b == body and j.node_b == node:
-                raise ValueError(f"node {node} of body {body!r} is already used by joint {j.name!r} as its dependent node")
+                raise ValueError(
+                    f"node {node} of body {body!r} is already used by joint {j.name!r} as its dependent node"
+                )
 
     def ground_joint(self, body, node=0, kind="revolute", damping=0.0, name=None) -> str:
         """Support ``node`` of ``body`` on the ground at its reference position.
@@ -242,8 +244,9 @@ class MultibodyModel:
         rotate the cross-section (``r_x`` normal to the axis for Berzeri–Shabana,
         ``r_eta`` along the axis for Omar–Shabana) while stretch (and shear) at the
         support stay free, as for a clamped beam in linear theory; the body axis must
-        be parallel to x or y.  ``kind="fixed"`` fixes every nodal coordinate.  ``damping`` [N m s/rad] adds a joint damper on the
-        absolute rotation of the node's cross-section.
+        be parallel to x or y.  ``kind="fixed"`` fixes every nodal coordinate.
+        ``damping`` [N m s/rad] adds a joint damper on the absolute rotation of the
+        node's cross-section.
         """
         b = self._body(body)
         k = b.node_index(node)
@@ -329,17 +332,26 @@ class MultibodyModel:
             raise ValueError(f"design parameter name must be an identifier, got {name!r}")
         pn = b.element.parameter_names
         if parameter not in pn:
-            raise ValueError(f"design parameter {name!r}: {type(b.element).__name__} has parameters {list(pn)}, not {parameter!r}")
+            raise ValueError(
+                f"design parameter {name!r}: {type(b.element).__name__} has parameters {list(pn)}, not {parameter!r}"
+            )
         els = tuple(range(b.n_elements)) if elements is None else tuple(int(e) for e in np.atleast_1d(elements))
         for e in els:
             if not 0 <= e < b.n_elements:
-                raise ValueError(f"design parameter {name!r}: body {body!r} has elements 0..{b.n_elements - 1}, not {e}")
+                raise ValueError(
+                    f"design parameter {name!r}: body {body!r} has elements 0..{b.n_elements - 1}, not {e}"
+                )
         vals = b.parameter_table[pn.index(parameter), list(els)]
         if np.ptp(vals) > 0:
-            raise ValueError(f"design parameter {name!r}: elements {els} of {body!r} have different {parameter} values {vals}")
+            raise ValueError(
+                f"design parameter {name!r}: elements {els} of {body!r} have different {parameter} values {vals}"
+            )
         for other, (ob, op, oels, _) in self.design_parameters.items():
             if ob == body and op == parameter and set(oels) & set(els):
-                raise ValueError(f"design parameter {name!r}: {parameter} of {body!r} elements {sorted(set(oels) & set(els))} already belongs to {other!r}")
+                raise ValueError(
+                    f"design parameter {name!r}: {parameter} of {body!r} elements {sorted(set(oels) & set(els))} "
+                    f"already belongs to {other!r}"
+                )
         self.design_parameters[name] = (body, parameter, els, float(vals[0]))
         return name
 
@@ -353,7 +365,9 @@ class MultibodyModel:
             raise ValueError(f"stress marker {name!r}: {type(b.element).__name__} has no stress output")
         e = int(element)
         if not 0 <= e < b.n_elements:
-            raise ValueError(f"stress marker {name!r}: body {body!r} has elements 0..{b.n_elements - 1}, not {element!r}")
+            raise ValueError(
+                f"stress marker {name!r}: body {body!r} has elements 0..{b.n_elements - 1}, not {element!r}"
+            )
         a, bb = (float(m) for m in marker)
         if not (0.0 <= a <= 1.0 and -0.5 <= bb <= 0.5):
             raise ValueError(f"stress marker {name!r}: marker must lie in [0,1] x [-1/2,1/2], got {marker!r}")

@@ -199,10 +199,17 @@ class SystemQuantities:
             for e in range(b.n_elements):
                 g, ge = self.layout.element_of[(bname, e)]
                 qe = g.element_q(ge, q).T
-                out.append({
-                    "body": bname, "index": e, "element": g.element, "q": qe, "p": g.p_matrix(xi_v)[:, ge].copy(),
-                    "idx": np.where(g.valid[ge], g.idx[ge], -1), "design": [(k, l) for k, ee, l in g.design if ee == ge],
-                })
+                out.append(
+                    {
+                        "body": bname,
+                        "index": e,
+                        "element": g.element,
+                        "q": qe,
+                        "p": g.p_matrix(xi_v)[:, ge].copy(),
+                        "idx": np.where(g.valid[ge], g.idx[ge], -1),
+                        "design": [(k, l) for k, ee, l in g.design if ee == ge],
+                    }
+                )
         return out
 
     # -- stress markers -------------------------------------------------------------------------------------

@@ -71,7 +71,13 @@ def robot_signature(system: FlexibleMultibodySystem) -> dict:
         sig[f"motor {m.name!r}"] = (m.joint, m.sign)
     sig["point masses"] = tuple(sorted((b, _material(model.bodies[b], k), m) for b, k, m in model.point_masses))
     sig["design parameters"] = tuple(
-        (name, body, par, round(min(els) / model.bodies[body].n_elements, 12), round((max(els) + 1) / model.bodies[body].n_elements, 12))
+        (
+            name,
+            body,
+            par,
+            round(min(els) / model.bodies[body].n_elements, 12),
+            round((max(els) + 1) / model.bodies[body].n_elements, 12),
+        )
         for name, (body, par, els, _) in model.design_parameters.items()
     )
     return sig
@@ -366,7 +372,9 @@ class RigidMotion:
                 (rigid_configuration(system, phi + d * ei) - rigid_configuration(system, phi - d * ei)) / (2 * d)
                 for ei in np.eye(nb)
             ])
-            curv = (rigid_configuration(system, phi + d * dphi) - 2 * q + rigid_configuration(system, phi - d * dphi)) / d**2
+            curv = (
+                rigid_configuration(system, phi + d * dphi) - 2 * q + rigid_configuration(system, phi - d * dphi)
+            ) / d**2
             Q[r], V[r] = q, G @ dphi / tf
             A[r] = (G @ ddphi + curv) / tf**2
             G_all[r] = G

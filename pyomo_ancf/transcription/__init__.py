@@ -10,4 +10,14 @@ from pyomo_ancf.transcription.initial_guess import (
 from pyomo_ancf.transcription.refinement import MeshRefinement, refine_mesh
 from pyomo_ancf.transcription.shooting import Shooting
 
-__all__ = ["Collocation", "CollocationModel", "Shooting", "ConstantGuess", "LinearGuess", "SimulationGuess", "WarmStart", "MeshRefinement", "refine_mesh"]
+__all__ = [
+    "Collocation",
+    "CollocationModel",
+    "Shooting",
+    "ConstantGuess",
+    "LinearGuess",
+    "SimulationGuess",
+    "WarmStart",
+    "MeshRefinement",
+    "refine_mesh",
+]

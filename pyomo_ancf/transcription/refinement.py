@@ -94,8 +94,11 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         out.solution = sol
         out.solutions.append(sol)
         if log:
-            log(f"    nfe = {nfe:4d}: tf = {sol.tf:.6f} s, objective {sol.objective:.6g} ({sol.status}, "
-                f"{sol.iterations} it., {time.perf_counter() - t0:.1f} s){'' if prev is None else f', change {change:.1e}'}")
+            log(
+                f"    nfe = {nfe:4d}: tf = {sol.tf:.6f} s, objective {sol.objective:.6g} ({sol.status}, "
+                f"{sol.iterations} it., {time.perf_counter() - t0:.1f} s)"
+                f"{'' if prev is None else f', change {change:.1e}'}"
+            )
         if not sol.optimal:
             return out
         if prev is not None and change < rtol and nfe >= min_nfe:
