@@ -37,6 +37,16 @@ __all__ = [
 ]
 
 
+def _value_table(values, name, shape, min_columns):
+    """``values`` as a finite float array (m, columns) with at least ``min_columns`` columns."""
+    arr = np.atleast_2d(np.asarray(values, dtype=float))
+    if arr.ndim != 2 or arr.shape[1] < min_columns:
+        raise ValueError(f"{name}: expected shape {shape}, got {np.shape(values)}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: must be finite, got {arr.tolist()}")
+    return arr
+
+
 class Signal:
     """Common part of the control signals (the base class of every signal).
 
@@ -83,11 +93,7 @@ class SplineSignal(Signal):
     _TABLES: dict = {}
 
     def __init__(self, node_values):
-        nodes = np.atleast_2d(np.asarray(node_values, dtype=float))
-        if nodes.ndim != 2 or nodes.shape[1] < 2:
-            raise ValueError(f"node_values: expected shape (m, k) with k >= 2, got {np.shape(node_values)}")
-        if not np.all(np.isfinite(nodes)):
-            raise ValueError(f"node_values: must be finite, got {nodes.tolist()}")
+        nodes = _value_table(node_values, "node_values", "(m, k) with k >= 2", min_columns=2)
         self.nodes = nodes
         self.m, self.k = nodes.shape
         self.n_basis = self.k
@@ -152,11 +158,7 @@ class PiecewiseConstantSignal(Signal):
     """
 
     def __init__(self, values):
-        vals = np.atleast_2d(np.asarray(values, dtype=float))
-        if vals.ndim != 2 or vals.shape[1] < 1:
-            raise ValueError(f"values: expected shape (m, N), got {np.shape(values)}")
-        if not np.all(np.isfinite(vals)):
-            raise ValueError(f"values: must be finite, got {vals.tolist()}")
+        vals = _value_table(values, "values", "(m, N)", min_columns=1)
         self.nodes = vals
         self.m, self.N = vals.shape
         self.n_basis = self.N
