@@ -6,7 +6,6 @@ Derivations come from the on-disk cache (the first run derives and stores them).
 from __future__ import annotations
 
 import math
-import os
 import pickle
 import subprocess
 import sys
@@ -188,11 +187,13 @@ def test_stiffness_is_the_exact_derivative_of_the_elastic_force(bs, os_el):
         q = deformed(el, l)
         K = el.stiffness(q, p)
         dq = RNG.standard_normal(el.n_dofs)
-        rem = taylor_remainders(lambda z: el.elastic_force(z, p), K, q, dq, hs)
+        rem = taylor_remainders(lambda z, el=el, p=p: el.elastic_force(z, p), K, q, dq, hs)
         assert_second_order(rem, hs)
         # and the force is the gradient of the energy: central differences
         e = 1e-6
-        Qfd = np.array([(el.strain_energy(q + e * d, p) - el.strain_energy(q - e * d, p)) / (2 * e) for d in np.eye(el.n_dofs)])
+        Qfd = np.array(
+            [(el.strain_energy(q + e * d, p) - el.strain_energy(q - e * d, p)) / (2 * e) for d in np.eye(el.n_dofs)]
+        )
         assert np.allclose(Qfd, el.elastic_force(q, p), rtol=1e-6, atol=1e-7 * abs(Qfd).max())
 
 
@@ -233,9 +234,20 @@ def test_rotation_gradient_and_its_derivative(bs, os_el):
         cq = el.evaluate("rotation_q", q)["c_q"]
         e = 1e-6
         for node in range(2):
-            fd = np.array([(el.rotation_angle(q + e * d, node) - el.rotation_angle(q - e * d, node)) / (2 * e) for d in np.eye(el.n_dofs)])
+            fd = np.array(
+                [
+                    (el.rotation_angle(q + e * d, node) - el.rotation_angle(q - e * d, node)) / (2 * e)
+                    for d in np.eye(el.n_dofs)
+                ]
+            )
             assert np.allclose(c[node], fd, atol=1e-8)
-            fdq = np.array([(el.evaluate("rotation", q + e * d)["c"][node] - el.evaluate("rotation", q - e * d)["c"][node]) / (2 * e) for d in np.eye(el.n_dofs)]).T
+            fdq = np.array(
+                [
+                    (el.evaluate("rotation", q + e * d)["c"][node] - el.evaluate("rotation", q - e * d)["c"][node])
+                    / (2 * e)
+                    for d in np.eye(el.n_dofs)
+                ]
+            ).T
             assert np.allclose(cq[node], fdq, atol=1e-7)
         # angle of the undeformed element equals its axis angle
         q0 = el.reference_coordinates(l, angle=0.9)
@@ -280,7 +292,9 @@ def test_von_mises_gradients_match_finite_differences(os_el):
     marker = (0.0, 0.5)
     r = os_el.evaluate("stress_grad", q, p, marker)
     e = 1e-7
-    fd = np.array([(os_el.von_mises(q + e * d, p, marker) - os_el.von_mises(q - e * d, p, marker)) / (2 * e) for d in np.eye(12)])
+    fd = np.array(
+        [(os_el.von_mises(q + e * d, p, marker) - os_el.von_mises(q - e * d, p, marker)) / (2 * e) for d in np.eye(12)]
+    )
     assert np.allclose(r["vm_q"], fd, rtol=1e-6, atol=1e-6 * abs(fd).max())
     for k in range(6):
         dp = np.zeros(6)

@@ -149,7 +149,6 @@ def quadrature_forces(points, q, p):
     K = sp.zeros(nd, nd)
     Qp = sp.zeros(nd, npar)
     for c, J, W, X in points:
-        Xv = sp.Matrix(X)
         WX = sp.Matrix([W.diff(x) for x in X])
         WXX = WX.jacobian(X)
         sub = dict(zip(X, list(J * qv)))
@@ -356,7 +355,6 @@ class PlanarElement:
 
     def _derive_all(self) -> dict:
         sym = self._derive()
-        nd, npar = self.n_dofs, self.n_parameters
         q, p = self.q_symbols, self.p_symbols
         # Design sensitivities are derived symbolically from the same expressions.
         M, Ng, m = sym["M"], sym["Ng"], sym["m"]
@@ -376,7 +374,6 @@ class PlanarElement:
             for o in outs:
                 val = sym[o]
                 if isinstance(val, list):
-                    arr = [list(mat) for mat in val]
                     shape = (len(val),) + tuple(val[0].shape) if val else (0,)
                     flat.extend(e for mat in val for e in mat)
                 elif o in SYMMETRIC_OUTPUTS:
@@ -499,7 +496,10 @@ class PlanarElement:
                 out[:] = fn(*[a.tolist() for a in arrays], _identity)
             elif nb <= SMALL_BATCH:
                 # Few evaluations: Python floats beat numpy's per-operation overhead ~10x.
-                full = [np.broadcast_to(a.reshape(a.shape + (1,) * (1 + len(batch) - a.ndim)), (a.shape[0],) + batch) for a in arrays]
+                full = [
+                    np.broadcast_to(a.reshape(a.shape + (1,) * (1 + len(batch) - a.ndim)), (a.shape[0],) + batch)
+                    for a in arrays
+                ]
                 for b in np.ndindex(batch):
                     sl = (slice(None),) + b
                     out[sl] = fn(*[a[sl].tolist() for a in full], _identity)
@@ -525,7 +525,9 @@ class PlanarElement:
     def _evaluate_kernel(kern, name, arrays, batch, nb, total):
         """Run compiled ``kern``: ``(total,) + batch`` output array (see :mod:`._ccompile`)."""
         if len(arrays) != len(kern.groups):
-            raise TypeError(f"{name}() takes {len(kern.groups)} argument groups ({', '.join(kern.groups)}), got {len(arrays)}")
+            raise TypeError(
+                f"{name}() takes {len(kern.groups)} argument groups ({', '.join(kern.groups)}), got {len(arrays)}"
+            )
         if total != kern.n_outputs:
             raise RuntimeError(f"{name}: compiled kernel has {kern.n_outputs} outputs, expected {total}")
         for a, need, gname in zip(arrays, kern.min_sizes, kern.groups):
@@ -584,7 +586,9 @@ class PlanarElement:
         finite = np.isfinite(arr)
         if not np.all(finite):
             k = int(np.argwhere(~finite.reshape(self.n_dofs, -1))[0][0])
-            raise ValueError(f"{what}: coordinate {k} ({self._coordinate_name(k)}) is not finite: {np.ravel(arr[k])[:3].tolist()}")
+            raise ValueError(
+                f"{what}: coordinate {k} ({self._coordinate_name(k)}) is not finite: {np.ravel(arr[k])[:3].tolist()}"
+            )
         for sname, (i, j) in self.slope_coordinates:
             norm = np.hypot(arr[i], arr[j])
             if np.any(norm < 1e-12):

@@ -132,7 +132,9 @@ class OmarShabanaBeam(PlanarElement):
         l, h, w, rho, E, nu = self.p_symbols
         a, b = sp.symbols("a b")
         s = self.shape_functions(a, b, l, h)
-        integ = lambda e: sp.integrate(sp.integrate(e, (a, 0, 1)), (b, -sp.Rational(1, 2), sp.Rational(1, 2)))
+        def integ(e):
+            return sp.integrate(sp.integrate(e, (a, 0, 1)), (b, -sp.Rational(1, 2), sp.Rational(1, 2)))
+
         Mbar, vbar = shape_integrals(s, integ)
         M = rho * w * l * h * kron_identity2(Mbar)
         Ng = rho * w * l * h * gravity_matrix(vbar)
@@ -144,7 +146,9 @@ class OmarShabanaBeam(PlanarElement):
         centerline = self.options["poisson"] == "centerline"
         W_bulk = (eps.T * (D0 if centerline else D) * eps)[0] / 2
         W_center = (eps.T * (D - D0) * eps)[0] / 2
-        Jat = lambda ag, bg: sp.Matrix.vstack(S_a.subs({a: ag, b: bg}), S_b.subs({a: ag, b: bg}))
+        def Jat(ag, bg):
+            return sp.Matrix.vstack(S_a.subs({a: ag, b: bg}), S_b.subs({a: ag, b: bg}))
+
         points = []
         xa, wa = gauss_legendre_01(self.options["axial_order"])
         xb, wb = gauss_legendre_01(self.options["height_order"])
@@ -185,7 +189,10 @@ class OmarShabanaBeam(PlanarElement):
         vm = sp.sqrt(vm2s)
         vm_q = (Jm.T * g_X.xreplace(sub)) / (2 * vm)
         vm_p = sp.Matrix(
-            [(vm2.diff(pk).xreplace(sub) + (g_X.T * (Jm.diff(pk) * q))[0].xreplace(sub)) / (2 * vm) for pk in self.p_symbols]
+            [
+                (vm2.diff(pk).xreplace(sub) + (g_X.T * (Jm.diff(pk) * q))[0].xreplace(sub)) / (2 * vm)
+                for pk in self.p_symbols
+            ]
         )
         sig = sig.xreplace(sub)
         eps_m = self._strain(Xm).xreplace(sub)
@@ -219,7 +226,11 @@ class OmarShabanaBeam(PlanarElement):
     def von_mises(self, q, p, marker=(0.0, 0.5)):
         """Equivalent stress ``sigma_V`` [Pa] at unit coordinates ``marker = (a_m, b_m)``."""
         m = np.asarray(marker, dtype=float)
-        if m.ndim == 0 or m.shape[0] != 2 or not (np.all((0.0 <= m[0]) & (m[0] <= 1.0)) and np.all(np.abs(m[1]) <= 0.5)):
+        if (
+            m.ndim == 0
+            or m.shape[0] != 2
+            or not (np.all((0.0 <= m[0]) & (m[0] <= 1.0)) and np.all(np.abs(m[1]) <= 0.5))
+        ):
             raise ValueError(f"marker: expected unit coordinates (a_m, b_m) in [0, 1] x [-1/2, 1/2], got {marker!r}")
         return self.evaluate("stress", self.check_coordinates(q), self.check_parameters(p), m)["vm"][0]
 
@@ -231,7 +242,9 @@ class OmarShabanaBeam(PlanarElement):
         except (TypeError, ValueError):
             raise ValueError(f"{what}: expected unit coordinates (a, b) as numbers, got ({a!r}, {b!r})") from None
         if not (0.0 <= a_f <= 1.0):
-            raise ValueError(f"{what}: a = {a_f!r} lies outside the element (unit coordinate along the axis, 0 <= a <= 1)")
+            raise ValueError(
+                f"{what}: a = {a_f!r} lies outside the element (unit coordinate along the axis, 0 <= a <= 1)"
+            )
         if not (-0.5 <= b_f <= 0.5):
             raise ValueError(f"{what}: fibre b = {b_f!r} lies outside the section (unit coordinate across the height, "
                              f"-1/2 <= b <= 1/2)")
