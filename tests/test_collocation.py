@@ -361,5 +361,21 @@ def test_local_spline_form_gives_the_same_optimum(require_ipopt, form):
 
 
 def test_local_spline_form_is_checked():
-    with pytest.raises(ValueError, match=r"Collocation.spline_form must be 'dense' or 'local', got 'banded'"):
+    with pytest.raises(ValueError, match=r"Collocation.spline_form must be 'dense', 'local' or 'points', got 'banded'"):
         Collocation(spline_form="banded")
+
+
+def test_spline_at_the_points_gives_the_same_optimum(require_ipopt):
+    """u an unknown at every point, tied to the nodes by a row each: the same discrete optimum."""
+    tight = IpoptOptions(tol=1e-11)
+    pb = double_integrator(CubicSpline(6))
+    dense = Collocation(nfe=12, ncp=3).solve(pb, LinearGuess(), tight)
+    cm = Collocation(nfe=12, ncp=3, spline_form="points").transcribe(pb, LinearGuess())
+    points = cm.solve(tight)
+    assert dense.status == points.status == "optimal"
+    assert points.tf == pytest.approx(dense.tf, rel=1e-9)
+    np.testing.assert_allclose(points.node_values, dense.node_values, atol=1e-7)
+    np.testing.assert_allclose(points.costates, dense.costates, atol=1e-5)
+    # one unknown and one row per point and control (the 36 collocation points and t = 0)
+    assert points.info["nl_variables"] - dense.info["nl_variables"] == 37
+    assert points.info["nl_constraints"] - dense.info["nl_constraints"] == 37

@@ -82,6 +82,13 @@ class Collocation:
         Every row then touches only its own element, the KKT matrix is banded, and the
         sparse factorization has no dense columns to carry through the whole mesh.
         ``model.tf`` and ``model.u_nodes`` stay the problem's unknowns (linked to element 0).
+    spline_form : {'dense', 'local', 'points'}
+        How a spline control enters the rows (the same spline and optimum in each).
+        ``'dense'`` (default): ``u`` at a point is an Expression of all ``k`` nodes.
+        ``'local'``: of its segment's two node values and two scaled moments
+        ``model.u_moments`` (with the spline's ``k`` moment rows ``model.u_moment_eq``).
+        ``'points'``: ``u`` is an unknown at every point, tied to the nodes by one row each
+        (``model.u_spline_eq``), so the dynamics rows refer to their own point only.
     """
 
     nfe: int = 50
@@ -100,8 +107,8 @@ class Collocation:
             raise ValueError(f"Collocation.scheme must be one of {sorted(_SCHEMES)}, got {self.scheme!r}")
         if self.form not in _FORMS:
             raise ValueError(f"Collocation.form must be one of {_FORMS}, got {self.form!r}")
-        if self.spline_form not in ("dense", "local"):
-            raise ValueError(f"Collocation.spline_form must be 'dense' or 'local', got {self.spline_form!r}")
+        if self.spline_form not in ("dense", "local", "points"):
+            raise ValueError(f"Collocation.spline_form must be 'dense', 'local' or 'points', got {self.spline_form!r}")
         if not isinstance(self.lifted, bool):
             raise ValueError(f"Collocation.lifted must be True or False, got {self.lifted!r}")
 
@@ -248,6 +255,14 @@ class CollocationModel:
                             + float(b[0]) * _m.u_moments[j, g] + float(b[1]) * _m.u_moments[j, g + 1])
 
                 m.u = pyo.Expression(m.tau, range(mc), rule=u_rule)
+            elif col.spline_form == "points" and not col.lifted:
+                # u an unknown at every point, tied to the nodes by one row each
+                m.u = pyo.Var(m.tau, range(mc), initialize=0.0)
+                m.u_spline_eq = pyo.Constraint(
+                    [float(t) for t in tau], range(mc),
+                    rule=lambda _m, t, j: _m.u[t, j] == sum(float(rows[t][k]) * _m.u_nodes[j, k]
+                                                            for k in range(ctrl.k) if rows[t][k] != 0.0),
+                )
             elif col.lifted:
                 m.u_nodes_elem = pyo.Var(range(col.nfe), range(mc), range(ctrl.k), initialize=0.0)
                 m.u_nodes_link = pyo.Constraint(
@@ -397,6 +412,9 @@ class CollocationModel:
             for j in range(mc):
                 for k in range(ctrl.k):
                     m.u_nodes[j, k].set_value(float(nodes[j, k]))
+                    if hasattr(m, "u_spline_eq"):
+                        for r, t in enumerate(tau):
+                            m.u[float(t), j].set_value(float(self._C[r] @ nodes[j]))
                     if hasattr(m, "u_moments"):
                         m.u_moments[j, k].set_value(float(self._spline_moments[k] @ nodes[j]))
                     if hasattr(m, "u_nodes_elem"):
@@ -565,7 +583,7 @@ def _keep_rows_of_used_derivatives(m) -> None:
     import pyomo.environ as pyo
     from pyomo.core.expr.visitor import identify_variables
 
-    own = {"ode", "cost_ode", "final", "path", "u_bound", "slack_up_def", "slack_lo_def", "dx_disc_eq", "tf_link", "u_nodes_link", "u_moment_eq",
+    own = {"ode", "cost_ode", "final", "path", "u_bound", "slack_up_def", "slack_lo_def", "dx_disc_eq", "tf_link", "u_nodes_link", "u_moment_eq", "u_spline_eq",
            "dcost_disc_eq", "x_tau_cont_eq", "cost_tau_cont_eq"}
     derivs = [(m.dx, m.dx_disc_eq)]
     if hasattr(m, "dcost"):
