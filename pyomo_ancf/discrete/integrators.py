@@ -31,10 +31,14 @@ from typing import Optional
 import numpy as np
 
 from pyomo_ancf.discrete.evaluation import CompiledDynamics
+from pyomo_ancf.simulation import SimulationError
 
 
-class NewtonConvergenceError(RuntimeError):
+class NewtonConvergenceError(SimulationError):
     """Newton's method did not solve an implicit step.
+
+    A :class:`~pyomo_ancf.simulation.SimulationError`: the engines treat it like any
+    other failed simulation (an evaluation error at a trial point of Ipopt).
 
     Attributes
     ----------
@@ -48,17 +52,25 @@ class NewtonConvergenceError(RuntimeError):
     reason : str or None
         Why the model could not be evaluated at an iterate (e.g. a degenerate
         ANCF slope), if that ended the iteration.
+    t_reached : float
+        ``t_i`` [s], as for any SimulationError.
+    tau_reached : float
+        ``t_i / tf`` when the final time ``tf`` was passed, else nan.
     """
 
     def __init__(self, scheme: str, step: int, time: float, residual_norm: float, iterations: int, tol: float,
-                 reason: str | None = None, scale: str = "state"):
+                 reason: str | None = None, scale: str = "state", tf: float | None = None):
         self.step = step
         self.time = time
+        self.t_reached = float(time)
+        self.tau_reached = float(time) / float(tf) if tf else float("nan")
         self.residual_norm = residual_norm
         self.iterations = iterations
         self.reason = reason
         why = f"; the model failed at an iterate: {reason}" if reason else ""
-        super().__init__(
+        # SimulationError's own message says "integration failed at tau = ..."; this one names the step
+        RuntimeError.__init__(
+            self,
             f"{scheme}: Newton's method did not converge in step {step} (from t = {time:.6g} s) "
             f"after {iterations} iterations: residual norm {residual_norm:.3e} > tolerance {tol:.1e} "
             f"({_SCALE_TEXT.get(scale, scale)}){why}; reduce dt or raise max_newton"
@@ -433,7 +445,7 @@ def _modified_newton_euler(scheme, cd, x0, U, xi, dt, trapezoidal: bool = False,
         if not converged:
             cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
             cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
-            raise NewtonConvergenceError(scheme.name, i, i * dt, rn, it, tol, reason, scale="correction")
+            raise NewtonConvergenceError(scheme.name, i, i * dt, rn, it, tol, reason, scale="correction", tf=N * dt)
         X[i + 1] = y
         if trapezoidal:
             f_i = rhs(y, u)
