@@ -53,6 +53,8 @@ import numpy as np
 import sympy as sp
 
 from pyomo_ancf.controls import CubicSpline, HardBounds, PiecewiseConstant
+from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward, as_method, time_sweeps
+from pyomo_ancf.gradients import GradientMethod as _GradientMethod
 from pyomo_ancf.simulation import (
     Adaptive,
     PiecewiseDense,
@@ -80,25 +82,21 @@ __all__ = [
 
 
 # ---------------------------------------------------------------------------
-# strategies
+# strategies: the shared protocol of pyomo_ancf.gradients, under the old names
 # ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class AdjointGradient:
-    """Gradients from the cost and influence adjoints (one backward solve)."""
-
-    name = "adjoint"
-
-
-@dataclass(frozen=True)
-class ForwardGradient:
-    """Gradients from forward sensitivities ``dx/dz`` (direct differentiation)."""
-
-    name = "forward"
+#: Deprecated alias of :class:`pyomo_ancf.gradients.Adjoint` (kept for one release).
+AdjointGradient = Adjoint
+#: Deprecated alias of :class:`pyomo_ancf.gradients.Forward` (kept for one release).
+ForwardGradient = Forward
 
 
 @dataclass(frozen=True)
-class FiniteDifferenceGradient:
-    """Finite differences: ``2 nz`` (central) or ``nz`` (forward) extra simulations.
+class FiniteDifferenceGradient(FiniteDifference):
+    """Deprecated alias of :class:`pyomo_ancf.gradients.FiniteDifference` (kept for one release).
+
+    It keeps its old default, a fixed relative step ``1e-5`` with central
+    differences; :class:`~pyomo_ancf.gradients.FiniteDifference` with ``step=None``
+    derives the step from the integrator's tolerance instead.
 
     Parameters
     ----------
@@ -111,40 +109,39 @@ class FiniteDifferenceGradient:
         ``'forward'`` is what Publication I, Table 1 used.
     """
 
-    step: float = 1e-5
+    step: Optional[float] = 1e-5
     scheme: str = "central"
-    name = "fd"
-
-    def __post_init__(self):
-        if not (np.isfinite(self.step) and self.step > 0):
-            raise ValueError(f"FiniteDifferenceGradient.step must be a positive number, got {self.step!r}")
-        if self.scheme not in ("central", "forward"):
-            raise ValueError(f"FiniteDifferenceGradient.scheme must be 'central' or 'forward', got {self.scheme!r}")
 
 
-GradientMethod = Union[AdjointGradient, ForwardGradient, FiniteDifferenceGradient]
+GradientMethod = _GradientMethod
 
-_BY_NAME = {"adjoint": AdjointGradient, "forward": ForwardGradient, "fd": FiniteDifferenceGradient}
+#: What the names mean for the continuous shooting NLP (their old meanings).
+NAMES = {
+    "adjoint": Adjoint,
+    "forward": Forward,
+    "fd": FiniteDifferenceGradient,
+    "auto": lambda: Auto("count"),
+}
 
 
 def choose_gradient(method, n_variables: int, n_functions: int):
-    """Resolve ``'auto'`` or a name to a strategy.
+    """Resolve ``'auto'`` or a name to a method object (legacy helper of the continuous shooting).
 
-    ``'auto'``: :class:`AdjointGradient` when there are more variables than
-    functions (objective plus constraints), else :class:`ForwardGradient` -- the
-    adjoint's cost grows with the number of functions, the forward method's with
-    the number of variables.
+    Names as in :data:`NAMES`; ``'auto'`` is :class:`~pyomo_ancf.gradients.Auto` with ``policy='count'``:
+    :class:`Adjoint` when there are more variables than functions (objective plus
+    constraints), else :class:`Forward`.
     """
-    if isinstance(method, (AdjointGradient, ForwardGradient, FiniteDifferenceGradient)):
-        return method
-    if method == "auto":
-        return AdjointGradient() if n_variables > n_functions else ForwardGradient()
-    if isinstance(method, str) and method in _BY_NAME:
-        return _BY_NAME[method]()
-    raise ValueError(
-        f"gradient: expected AdjointGradient(), ForwardGradient(), FiniteDifferenceGradient(step) "
-        f"or one of 'auto', 'adjoint', 'forward', 'fd'; got {method!r}"
-    )
+    return as_method(method, NAMES).resolve(_Sizes(n_variables, n_functions))
+
+
+class _Sizes:
+    """Just the work estimate of an NLP with these sizes (for :func:`choose_gradient`)."""
+
+    def __init__(self, n_variables, n_functions):
+        self.size, self.n_functions = n_variables, n_functions
+
+    def work_estimate(self):
+        return Auto.work(self.size, self.n_functions)
 
 
 # ---------------------------------------------------------------------------
@@ -591,6 +588,117 @@ def _forward_sensitivities(problem, layout, z, integrator, cost):
     return gJ, jphi, res.n_rhs
 
 
+class ShootingFunctions:
+    """The continuous shooting NLP's functions of ``z`` in the gradient protocol.
+
+    Implements :class:`pyomo_ancf.gradients.DifferentiableNLP` for one problem and
+    layout: ``function_values`` (one cached nominal simulation), ``probe`` (an
+    uncached simulation for finite differences), ``adjoint_sweep`` (backward solve of
+    ``p`` and ``R`` along a dense nominal trajectory), ``forward_sweep`` (direct
+    differentiation), ``work_estimate`` (``nz`` columns against ``1 + q`` rows) and
+    ``time_sweeps``.
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+    layout : DecisionLayout, optional
+    integrator : Adaptive or RK4
+        Forward simulations (nominal, probes, forward sensitivities).
+    adjoint_integrator : Adaptive or RK4, optional
+        Backward solves; defaults to ``integrator``.
+    cost : RunningCost, optional
+    keep_adjoint : bool
+        Keep ``p(tau)``, ``R(tau)`` of the last adjoint sweep as dense output
+        (:attr:`adjoint`) and simulate the nominal trajectory with dense output.
+
+    Attributes
+    ----------
+    size : int
+        ``nz``.
+    simulations : int
+        Forward simulations run (nominal ones and probes).
+    n_rhs : int
+        Right-hand-side evaluations of all solves.
+    adjoint : AdjointSolution or None
+        From the last adjoint sweep, when ``keep_adjoint``.
+    """
+
+    def __init__(self, problem, layout=None, integrator=Adaptive(rtol=1e-11, atol=1e-13), adjoint_integrator=None,
+                 cost=None, keep_adjoint: bool = False):
+        self.problem = problem
+        self.layout = layout or DecisionLayout(problem)
+        self.cost = cost or RunningCost(problem)
+        self.integrator = integrator
+        self.adjoint_integrator = adjoint_integrator or integrator
+        self.keep_adjoint = bool(keep_adjoint)
+        self.size = self.layout.size
+        self.q = self.cost.num.q
+        self.simulations = 0
+        self.n_rhs = 0
+        self.adjoint = None
+        self._nominal = None  # (key, dense, primal tuple)
+
+    @property
+    def value_noise(self) -> float:
+        """Relative noise of ``J`` and ``phi``: the tolerance of an adaptive integrator, round-off for RK4."""
+        return float(getattr(self.integrator, "rtol", np.finfo(float).eps))
+
+    def nominal(self, z, dense: bool = False):
+        """The cached nominal simulation at ``z``: ``(tf, nodes, xi, signal, traj, J, phi)``.
+
+        ``dense``: the trajectory must have dense output (a backward solve reads it);
+        a cached one without is simulated again.
+        """
+        key = np.asarray(z, dtype=float).tobytes()
+        dense = dense or self.keep_adjoint
+        hit = self._nominal
+        if hit is None or hit[0] != key or (dense and not hit[1]):
+            out = _primal(self.problem, self.layout, z, self.integrator, self.cost, dense=dense)
+            self.simulations += 1
+            self.n_rhs += out[4].n_rhs
+            self._nominal = hit = (key, dense, out)
+        return hit[2]
+
+    def function_values(self, z):
+        out = self.nominal(z)
+        return out[5], out[6]
+
+    def probe(self, z):
+        out = _primal(self.problem, self.layout, z, self.integrator, self.cost, dense=False)
+        self.simulations += 1
+        self.n_rhs += out[4].n_rhs
+        return out[5], out[6]
+
+    def limit_steps(self, z, h):
+        """A finite-difference step must not push a free ``tf`` through zero."""
+        if self.layout.free_tf:
+            h = np.array(h, dtype=float)
+            h[0] = min(h[0], 0.5 * z[0])
+        return h
+
+    def adjoint_sweep(self, z):
+        tf, nodes, xi, signal, traj, J, phi = self.nominal(z, dense=True)
+        adj, grads, n_rhs = solve_adjoints(
+            self.problem, traj, self.adjoint_integrator, True, self.cost, dense=self.keep_adjoint
+        )
+        self.n_rhs += n_rhs
+        self.adjoint = adj
+        return _assemble(self.layout, grads, self.cost.num, traj.final_state, tf, xi)
+
+    def forward_sweep(self, z):
+        gJ, jphi, n_rhs = _forward_sensitivities(self.problem, self.layout, z, self.integrator, self.cost)
+        self.n_rhs += n_rhs
+        return gJ, jphi
+
+    def work_estimate(self) -> dict:
+        return Auto.work(self.size, 1 + self.q)
+
+    def time_sweeps(self, z, repeat: int = 1) -> dict:
+        """Wall seconds of one adjoint and one forward sweep at ``z`` (the nominal simulation excluded)."""
+        self.nominal(z, dense=True)
+        return time_sweeps(self, z, repeat)
+
+
 def evaluate(
     problem,
     z,
@@ -613,7 +721,9 @@ def evaluate(
         Packed as described by :class:`DecisionLayout`.
     layout : DecisionLayout, optional
         Defaults to ``DecisionLayout(problem)``.
-    gradient : AdjointGradient, ForwardGradient, FiniteDifferenceGradient, or 'auto'
+    gradient : a :mod:`pyomo_ancf.gradients` method or a name
+        ``'auto'`` is ``Auto('count')`` (adjoint when there are more variables than
+        functions).
     integrator : Adaptive or RK4
         Forward (and FD) simulations.
     adjoint_integrator : Adaptive or RK4, optional
@@ -627,52 +737,21 @@ def evaluate(
     Returns
     -------
     Evaluation
+        ``seconds`` is the wall time of the derivatives, including the nominal
+        simulation when the method needs it with dense output (the adjoint).
     """
-    layout = layout or DecisionLayout(problem)
-    cost = cost or RunningCost(problem)
-    num = cost.num
-    method = choose_gradient(gradient, layout.size, 1 + num.q)
+    fun = ShootingFunctions(problem, layout, integrator, adjoint_integrator, cost, keep_adjoint)
+    method = as_method(gradient, NAMES).resolve(fun, z)
     z = np.asarray(z, dtype=float)
-    # the nominal trajectory needs dense output only when a backward solve reads it
-    need_dense = with_gradient and isinstance(method, AdjointGradient)
-    tf, nodes, xi, signal, traj, J, phi = _primal(problem, layout, z, integrator, cost, dense=need_dense or keep_adjoint)
-    ev = Evaluation(z=z.copy(), J=J, phi=phi, trajectory=traj, method=method.name, n_rhs=traj.n_rhs)
-    if not with_gradient:
-        return ev
+    grads = None
     t0 = time.perf_counter()
-    if isinstance(method, AdjointGradient):
-        adj, grads, n_rhs = solve_adjoints(
-            problem, traj, adjoint_integrator or integrator, True, cost, dense=keep_adjoint
-        )
-        ev.grad_J, ev.jac_phi = _assemble(layout, grads, num, traj.final_state, tf, xi)
-        ev.adjoint = adj
-        ev.n_rhs += n_rhs
-    elif isinstance(method, ForwardGradient):
-        ev.grad_J, ev.jac_phi, n_rhs = _forward_sensitivities(problem, layout, z, integrator, cost)
-        ev.n_rhs += n_rhs
-    else:
-        gJ = np.zeros(layout.size)
-        jphi = np.zeros((num.q, layout.size))
-        central = method.scheme == "central"
-        for i in range(layout.size):
-            h = method.step * max(1.0, abs(z[i]))
-            if layout.free_tf and i == 0:
-                h = min(h, 0.5 * z[0])  # a step must not push tf through zero
-            zp = z.copy()
-            zp[i] += h
-            _, _, _, _, tp, Jp, php = _primal(problem, layout, zp, integrator, cost, dense=False)
-            ev.n_rhs += tp.n_rhs
-            if central:
-                zm = z.copy()
-                zm[i] -= h
-                _, _, _, _, tm, Jm, phm = _primal(problem, layout, zm, integrator, cost, dense=False)
-                ev.n_rhs += tm.n_rhs
-                gJ[i] = (Jp - Jm) / (2 * h)
-                jphi[:, i] = (php - phm) / (2 * h)
-            else:
-                gJ[i] = (Jp - J) / h
-                jphi[:, i] = (php - phi) / h
-        ev.grad_J, ev.jac_phi = gJ, jphi
-        ev.simulations += (2 if central else 1) * layout.size
-    ev.seconds = time.perf_counter() - t0
+    if with_gradient:
+        grads = method(fun, z)
+    seconds = time.perf_counter() - t0
+    tf, nodes, xi, signal, traj, J, phi = fun.nominal(z)
+    ev = Evaluation(z=z.copy(), J=J, phi=phi, trajectory=traj, method=method.name, simulations=fun.simulations,
+                    n_rhs=fun.n_rhs, adjoint=fun.adjoint)
+    if grads is not None:
+        ev.grad_J, ev.jac_phi = grads
+        ev.seconds = seconds
     return ev

@@ -38,11 +38,14 @@ import sympy as sp
 from pyomo_ancf.controls import CubicSpline, HardBounds
 from pyomo_ancf.discrete.evaluation import CompiledDynamics, _MatrixFunction
 from pyomo_ancf.discrete.grid import TimeGrid
-from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, NewtonConvergenceError, Trapezoidal
-from pyomo_ancf.discrete.modes import Adjoint, Auto, FiniteDifference, Forward, gradient_mode
+from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, Trapezoidal
+from pyomo_ancf.discrete.modes import gradient_mode
+from pyomo_ancf.gradients import Auto
+from pyomo_ancf.gradients import time_sweeps as _time_sweeps
 from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
+from pyomo_ancf.simulation import SimulationError
 from pyomo_ancf.solution import Solution
-from pyomo_ancf.solver import IpoptOptions, solve_nlp
+from pyomo_ancf.solver import CallbackNLP, IpoptOptions
 
 _SCHEME_TYPES = (ExplicitEuler, ImplicitEuler, Trapezoidal)
 
@@ -181,8 +184,13 @@ class Trajectory:
     nodes: np.ndarray
 
 
-class DiscreteShootingNLP:
+class DiscreteShootingNLP(CallbackNLP):
     """The NLP of a problem under :class:`DiscreteShooting` (functions of ``z``).
+
+    It is the :class:`~pyomo_ancf.gradients.DifferentiableNLP` its gradient methods
+    are called with (``function_values``, ``probe``, ``adjoint_sweep``,
+    ``forward_sweep``, ``work_estimate``, ``time_sweeps``), and its Ipopt callbacks
+    come from :class:`~pyomo_ancf.solver.CallbackNLP`.
 
     Attributes
     ----------
@@ -195,8 +203,12 @@ class DiscreteShootingNLP:
         ``q``, the final constraints (the first ``q`` entries of ``c``).
     timers : dict
         Cumulative ``[calls, seconds]`` for ``simulate``, ``sensitivity`` (the batched
-        step Jacobians), ``adjoint``, ``forward`` and ``fd``.
+        step Jacobians), ``adjoint``, ``forward`` and ``fd`` (one call per perturbed
+        simulation of the finite differences).
     """
+
+    #: A simulation that fails at a trial point (Newton does not converge) is an evaluation error.
+    evaluation_errors = (SimulationError,)
 
     def __init__(self, problem: OptimalControlProblem, settings: DiscreteShooting):
         if not isinstance(problem, OptimalControlProblem):
@@ -220,6 +232,7 @@ class DiscreteShootingNLP:
         self.k = problem.control.k
         self.n_xi = p if problem.design else 0
         self.nz = self.n_xi + m * self.k
+        self.size = self.nz
         self.C = problem.control.matrix(self.grid.tau)
         self.w = settings.quadrature_weights(self.grid.steps, self.grid.dt)
         self._compile_terms()
@@ -379,51 +392,64 @@ class DiscreteShootingNLP:
     def objective(self, z) -> float:
         return self.values(z)[0]
 
+    def trial_values(self, z):
+        return self.values(z, check=False)
+
+    def trial_derivatives(self, z):
+        return self.derivatives(z, self._mode, check=False)
+
     def constraints(self, z) -> np.ndarray:
         return self.values(z)[1]
 
     # -- derivatives ------------------------------------------------------------
     def derivatives(self, z, mode=None, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """``(dJ/dz (nz,), dc/dz (nc, nz))`` at ``z`` by ``mode`` (default: the settings' mode)."""
-        mode = gradient_mode(self.settings.gradient if mode is None else mode)
-        if isinstance(mode, Auto):
-            mode = self.resolve_auto(z, mode)
+        method = gradient_mode(self.settings.gradient if mode is None else mode).resolve(self, z)
         cache = self._point(z)
-        key = ("derivs", mode)
+        key = ("derivs", method)
         if key not in cache:
-            tr = self.simulate(z, check)
-            if isinstance(mode, Adjoint):
-                cache[key] = self._adjoint(z, tr)[:2]
-            elif isinstance(mode, Forward):
-                cache[key] = self._forward(z, tr)
-            else:
-                cache[key] = self._finite_differences(z, mode)
+            self.simulate(z, check)
+            cache[key] = method(self, z)
         return cache[key]
 
+    # -- the gradient protocol (pyomo_ancf.gradients.DifferentiableNLP) ----------
+    def function_values(self, z):
+        """``(J, c)`` at ``z`` (cached; ``z`` is not checked again)."""
+        return self.values(z, check=False)
+
+    def probe(self, z):
+        """``(J, c)`` at a perturbed point, simulated without touching the cache."""
+        t0 = time.perf_counter()
+        out = self._values_of(self._simulate(z))
+        self._tick("fd", t0)
+        return out
+
+    def adjoint_sweep(self, z):
+        return self._adjoint(z, self.simulate(z, check=False))[:2]
+
+    def forward_sweep(self, z):
+        return self._forward(z, self.simulate(z, check=False))
+
+    def work_estimate(self) -> dict:
+        return Auto.work(self.nz, self.adjoint_rows())
+
+    def time_sweeps(self, z, repeat: int = 1) -> dict:
+        """Wall time [s] of one adjoint and one forward sweep at ``z`` (simulation excluded)."""
+        tr = self.simulate(z)
+        self._sensitivities(tr, self._point(z))
+        return _time_sweeps(self, z, repeat)
+
     def adjoint_rows(self) -> float:
-        """Average number of adjoint rows carried per step (see :class:`~pyomo_ancf.discrete.modes.Auto`)."""
+        """Average number of adjoint rows carried per step (see :class:`~pyomo_ancf.gradients.Auto`)."""
         return float(self.objective_depends_on_state) + self.q + 0.5 * self.r * (self.grid.macro_intervals + 1)
 
     def resolve_auto(self, z, auto: Auto):
         """The exact mode :class:`Auto` picks here (for ``'timed'``: measured at ``z``)."""
-        if auto.policy == "count":
-            return auto.choose_by_count(self.nz, self.adjoint_rows())
-        times = self.time_modes(z)
-        return Forward() if times["forward"] <= times["adjoint"] else Adjoint()
+        return auto.resolve(self, z)
 
     def time_modes(self, z, repeat: int = 1) -> dict:
         """Wall time [s] of one adjoint and one forward sweep at ``z`` (simulation excluded)."""
-        tr = self.simulate(z)
-        self._sensitivities(tr, self._point(z))
-        out = {}
-        for name, fn in (("adjoint", self._adjoint), ("forward", self._forward)):
-            best = np.inf
-            for _ in range(repeat):
-                t0 = time.perf_counter()
-                fn(z, tr)
-                best = min(best, time.perf_counter() - t0)
-            out[name] = best
-        return out
+        return self.time_sweeps(z, repeat)
 
     def _sensitivities(self, tr, cache):
         if "sens" not in cache:
@@ -593,29 +619,6 @@ class DiscreteShootingNLP:
             MU = MU[:, np.concatenate([np.arange(nJ), order]).astype(int)]
         return dJ, dc, MU
 
-    def _finite_differences(self, z, mode: FiniteDifference):
-        t0 = time.perf_counter()
-        z = np.asarray(z, dtype=float)
-        J0, c0 = self.values(z, check=False)
-        h = mode.steps(z)
-        dJ = np.zeros(self.nz)
-        dc = np.zeros((self.nc, self.nz))
-        for col in range(self.nz):
-            zp = z.copy()
-            zp[col] += h[col]
-            Jp, cp = self._values_of(self._simulate(zp))
-            if mode.central:
-                zm = z.copy()
-                zm[col] -= h[col]
-                Jm, cm = self._values_of(self._simulate(zm))
-                dJ[col] = (Jp - Jm) / (2 * h[col])
-                dc[:, col] = (cp - cm) / (2 * h[col])
-            else:
-                dJ[col] = (Jp - J0) / h[col]
-                dc[:, col] = (cp - c0) / h[col]
-        self._tick("fd", t0)
-        return dJ, dc
-
     def adjoint_variables(self, z, convention: str = "paper") -> np.ndarray:
         """The adjoint variables along the grid, shape ``(N+1, nc, n)``, rows as in ``c``.
 
@@ -671,56 +674,17 @@ class DiscreteShootingNLP:
         self.check_design(z0)
         try:
             self.values(z0, check=False)
-        except NewtonConvergenceError as err:
+        except SimulationError as err:
             raise RuntimeError(
                 f"initial_guess: the simulation of the start point fails, Ipopt cannot begin there: {err}"
             ) from err
-        zl, zu = self.variable_bounds()
-        cl, cu = self.constraint_bounds()
-        mode = self.settings.gradient
-        info = {"gradient_requested": mode.name}
-        if isinstance(mode, Auto):
-            if mode.policy == "timed":
-                info["auto_times"] = self.time_modes(z0)
-            mode = self.resolve_auto(z0, mode)
-            info["auto_work"] = Auto.work(self.nz, self.adjoint_rows())
-        info["gradient"] = mode.name
+        info = {"gradient_requested": self.settings.gradient.name}
+        self._mode = self.settings.gradient.resolve(self, z0, info)
+        info["gradient"] = self._mode.name
         for key in self.timers:
             self.timers[key] = [0, 0.0]
-
-        failed = []
-
-        def safe_values(z):
-            # A trial point whose simulation fails (Newton does not converge) is an
-            # evaluation error for Ipopt: non-finite values make it cut the step back.
-            try:
-                return self.values(z, check=False)
-            except NewtonConvergenceError as err:
-                failed.append(str(err))
-                return float("nan"), np.full(self.nc, np.nan)
-
-        def f(z):
-            return safe_values(z)[0]
-
-        def c(z):
-            return safe_values(z)[1]
-
-        def safe_derivatives(z):
-            # Ipopt may ask for derivatives where it has not asked for values (the
-            # start); a failed simulation there is an evaluation error as well.
-            try:
-                return self.derivatives(z, mode, check=False)
-            except NewtonConvergenceError as err:
-                failed.append(str(err))
-                return np.full(self.nz, np.nan), np.full((self.nc, self.nz), np.nan)
-
-        def df(z):
-            return safe_derivatives(z)[0]
-
-        def dc(z):
-            return safe_derivatives(z)[1]
-
-        z, report, counts, mult = solve_nlp(f, df, c, dc, z0, zl, zu, cl, cu, options or IpoptOptions())
+        z, report, counts, mult = self.run_ipopt(z0, options)
+        failed = self.evaluation_failures
         sol = self.to_solution(z, check=False)
         sol.status = report.status
         sol.message = report.message

@@ -11,7 +11,7 @@ its bounds along the motion only by :class:`~pyomo_ancf.controls.PenaltyBounds`;
 
 Each new ``z`` is simulated once; the objective and constraint callbacks of
 Ipopt share it, and so do the gradient and Jacobian callbacks.  The Hessian is
-Ipopt's limited-memory BFGS (``solver.solve_nlp``).
+Ipopt's limited-memory BFGS (:class:`~pyomo_ancf.solver.CallbackNLP`).
 
 Counts recorded in ``Solution.info``:
 
@@ -35,19 +35,19 @@ from typing import Any, Optional
 import numpy as np
 
 from pyomo_ancf.adjoint.continuous import (
-    AdjointGradient,
+    NAMES,
     DecisionLayout,
-    FiniteDifferenceGradient,
     RunningCost,
-    choose_gradient,
+    ShootingFunctions,
     evaluate,
     solve_adjoints,
 )
-from pyomo_ancf.controls import CubicSpline, HardBounds, PiecewiseConstant
+from pyomo_ancf.controls import CubicSpline, HardBounds
+from pyomo_ancf.gradients import as_method
 from pyomo_ancf.problem import OptimalControlProblem, ProblemError
 from pyomo_ancf.simulation import Adaptive, SimulationError
 from pyomo_ancf.solution import Solution
-from pyomo_ancf.solver import IpoptOptions, solve_nlp
+from pyomo_ancf.solver import CallbackNLP, IpoptOptions
 
 __all__ = ["Shooting", "ShootingNLP"]
 
@@ -58,9 +58,11 @@ class Shooting:
 
     Parameters
     ----------
-    gradient : AdjointGradient, ForwardGradient, FiniteDifferenceGradient or str
-        ``'auto'`` (adjoint when there are more variables than functions), or a
-        name ``'adjoint'``, ``'forward'``, ``'fd'``.
+    gradient : a :mod:`pyomo_ancf.gradients` method (``Adjoint()``, ``Forward()``,
+        ``FiniteDifference(step, scheme)``, ``Auto(policy)``) or its name
+        (names as in :data:`pyomo_ancf.adjoint.continuous.NAMES`: ``'auto'`` here means
+        ``Auto('count')``, adjoint when there are more variables than functions ``1 + q``;
+        ``'fd'`` central differences with step ``1e-5``).
     integrator : Adaptive or RK4
         Forward simulations (and the finite differences' perturbations).
     adjoint_integrator : Adaptive or RK4, optional
@@ -86,7 +88,7 @@ class Shooting:
     lbfgs_history: int = 100
 
     def __post_init__(self):
-        choose_gradient(self.gradient, 2, 1)  # validates the name / type
+        as_method(self.gradient, NAMES, what="Shooting.gradient")  # validates the name / type
         if not isinstance(self.output_points, (int, np.integer)) or self.output_points < 2:
             raise ValueError(f"Shooting.output_points must be an integer >= 2, got {self.output_points!r}")
         if self.intervals is not None and (not isinstance(self.intervals, (int, np.integer)) or self.intervals < 1):
@@ -102,18 +104,25 @@ class Shooting:
         return self.transcribe(problem).solve(initial_guess, options)
 
 
-class ShootingNLP:
-    """The shooting NLP of one problem: callbacks with caching and counting.
+class ShootingNLP(CallbackNLP):
+    """The shooting NLP of one problem: Ipopt callbacks with caching and counting.
+
+    The functions of ``z`` and their sensitivities live in :attr:`functions`
+    (a :class:`~pyomo_ancf.adjoint.continuous.ShootingFunctions`, the
+    :class:`~pyomo_ancf.gradients.DifferentiableNLP` the gradient method is called with).
 
     Attributes
     ----------
     layout : DecisionLayout
-    method : the resolved gradient strategy
+    functions : ShootingFunctions
+    method : the gradient method in use (``Auto('timed')`` is resolved at the start of a solve)
     simulations : int
         Forward simulations run so far.
     fd_function_evaluations : int
         Function values the finite differences computed (two per perturbed point).
     """
+
+    evaluation_errors = (SimulationError,)
 
     def __init__(self, problem: OptimalControlProblem, settings: Shooting):
         if not isinstance(problem, OptimalControlProblem):
@@ -141,50 +150,64 @@ class ShootingNLP:
         self.layout = DecisionLayout(problem, intervals=settings.intervals)
         self.cost = RunningCost(problem)
         self.q = self.cost.num.q
-        self.method = choose_gradient(settings.gradient, self.layout.size, 1 + self.q)
-        self.simulations = 0
+        self.functions = ShootingFunctions(
+            problem, self.layout, settings.integrator, settings.adjoint_integrator, self.cost
+        )
+        self.requested_method = as_method(settings.gradient, NAMES, what="Shooting.gradient")
+        self.method = self.requested_method.resolve(self.functions)
         self.fd_function_evaluations = 0
         self.fd_gradients = 0
         self.gradient_seconds = 0.0
-        self._primal = None
         self._grad = None
+        self._failed = None
+
+    @property
+    def simulations(self) -> int:
+        return self.functions.simulations
 
     # -- cached evaluations ------------------------------------------------
     def _key(self, z):
         return np.asarray(z, dtype=float).tobytes()
 
-    def primal(self, z):
+    def trial_values(self, z):
+        """``(J, phi)`` at ``z``; raises :class:`SimulationError` where the simulation fails (remembered)."""
         key = self._key(z)
-        if self._primal is None or self._primal[0] != key:
-            try:
-                ev = evaluate(
-                    self.problem, z, layout=self.layout, integrator=self.settings.integrator,
-                    with_gradient=False, cost=self.cost,
-                )
-                val = (ev.J, ev.phi)
-            except SimulationError:
-                # Ipopt treats non-finite values at a trial point as a reason to cut the step
-                val = (np.nan, np.full(self.q, np.nan))
-            self.simulations += 1
-            self._primal = (key, val)
-        return self._primal[1]
+        if self._failed is not None and self._failed[0] == key:
+            raise self._failed[1]
+        try:
+            return self.functions.function_values(z)
+        except SimulationError as err:
+            self._failed = (key, err)
+            raise
+
+    def primal(self, z):
+        """``(J, phi)`` at ``z``, non-finite where the simulation fails."""
+        try:
+            return self.trial_values(z)
+        except SimulationError:
+            # Ipopt treats non-finite values at a trial point as a reason to cut the step
+            return np.nan, np.full(self.q, np.nan)
 
     def derivatives(self, z):
+        """``(dJ/dz (nz,), dphi/dz (q, nz))`` at ``z`` by :attr:`method` (cached)."""
         key = self._key(z)
         if self._grad is None or self._grad[0] != key:
             t0 = time.perf_counter()
-            ev = evaluate(
-                self.problem, z, layout=self.layout, gradient=self.method, integrator=self.settings.integrator,
-                adjoint_integrator=self.settings.adjoint_integrator, cost=self.cost,
-            )
+            grads = self.method(self.functions, z)
             self.gradient_seconds += time.perf_counter() - t0
-            self.simulations += ev.simulations
-            if isinstance(self.method, FiniteDifferenceGradient):
-                self.fd_function_evaluations += 2 * (ev.simulations - 1)
-                self.fd_gradients += 1
-            self._grad = (key, (ev.grad_J, ev.jac_phi))
-            self._primal = (key, (ev.J, ev.phi))
+            probes = self.method.probes(self.layout.size)
+            self.fd_function_evaluations += 2 * probes
+            self.fd_gradients += int(probes > 0)
+            self._grad = (key, grads)
         return self._grad[1]
+
+    trial_derivatives = derivatives
+
+    def variable_bounds(self):
+        return self.layout.bounds()
+
+    def constraint_bounds(self):
+        return np.zeros(self.q), np.zeros(self.q)
 
     def objective(self, z):
         return self.primal(z)[0]
@@ -252,24 +275,11 @@ class ShootingNLP:
             )
         lay, pb = self.layout, self.problem
         z0 = self.initial_point(initial_guess)
-        J0, _ = self.primal(z0)
-        if not np.isfinite(J0):
-            # say where it broke instead of letting Ipopt fail on nan
-            evaluate(pb, z0, layout=lay, integrator=self.settings.integrator, with_gradient=False, cost=self.cost)
-        lo, hi = lay.bounds()
+        self.trial_values(z0)  # a start that cannot be simulated raises here, saying where it broke
+        choice = {}
+        self.method = self.requested_method.resolve(self.functions, z0, choice)
         t0 = time.perf_counter()
-        z, report, counts, mult = solve_nlp(
-            self.objective,
-            self.gradient,
-            self.constraints,
-            self.jacobian,
-            z0,
-            lo,
-            hi,
-            np.zeros(self.q),
-            np.zeros(self.q),
-            options,
-        )
+        z, report, counts, mult = self.run_ipopt(z0, options)
         wall = time.perf_counter() - t0
         sol = self.to_solution(z, mult)
         sol.status = report.status
@@ -294,6 +304,8 @@ class ShootingNLP:
                 "n_variables": lay.size,
                 "variables": lay.names,
                 "z": np.asarray(z, dtype=float).tolist(),
+                "evaluation_errors": len(self.evaluation_failures),
+                **choice,
             }
         )
         return sol
