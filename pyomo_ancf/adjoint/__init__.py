@@ -1,5 +1,8 @@
 """Gradients for single shooting: continuous adjoints, forward sensitivities, finite differences.
 
+The gradient methods are those of :mod:`pyomo_ancf.gradients`; ``AdjointGradient``,
+``ForwardGradient`` and ``FiniteDifferenceGradient`` are their old names.
+
 See :mod:`pyomo_ancf.adjoint.continuous` for the equations.
 """
 
@@ -11,6 +14,7 @@ from pyomo_ancf.adjoint.continuous import (
     FiniteDifferenceGradient,
     ForwardGradient,
     RunningCost,
+    ShootingFunctions,
     choose_gradient,
     evaluate,
     solve_adjoints,
@@ -24,6 +28,7 @@ __all__ = [
     "FiniteDifferenceGradient",
     "ForwardGradient",
     "RunningCost",
+    "ShootingFunctions",
     "choose_gradient",
     "evaluate",
     "solve_adjoints",

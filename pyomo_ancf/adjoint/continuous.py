@@ -9,9 +9,11 @@ final constraints
     J(z) = t_f \\int_0^1 \\ell(x, u, \\xi)\\,d\\tau + E(x(1), t_f, \\xi),
     \\qquad \\ell = L + P, \\qquad \\phi(z) = \\phi(x(1), \\xi),
 
-with ``x' = tf f(x, C(tau) u_bar, xi)``.  Three ways to get ``dJ/dz`` and ``dphi/dz``:
+with ``x' = tf f(x, C(tau) u_bar, xi)``.  :class:`ShootingFunctions` offers
+these functions to the methods of :mod:`pyomo_ancf.gradients` (``method(nlp, z)``);
+three ways to get ``dJ/dz`` and ``dphi/dz``:
 
-**Adjoint** (:class:`AdjointGradient`).  Backward in ``tau`` (eqs. 46, 47)::
+**Adjoint** (:class:`~pyomo_ancf.gradients.Adjoint`).  Backward in ``tau`` (eqs. 46, 47)::
 
     p' = -tf (l_x^T + f_x^T p),   p(1) = E_x^T          (cost adjoint)
     R' = -tf f_x^T R,             R(1) = phi_x^T        (influence adjoints, one column per constraint)
@@ -32,15 +34,18 @@ same tolerance as ``p`` and ``R`` and on the same segments (the integration is
 restarted at every spline knot).  Cost: one forward and one backward solve of
 fixed size ``n (1 + q)`` plus the accumulators, whatever the number of variables.
 
-**Forward / direct differentiation** (:class:`ForwardGradient`, Publication II,
+**Forward / direct differentiation** (:class:`~pyomo_ancf.gradients.Forward`, Publication II,
 Sect. 3.1).  ``S = dx/dz`` with ``S' = tf (f_x S + f_u dU/dz) + [f | 0 | tf f_xi]``;
 the size grows with the number of variables, so it wins when there are fewer
 variables than functions ``1 + q``.
 
-**Central finite differences** (:class:`FiniteDifferenceGradient`): two
-simulations per variable; the check for the other two.
+**Finite differences** (:class:`~pyomo_ancf.gradients.FiniteDifference`): two
+simulations per variable (central) or one (forward); the check for the other two.
 
-``'auto'`` picks the adjoint when ``nz > 1 + q``, else the forward method.
+``'auto'`` (:class:`~pyomo_ancf.gradients.Auto` with ``policy='count'``) picks the
+adjoint when ``nz > 1 + q``, else the forward method.  The old names
+``AdjointGradient``, ``ForwardGradient`` and ``FiniteDifferenceGradient`` remain as
+aliases for one release.
 """
 
 from __future__ import annotations
@@ -68,6 +73,8 @@ from pyomo_ancf.simulation import (
 )
 
 __all__ = [
+    "ShootingFunctions",
+    "NAMES",
     "AdjointGradient",
     "ForwardGradient",
     "FiniteDifferenceGradient",

@@ -29,7 +29,8 @@ import numpy as np
 from pyomo_ancf import gradients as _g
 from pyomo_ancf.gradients import Adjoint, Auto, Forward, as_method
 
-__all__ = ["Adjoint", "Forward", "FiniteDifference", "Auto", "GRADIENT_MODES", "gradient_mode"]
+# Adjoint, Forward and Auto are pyomo_ancf.gradients' own classes (importable from here too)
+__all__ = ["FiniteDifference", "GRADIENT_MODES", "gradient_mode"]
 
 
 @dataclass(frozen=True, init=False)

@@ -126,8 +126,11 @@ class DiscreteShooting:
         Integration step [s]; ``tf / dt`` must be whole.
     macro_intervals : int
         ``M``: inequality constraints at ``M + 1`` equidistant times (``M`` divides ``N``).
-    gradient : Adjoint | Forward | FiniteDifference | Auto, or its name
-        How the exact derivatives are computed.
+    gradient : a method of :mod:`pyomo_ancf.gradients`, or its name
+        How the derivatives are computed (``Adjoint()``, ``Forward()``,
+        ``FiniteDifference(step, scheme)``, ``Auto(policy)``; default ``Auto()``, the timed
+        choice; the name ``'fd'`` means forward differences here, see
+        :data:`~pyomo_ancf.discrete.modes.GRADIENT_MODES`).
     quadrature : {'scheme', 'left', 'right', 'trapezoid'}
         How the running cost is summed, ``int (L + P) dt ~ sum_i w_i (L_i + P_i)``
         over the integration points ``i = 0..N``.  ``'scheme'`` (default) takes the
