@@ -1,8 +1,11 @@
 #!/usr/bin/env python
 """Wall time of one shooting gradient (J and phi w.r.t. tf and the spline nodes) on the rigid SCARA.
 
-For k = 5, 10, 20, 50 nodes per control, side by side in one run: continuous adjoint,
-forward sensitivities and central finite differences, and their ratios.  The
+For k = 5, 10, 20, 50 nodes per control, side by side in one run: continuous adjoint
+(the batched sweep on the forward steps, and the adaptive backward ODE solve it
+replaced, ``adj ode``), forward sensitivities and central finite differences, one
+plain simulation, and their ratios (``adj/sim``: the adjoint gradient's cost in
+simulations).  The methods are timed in interleaved repetitions.  The
 adjoint's backward system has a fixed size, so its cost stays nearly flat in k
 (the check at the end: k = 50 at most twice k = 5); forward sensitivities grow
 with the n (1 + 2k) sensitivity states, finite differences with 2 (1 + 2k) simulations.
@@ -22,7 +25,8 @@ import time
 
 import numpy as np
 
-from pyomo_ancf.adjoint import AdjointGradient, DecisionLayout, FiniteDifferenceGradient, ForwardGradient, evaluate
+from pyomo_ancf.adjoint import DecisionLayout, ShootingFunctions, evaluate
+from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.case_study import format_table
 from pyomo_ancf.controls import CubicSpline, PenaltyBounds
 from pyomo_ancf.models.rigid_scara import time_optimal_problem
@@ -40,15 +44,10 @@ def point(k):
     return pb, layout, layout.join(1.9, nodes)
 
 
-def best_time(pb, layout, z, method, integrator, repeats):
-    """Best wall and CPU seconds of ``repeats`` evaluations of J, phi and their gradients."""
-    wall, cpu, ev = np.inf, np.inf, None
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        ev = evaluate(pb, z, layout=layout, gradient=method, integrator=integrator)
-        wall = min(wall, time.perf_counter() - t0)
-        cpu = min(cpu, time.process_time() - c0)
-    return wall, cpu, ev
+def _timed(fn):
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - t0, time.process_time() - c0, out
 
 
 def main(argv=None) -> int:
@@ -57,33 +56,69 @@ def main(argv=None) -> int:
     ap.add_argument("--rtol", type=float, default=1e-10)
     args = ap.parse_args(argv)
     integ = Adaptive(rtol=args.rtol, atol=args.rtol * 1e-2)
-    methods = {"adjoint": AdjointGradient(), "forward": ForwardGradient(), "fd": FiniteDifferenceGradient(step=1e-5)}
     rows = []
     for k in KS:
         pb, layout, z = point(k)
-        evaluate(pb, z, layout=layout, gradient=methods["adjoint"], integrator=integ)  # compile once
+
+        def grad(method):
+            return lambda: evaluate(pb, z, layout=layout, gradient=method, integrator=integ)
+
+        def adjoint_ode():
+            fun = ShootingFunctions(pb, layout, integ)
+            fun.use_batched = False  # the adaptive backward solve of p, R and the quadratures
+            g = Adjoint()(fun, z)
+            fun.function_values(z)
+            return g
+
+        runs = {
+            "adjoint": grad(Adjoint()),
+            "adj_ode": adjoint_ode,
+            "forward": grad(Forward()),
+            "sim": lambda: evaluate(pb, z, layout=layout, integrator=integ, with_gradient=False),
+        }
+        grad(Adjoint())()  # compile once
         r = {"k": k, "variables": layout.size}
-        grads = {}
-        for name, m in methods.items():
-            r[name], r[name + "_cpu"], ev = best_time(pb, layout, z, m, integ, args.repeats if name != "fd" else 1)
-            grads[name] = np.vstack([ev.grad_J, ev.jac_phi])
+        best = {name: [np.inf, np.inf] for name in runs}
+        out = {}
+        for _ in range(args.repeats):  # interleaved: a load change hits every method alike
+            for name, fn in runs.items():
+                w, c, out[name] = _timed(fn)
+                best[name] = [min(best[name][0], w), min(best[name][1], c)]
+        r["fd"], r["fd_cpu"], out["fd"] = _timed(grad(FiniteDifference(step=1e-5)))
+        for name, (w, c) in best.items():
+            r[name], r[name + "_cpu"] = w, c
+        G = {name: np.vstack([ev.grad_J, ev.jac_phi]) for name, ev in out.items() if name in ("adjoint", "forward", "fd")}
+        G["adj_ode"] = np.vstack(out["adj_ode"])
         r["fd/adjoint"] = r["fd_cpu"] / r["adjoint_cpu"]
         r["forward/adjoint"] = r["forward_cpu"] / r["adjoint_cpu"]
-        scale = np.abs(grads["forward"]).max()
-        r["max |adj-fwd|/scale"] = float(np.abs(grads["adjoint"] - grads["forward"]).max() / scale)
+        r["adj/sim"] = r["adjoint_cpu"] / r["sim_cpu"]
+        r["adj_ode/sim"] = r["adj_ode_cpu"] / r["sim_cpu"]
+        scale = np.abs(G["forward"]).max()
+        r["max |adj-fwd|/scale"] = float(np.abs(G["adjoint"] - G["forward"]).max() / scale)
+        r["max |ode-fwd|/scale"] = float(np.abs(G["adj_ode"] - G["forward"]).max() / scale)
         rows.append(r)
         print(f"k = {k:2d} done", file=sys.stderr, flush=True)
     for r in rows:
         r["adjoint/adjoint(k=5)"] = r["adjoint_cpu"] / rows[0]["adjoint_cpu"]
         r["wall adjoint/adjoint(k=5)"] = r["adjoint"] / rows[0]["adjoint"]
+        r["adj_ode/adj_ode(k=5)"] = r["adj_ode_cpu"] / rows[0]["adj_ode_cpu"]
+        r["sim/sim(k=5)"] = r["sim_cpu"] / rows[0]["sim_cpu"]
     print(f"One gradient of J and phi (1 + 4 functions) on the rigid SCARA (rtol {args.rtol:g}); "
           "wall seconds, CPU seconds, ratios of CPU time:\n")
     print(format_table(
         rows,
-        ["k", "variables", "adjoint", "forward", "fd", "adjoint_cpu", "forward_cpu", "fd_cpu",
-         "forward/adjoint", "fd/adjoint", "adjoint/adjoint(k=5)", "max |adj-fwd|/scale"],
-        ["k", "nz", "adj wall", "fwd wall", "FD wall", "adj cpu", "fwd cpu", "FD cpu",
-         "fwd/adj", "FD/adj", "adj/adj(k=5)", "adj vs fwd"],
+        ["k", "variables", "adjoint", "adj_ode", "forward", "fd", "sim", "adjoint_cpu", "adj_ode_cpu", "forward_cpu",
+         "fd_cpu", "sim_cpu"],
+        ["k", "nz", "adj wall", "adj ode wall", "fwd wall", "FD wall", "sim wall", "adj cpu", "adj ode cpu",
+         "fwd cpu", "FD cpu", "sim cpu"],
+    ))
+    print()
+    print(format_table(
+        rows,
+        ["k", "adj/sim", "adj_ode/sim", "forward/adjoint", "fd/adjoint", "adjoint/adjoint(k=5)", "adj_ode/adj_ode(k=5)",
+         "sim/sim(k=5)", "max |adj-fwd|/scale", "max |ode-fwd|/scale"],
+        ["k", "adj/sim", "ode/sim", "fwd/adj", "FD/adj", "adj/adj(k=5)", "ode/ode(k=5)", "sim/sim(k=5)",
+         "adj vs fwd", "ode vs fwd"],
     ))
     flat = rows[-1]["adjoint_cpu"] <= 2.0 * rows[0]["adjoint_cpu"]
     print(f"\nadjoint k = 50 / k = 5: CPU {rows[-1]['adjoint/adjoint(k=5)']:.2f}, wall "

@@ -381,6 +381,8 @@ class NumericProblemFunctions:
             return lambda *a: np.asarray(fn(*a), dtype=float).reshape(rows, cols)
 
         L = sp.Matrix([problem.lagrange])
+        self._lagrange_terms = (args_xu, L, xs, us, ps)
+        self._lagrange_batch = None
         self._L = f(args_xu, [problem.lagrange], 1, 1)
         self._Lx = f(args_xu, jac(L, xs).T, self.n, 1) if self.n else None
         self._Lu = f(args_xu, jac(L, us).T, self.m, 1)
@@ -408,6 +410,23 @@ class NumericProblemFunctions:
     def lagrange_grad(self, x, u, xi):
         a = (*x, *u, *xi)
         return self._Lx(*a)[:, 0], self._Lu(*a)[:, 0], self._Lp(*a)[:, 0]
+
+    def lagrange_batch(self, X, U, xi):
+        """``L`` and its gradients at ``K`` points: ``(L (K,), L_x (K, n), L_u (K, m), L_xi (K, p))``.
+
+        ``X (K, n)``, ``U (K, m)``; compiled on first use for batched evaluation.
+        """
+        from pyomo_ancf.discrete.evaluation import _MatrixFunction  # the discrete package imports this module
+
+        if self._lagrange_batch is None:
+            args, L, xs, us, ps = self._lagrange_terms
+            parts = [L] + [L.jacobian(s) if s else sp.zeros(1, 0) for s in (xs, us, ps)]
+            self._lagrange_batch = [_MatrixFunction(args, P) for P in parts]
+        X, U = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
+        K = X.shape[0]
+        a = (*X.T, *U.T, *np.asarray(xi, dtype=float))
+        L, Lx, Lu, Lp = (fn.batch(K, *a)[:, 0, :] for fn in self._lagrange_batch)
+        return L[:, 0], Lx, Lu, Lp
 
     def mayer(self, xf, tf, xi):
         return float(self._E(*xf, tf, *xi)[0, 0])

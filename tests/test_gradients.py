@@ -173,3 +173,50 @@ def test_bad_methods_are_named():
 
     with pytest.raises(ValueError, match=r"Shooting.gradient: expected .*got 'exact'"):
         Shooting(gradient="exact")
+
+
+# -- the batched backward sweep of the continuous adjoint ----------------------------
+
+
+def test_compiled_jacobians_equal_the_lambdified_ones(scara):
+    """The batched sweep's f, f_x, f_u, f_xi and l, l_x, l_u, l_xi are the per-point ones to round-off."""
+    from pyomo_ancf.adjoint.continuous import RunningCost, _compiled
+
+    fun, z = scara
+    pb = fun.problem
+    rng = np.random.default_rng(5)
+    X = rng.uniform(-1.5, 1.5, (40, pb.n_states))
+    U = rng.uniform(-6.0, 6.0, (40, pb.n_controls))  # past the penalty's bounds too
+    batch = _compiled(pb.dynamics).batch(X, U, pb.xi)
+    cost = RunningCost(pb)
+    cb = cost.batch(X, U, pb.xi)
+    for i in range(X.shape[0]):
+        for a, b in zip(batch, pb.dynamics.jacobians(X[i], U[i], pb.xi)):
+            np.testing.assert_allclose(a[i], b, rtol=1e-12, atol=1e-12)
+        for a, b in zip(cb, cost.grad(X[i], U[i], pb.xi)):
+            np.testing.assert_allclose(a[i], b, rtol=1e-13, atol=1e-14)
+
+
+@pytest.mark.parametrize("primal_rtol", [1e-12, 1e-7], ids=["same grid", "refined grid"])
+def test_batched_sweep_matches_the_adaptive_backward_solve(scara, primal_rtol):
+    """On the forward steps (or on refined ones when they are too coarse for the adjoint)."""
+    from pyomo_ancf.adjoint.continuous import batched_adjoint_gradients, solve_adjoints
+
+    fun, z = scara
+    pb = fun.problem
+    coarse = ShootingFunctions(pb, fun.layout, Adaptive(rtol=primal_rtol, atol=primal_rtol * 1e-2),
+                               adjoint_integrator=TIGHT)
+    traj = coarse.nominal(z, dense=True)[4]
+    grads, points = batched_adjoint_gradients(pb, traj, TIGHT, coarse.cost)
+    _, ref, _ = solve_adjoints(pb, traj, TIGHT, True, coarse.cost, dense=False)
+    assert grads is not None and points > 0
+    first_pass = 13 * (traj.tau.size - (traj.segments.breaks.size - 1))
+    if primal_rtol > 1e-10:
+        assert points > 2 * first_pass  # the coarse grid was subdivided, sweep by sweep
+    for key in ("nodes", "tf", "xi"):
+        np.testing.assert_allclose(grads[key], ref[key], rtol=0, atol=1e-9 * np.abs(ref["nodes"]).max())
+    # through the protocol, the batched and the adaptive sweep give the same gradient
+    fun_old = ShootingFunctions(pb, fun.layout, TIGHT)
+    fun_old.use_batched = False
+    assert fun.batched and not fun_old.batched
+    assert np.all(_digits(_stack(Adjoint()(fun, z)), _stack(Adjoint()(fun_old, z))) > 10)
