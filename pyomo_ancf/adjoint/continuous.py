@@ -548,7 +548,10 @@ def _compiled(dynamics):
     """One :class:`~pyomo_ancf.discrete.evaluation.CompiledDynamics` per dynamics object (compiling costs)."""
     from pyomo_ancf.discrete.evaluation import CompiledDynamics
 
-    cd = _COMPILED.get(dynamics)
+    try:
+        cd = _COMPILED.get(dynamics)
+    except TypeError:  # not weakly referenceable / hashable: compile for this call only
+        return CompiledDynamics(dynamics)
     if cd is None:
         cd = _COMPILED[dynamics] = CompiledDynamics(dynamics)
     return cd
@@ -934,6 +937,8 @@ class ShootingFunctions:
     def time_sweeps(self, z, repeat: int = 1) -> dict:
         """Wall seconds of one adjoint and one forward sweep at ``z`` (the nominal simulation excluded)."""
         self.nominal(z, dense=True)
+        if self.batched:
+            _compiled(self.problem.dynamics)  # compiling once is not the sweep's cost
         return time_sweeps(self, z, repeat)
 
 
