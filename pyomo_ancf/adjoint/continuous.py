@@ -9,9 +9,11 @@ final constraints
     J(z) = t_f \\int_0^1 \\ell(x, u, \\xi)\\,d\\tau + E(x(1), t_f, \\xi),
     \\qquad \\ell = L + P, \\qquad \\phi(z) = \\phi(x(1), \\xi),
 
-with ``x' = tf f(x, C(tau) u_bar, xi)``.  Three ways to get ``dJ/dz`` and ``dphi/dz``:
+with ``x' = tf f(x, C(tau) u_bar, xi)``.  :class:`ShootingFunctions` offers
+these functions to the methods of :mod:`pyomo_ancf.gradients` (``method(nlp, z)``);
+three ways to get ``dJ/dz`` and ``dphi/dz``:
 
-**Adjoint** (:class:`AdjointGradient`).  Backward in ``tau`` (eqs. 46, 47)::
+**Adjoint** (:class:`~pyomo_ancf.gradients.Adjoint`).  Backward in ``tau`` (eqs. 46, 47)::
 
     p' = -tf (l_x^T + f_x^T p),   p(1) = E_x^T          (cost adjoint)
     R' = -tf f_x^T R,             R(1) = phi_x^T        (influence adjoints, one column per constraint)
@@ -32,20 +34,24 @@ same tolerance as ``p`` and ``R`` and on the same segments (the integration is
 restarted at every spline knot).  Cost: one forward and one backward solve of
 fixed size ``n (1 + q)`` plus the accumulators, whatever the number of variables.
 
-**Forward / direct differentiation** (:class:`ForwardGradient`, Publication II,
+**Forward / direct differentiation** (:class:`~pyomo_ancf.gradients.Forward`, Publication II,
 Sect. 3.1).  ``S = dx/dz`` with ``S' = tf (f_x S + f_u dU/dz) + [f | 0 | tf f_xi]``;
 the size grows with the number of variables, so it wins when there are fewer
 variables than functions ``1 + q``.
 
-**Central finite differences** (:class:`FiniteDifferenceGradient`): two
-simulations per variable; the check for the other two.
+**Finite differences** (:class:`~pyomo_ancf.gradients.FiniteDifference`): two
+simulations per variable (central) or one (forward); the check for the other two.
 
-``'auto'`` picks the adjoint when ``nz > 1 + q``, else the forward method.
+``'auto'`` (:class:`~pyomo_ancf.gradients.Auto` with ``policy='count'``) picks the
+adjoint when ``nz > 1 + q``, else the forward method.  The old names
+``AdjointGradient``, ``ForwardGradient`` and ``FiniteDifferenceGradient`` remain as
+aliases for one release.
 """
 
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Optional, Union
 
@@ -53,6 +59,8 @@ import numpy as np
 import sympy as sp
 
 from pyomo_ancf.controls import CubicSpline, HardBounds, PiecewiseConstant
+from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward, as_method, time_sweeps
+from pyomo_ancf.gradients import GradientMethod as _GradientMethod
 from pyomo_ancf.simulation import (
     Adaptive,
     PiecewiseDense,
@@ -66,6 +74,8 @@ from pyomo_ancf.simulation import (
 )
 
 __all__ = [
+    "ShootingFunctions",
+    "NAMES",
     "AdjointGradient",
     "ForwardGradient",
     "FiniteDifferenceGradient",
@@ -76,29 +86,26 @@ __all__ = [
     "choose_gradient",
     "evaluate",
     "solve_adjoints",
+    "batched_adjoint_gradients",
 ]
 
 
 # ---------------------------------------------------------------------------
-# strategies
+# strategies: the shared protocol of pyomo_ancf.gradients, under the old names
 # ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class AdjointGradient:
-    """Gradients from the cost and influence adjoints (one backward solve)."""
-
-    name = "adjoint"
-
-
-@dataclass(frozen=True)
-class ForwardGradient:
-    """Gradients from forward sensitivities ``dx/dz`` (direct differentiation)."""
-
-    name = "forward"
+#: Deprecated alias of :class:`pyomo_ancf.gradients.Adjoint` (kept for one release).
+AdjointGradient = Adjoint
+#: Deprecated alias of :class:`pyomo_ancf.gradients.Forward` (kept for one release).
+ForwardGradient = Forward
 
 
 @dataclass(frozen=True)
-class FiniteDifferenceGradient:
-    """Finite differences: ``2 nz`` (central) or ``nz`` (forward) extra simulations.
+class FiniteDifferenceGradient(FiniteDifference):
+    """Deprecated alias of :class:`pyomo_ancf.gradients.FiniteDifference` (kept for one release).
+
+    It keeps its old default, a fixed relative step ``1e-5`` with central
+    differences; :class:`~pyomo_ancf.gradients.FiniteDifference` with ``step=None``
+    derives the step from the integrator's tolerance instead.
 
     Parameters
     ----------
@@ -111,40 +118,39 @@ class FiniteDifferenceGradient:
         ``'forward'`` is what Publication I, Table 1 used.
     """
 
-    step: float = 1e-5
+    step: Optional[float] = 1e-5
     scheme: str = "central"
-    name = "fd"
-
-    def __post_init__(self):
-        if not (np.isfinite(self.step) and self.step > 0):
-            raise ValueError(f"FiniteDifferenceGradient.step must be a positive number, got {self.step!r}")
-        if self.scheme not in ("central", "forward"):
-            raise ValueError(f"FiniteDifferenceGradient.scheme must be 'central' or 'forward', got {self.scheme!r}")
 
 
-GradientMethod = Union[AdjointGradient, ForwardGradient, FiniteDifferenceGradient]
+GradientMethod = _GradientMethod
 
-_BY_NAME = {"adjoint": AdjointGradient, "forward": ForwardGradient, "fd": FiniteDifferenceGradient}
+#: What the names mean for the continuous shooting NLP (their old meanings).
+NAMES = {
+    "adjoint": Adjoint,
+    "forward": Forward,
+    "fd": FiniteDifferenceGradient,
+    "auto": lambda: Auto("count"),
+}
 
 
 def choose_gradient(method, n_variables: int, n_functions: int):
-    """Resolve ``'auto'`` or a name to a strategy.
+    """Resolve ``'auto'`` or a name to a method object (legacy helper of the continuous shooting).
 
-    ``'auto'``: :class:`AdjointGradient` when there are more variables than
-    functions (objective plus constraints), else :class:`ForwardGradient` -- the
-    adjoint's cost grows with the number of functions, the forward method's with
-    the number of variables.
+    Names as in :data:`NAMES`; ``'auto'`` is :class:`~pyomo_ancf.gradients.Auto` with ``policy='count'``:
+    :class:`Adjoint` when there are more variables than functions (objective plus
+    constraints), else :class:`Forward`.
     """
-    if isinstance(method, (AdjointGradient, ForwardGradient, FiniteDifferenceGradient)):
-        return method
-    if method == "auto":
-        return AdjointGradient() if n_variables > n_functions else ForwardGradient()
-    if isinstance(method, str) and method in _BY_NAME:
-        return _BY_NAME[method]()
-    raise ValueError(
-        f"gradient: expected AdjointGradient(), ForwardGradient(), FiniteDifferenceGradient(step) "
-        f"or one of 'auto', 'adjoint', 'forward', 'fd'; got {method!r}"
-    )
+    return as_method(method, NAMES).resolve(_Sizes(n_variables, n_functions))
+
+
+class _Sizes:
+    """Just the work estimate of an NLP with these sizes (for :func:`choose_gradient`)."""
+
+    def __init__(self, n_variables, n_functions):
+        self.size, self.n_functions = n_variables, n_functions
+
+    def work_estimate(self):
+        return Auto.work(self.size, self.n_functions)
 
 
 # ---------------------------------------------------------------------------
@@ -309,6 +315,19 @@ class RunningCost:
         if self.has_penalty:
             L += self.penalty(u)[0]
         return L
+
+    def batch(self, X, U, xi):
+        """``(l (K,), l_x (K, n), l_u (K, m), l_xi (K, p))`` at ``K`` points ``X (K, n)``, ``U (K, m)``."""
+        K = X.shape[0]
+        if self.constant:
+            l = np.full(K, self.L0)
+            lx, lu, lp = np.zeros((K, self.n)), np.zeros((K, self.m)), np.zeros((K, self.p))
+        else:
+            l, lx, lu, lp = self.num.lagrange_batch(X, U, xi)
+        if self.has_penalty:
+            l = l + self.problem.penalty(U)
+            lu = lu + self.problem.penalty_gradient(U)
+        return l, lx, lu, lp
 
     def grad(self, x, u, xi):
         """``(l, l_x (n,), l_u (m,), l_xi (p,))``."""
@@ -514,6 +533,207 @@ def solve_adjoints(
     return adj, grads, res.n_rhs
 
 
+#: Explicit methods of :class:`~pyomo_ancf.simulation.Adaptive` whose backward sweep may run
+#: on the forward steps (a stiff problem integrated by Radau/BDF needs its own implicit solve).
+_EXPLICIT_METHODS = ("DOP853", "RK45", "RK23")
+
+#: The stage propagators of the batched sweep are ``n x n`` per stage point: above this
+#: many states they cost more than the row-by-row solve they replace.
+_BATCHED_MAX_STATES = 32
+
+_COMPILED = weakref.WeakKeyDictionary()
+
+
+def _compiled(dynamics):
+    """One :class:`~pyomo_ancf.discrete.evaluation.CompiledDynamics` per dynamics object (compiling costs)."""
+    from pyomo_ancf.discrete.evaluation import CompiledDynamics
+
+    try:
+        cd = _COMPILED.get(dynamics)
+    except TypeError:  # not weakly referenceable / hashable: compile for this call only
+        return CompiledDynamics(dynamics)
+    if cd is None:
+        cd = _COMPILED[dynamics] = CompiledDynamics(dynamics)
+    return cd
+
+
+def _dop853():
+    from scipy.integrate._ivp import dop853_coefficients as d
+
+    s = d.N_STAGES
+    return d.A[:s, :s], d.B, d.C[:s], d.E3, d.E5
+
+
+def batched_adjoint_gradients(problem, trajectory, integrator, cost: Optional[RunningCost] = None,
+                              max_refinements: int = 6):
+    """The adjoint quadratures of :func:`solve_adjoints` by one batched sweep on the forward steps.
+
+    The backward system is linear in ``W = [p | R]`` (``n x (1+q)``) and its coefficients
+    depend on ``tau`` only (through ``x(tau)``, ``u(tau)``), so a Runge--Kutta step's
+    stage times are known before the sweep.  Here the DOP853 tableau runs backward on
+    the accepted steps of the forward solve, within each integration interval:
+
+    1. ``f, f_x, f_u, f_xi`` and ``l`` with its gradients are evaluated at *all* stage
+       points in one batched call (:class:`~pyomo_ancf.discrete.evaluation.CompiledDynamics`),
+    2. each step's map ``W -> Phi W + phi e_0^T`` and its stage maps are formed for all
+       steps at once (batched ``n x n`` products),
+    3. only ``W_j = Phi_j W_{j+1} + phi_j e_0^T`` is sequential, one small product per step,
+    4. the quadratures (``dJ/du_bar`` ... ``dphi/dxi``) are contracted over all stage
+       points with the step weights ``h b_i``.
+
+    DOP853's embedded error estimate of every step is checked against the integrator's
+    ``rtol``/``atol`` (on ``W`` only, like the adaptive solve); steps above tolerance are
+    subdivided and the sweep is run again.
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+    trajectory : pyomo_ancf.simulation.Trajectory
+        With dense output, from a parameterized signal.
+    integrator : Adaptive
+        Its tolerances judge the backward steps.
+    cost : RunningCost, optional
+    max_refinements : int
+        Sweeps after the first one before giving up.
+
+    Returns
+    -------
+    grads : dict or None
+        As from :func:`solve_adjoints` (``'nodes'`` ``(1+q, m, nb)``, ``'tf'`` ``(1+q,)``,
+        ``'xi'`` ``(1+q, p)``); None when the steps could not be brought within tolerance.
+    n_points : int
+        Points at which the Jacobians were evaluated.
+    """
+    cost = cost or RunningCost(problem)
+    num = cost.num
+    cd = _compiled(problem.dynamics)
+    signal, tf, xi = trajectory.signal, trajectory.tf, trajectory.xi
+    n, m, p, q = problem.n_states, problem.n_controls, problem.n_parameters, num.q
+    c = 1 + q
+    nb = signal.n_basis
+    segs = trajectory.segments
+    nseg = segs.breaks.size - 1
+    # the forward steps of each interval: segment ends appear twice in tau
+    tau = trajectory.tau
+    grids = np.split(tau, np.flatnonzero(np.diff(tau) == 0.0) + 1)
+    if len(grids) != nseg or any(g.size < 2 for g in grids):
+        return None, 0
+    A, Bw, Cn, E3, E5 = _dop853()
+    ns = Bw.size
+    rtol, atol = integrator.rtol, integrator.atol
+    xf = trajectory.final_state
+    Ex, _, _ = num.mayer_grad(xf, tf, xi)
+    phix, _ = num.phi_jac(xf, xi)
+    W_end = np.column_stack([Ex, phix.T]) if q else Ex[:, None]
+    eye = np.eye(n)
+    n_points = 0
+    for _ in range(max_refinements + 1):
+        # every backward step of every interval, in the order of the sweep (W is continuous
+        # across the intervals, only the interpolants of x and u change there)
+        order = range(nseg - 1, -1, -1)
+        t0 = np.concatenate([grids[i][1:][::-1] for i in order])  # where each step starts (later time)
+        h = np.concatenate([(grids[i][:-1] - grids[i][1:])[::-1] for i in order])  # < 0
+        seg_of = np.concatenate([np.full(grids[i].size - 1, i) for i in order])
+        S = h.size
+        T_st = t0[:, None] + Cn[None, :] * h[:, None]  # (S, ns) stage times
+        T_end = t0 + h  # the 13th stage of the error estimate
+        X = np.empty((S, ns + 1, n))
+        U = np.empty((S, ns + 1, m))
+        Bs = np.empty((S, ns + 1, nb))
+        start = 0
+        for i in order:
+            stop = start + grids[i].size - 1
+            T = np.concatenate([T_st[start:stop], T_end[start:stop, None]], axis=1)  # (s, ns+1)
+            flat = T.reshape(-1)
+            xs = np.asarray(trajectory.dense.segment(i, flat)).reshape(-1, flat.size)[:n].T
+            X[start:stop] = xs.reshape(stop - start, ns + 1, n)
+            U[start:stop] = np.broadcast_to(signal.value(flat[:, None], segs.owner[i]), (flat.size, m)).reshape(
+                stop - start, ns + 1, m)
+            Bs[start:stop] = np.broadcast_to(signal.basis(flat[:, None], segs.owner[i]), (flat.size, nb)).reshape(
+                stop - start, ns + 1, nb)
+            start = stop
+        P = S * (ns + 1)
+        n_points += P
+        f, fx, fu, fp = cd.batch(X.reshape(P, n), U.reshape(P, m), xi, need_u=True, need_xi=p > 0)
+        l, lx, lu, lp = cost.batch(X.reshape(P, n), U.reshape(P, m), xi)
+        M = (-tf * np.transpose(fx, (0, 2, 1))).reshape(S, ns + 1, n, n)  # W' = M W + s e_0^T
+        src = (-tf * lx).reshape(S, ns + 1, n)
+        # stage maps W_i = G_i W + g_i e_0^T and K_i = H_i W + k_i e_0^T, all steps at once
+        G = np.empty((S, ns, n, n))
+        gv = np.empty((S, ns, n))
+        H = np.empty((S, ns, n, n))
+        kv = np.empty((S, ns, n))
+        hh = h[:, None, None]
+        for s_ in range(ns):
+            if s_ == 0:
+                G[:, 0] = eye
+                gv[:, 0] = 0.0
+            else:
+                a = A[s_, :s_]
+                G[:, s_] = eye + hh * np.einsum("j,sjab->sab", a, H[:, :s_])
+                gv[:, s_] = h[:, None] * np.einsum("j,sja->sa", a, kv[:, :s_])
+            H[:, s_] = M[:, s_] @ G[:, s_]
+            kv[:, s_] = np.einsum("sab,sb->sa", M[:, s_], gv[:, s_]) + src[:, s_]
+        Phi = eye + hh * np.einsum("j,sjab->sab", Bw, H)
+        phi_v = h[:, None] * np.einsum("j,sja->sa", Bw, kv)
+        # the sequential part: one small product per step
+        Wst = np.empty((S, n, c))  # W where step j starts
+        W = W_end.copy()
+        for j in range(S):
+            Wst[j] = W
+            W = Phi[j] @ W
+            W[:, 0] += phi_v[j]
+        Wnew = np.empty((S, n, c))  # W where step j ends
+        Wnew[:-1] = Wst[1:]
+        Wnew[-1] = W
+        # stage values and the embedded error estimate of every step
+        Wi = np.einsum("siab,sbc->siac", G, Wst)
+        Wi[..., 0] += gv
+        Ki = np.einsum("siab,sbc->siac", H, Wst)
+        Ki[..., 0] += kv
+        Kend = M[:, ns] @ Wnew
+        Kend[..., 0] += src[:, ns]
+        Kall = np.concatenate([Ki, Kend[:, None]], axis=1)  # (S, ns+1, n, c)
+        scale = atol + np.maximum(np.abs(Wst), np.abs(Wnew)) * rtol
+        n5 = np.sum((np.einsum("i,siac->sac", E5, Kall) / scale) ** 2, axis=(1, 2))
+        n3 = np.sum((np.einsum("i,siac->sac", E3, Kall) / scale) ** 2, axis=(1, 2))
+        den = n5 + 0.01 * n3
+        err = np.abs(h) * n5 / np.sqrt(np.where(den > 0, den, 1.0) * n * c)
+        if not np.all(np.isfinite(err)):
+            return None, n_points
+        if err.max() <= 1.0:
+            # quadratures over the stage points with the weights h b_i
+            wts = (h[:, None] * Bw[None, :]).reshape(-1)
+            k = S * ns
+            Wq = Wi.reshape(k, n, c)
+            pick = lambda A_, d: A_.reshape((S, ns + 1) + A_.shape[1:])[:, :ns].reshape((k,) + A_.shape[1:])
+            fu_, lu_, f_, l_ = pick(fu, 2), pick(lu, 1), pick(f, 1), pick(l, 0)
+            Bq = Bs[:, :ns].reshape(k, nb)
+            aU = np.einsum("pnm,pnc->pcm", fu_, Wq)
+            aU[:, 0, :] += lu_
+            QU = -tf * np.einsum("p,pcm,pk->cmk", wts, aU, Bq)
+            gt = np.einsum("pnc,pn->pc", Wq, f_)
+            gt[:, 0] += l_
+            QT = -(wts @ gt)
+            QP = np.zeros((c, p))
+            if p:
+                gp = np.einsum("pnc,pnl->pcl", Wq, pick(fp, 2))
+                gp[:, 0, :] += pick(lp, 1)
+                QP = -tf * np.einsum("p,pcl->cl", wts, gp)
+            return {"nodes": QU, "tf": QT, "xi": QP}, n_points
+        # subdivide the steps above tolerance (the local error goes like h^8) and sweep again
+        parts = np.where(err > 1.0, np.minimum(8, np.maximum(2, np.ceil(1.3 * err ** (1 / 8)))), 1).astype(int)
+        start = 0
+        for i in order:
+            g = grids[i]
+            s_n = g.size - 1
+            pi = parts[start : start + s_n][::-1]  # back to increasing time
+            pieces = [np.linspace(g[j], g[j + 1], pi[j] + 1)[:-1] for j in range(s_n)]
+            grids[i] = np.concatenate(pieces + [g[-1:]])
+            start += s_n
+    return None, n_points
+
+
 def _assemble(layout, grads, num, xf, tf, xi):
     """Turn the adjoint integrals into ``grad_J (nz,)`` and ``jac_phi (q, nz)``."""
     q = num.q
@@ -591,6 +811,137 @@ def _forward_sensitivities(problem, layout, z, integrator, cost):
     return gJ, jphi, res.n_rhs
 
 
+class ShootingFunctions:
+    """The continuous shooting NLP's functions of ``z`` in the gradient protocol.
+
+    Implements :class:`pyomo_ancf.gradients.DifferentiableNLP` for one problem and
+    layout: ``function_values`` (one cached nominal simulation), ``probe`` (an
+    uncached simulation for finite differences), ``adjoint_sweep`` (backward solve of
+    ``p`` and ``R`` along a dense nominal trajectory), ``forward_sweep`` (direct
+    differentiation), ``work_estimate`` (``nz`` columns against ``1 + q`` rows) and
+    ``time_sweeps``.
+
+    Parameters
+    ----------
+    problem : OptimalControlProblem
+    layout : DecisionLayout, optional
+    integrator : Adaptive or RK4
+        Forward simulations (nominal, probes, forward sensitivities).
+    adjoint_integrator : Adaptive or RK4, optional
+        Backward solves; defaults to ``integrator``.
+    cost : RunningCost, optional
+    keep_adjoint : bool
+        Keep ``p(tau)``, ``R(tau)`` of the last adjoint sweep as dense output
+        (:attr:`adjoint`) and simulate the nominal trajectory with dense output.
+
+    Attributes
+    ----------
+    size : int
+        ``nz``.
+    simulations : int
+        Forward simulations run (nominal ones and probes).
+    n_rhs : int
+        Right-hand-side evaluations of all solves.
+    adjoint : AdjointSolution or None
+        From the last adjoint sweep, when ``keep_adjoint``.
+    """
+
+    def __init__(self, problem, layout=None, integrator=Adaptive(rtol=1e-11, atol=1e-13), adjoint_integrator=None,
+                 cost=None, keep_adjoint: bool = False):
+        self.problem = problem
+        self.layout = layout or DecisionLayout(problem)
+        self.cost = cost or RunningCost(problem)
+        self.integrator = integrator
+        self.adjoint_integrator = adjoint_integrator or integrator
+        self.keep_adjoint = bool(keep_adjoint)
+        self.size = self.layout.size
+        self.q = self.cost.num.q
+        self.simulations = 0
+        self.n_rhs = 0
+        self.adjoint = None
+        self.use_batched = True
+        self._nominal = None  # (key, dense, primal tuple)
+
+    @property
+    def value_noise(self) -> float:
+        """Relative noise of ``J`` and ``phi``: the tolerance of an adaptive integrator, round-off for RK4."""
+        return float(getattr(self.integrator, "rtol", np.finfo(float).eps))
+
+    def nominal(self, z, dense: bool = False):
+        """The cached nominal simulation at ``z``: ``(tf, nodes, xi, signal, traj, J, phi)``.
+
+        ``dense``: the trajectory must have dense output (a backward solve reads it);
+        a cached one without is simulated again.
+        """
+        key = np.asarray(z, dtype=float).tobytes()
+        dense = dense or self.keep_adjoint
+        hit = self._nominal
+        if hit is None or hit[0] != key or (dense and not hit[1]):
+            out = _primal(self.problem, self.layout, z, self.integrator, self.cost, dense=dense)
+            self.simulations += 1
+            self.n_rhs += out[4].n_rhs
+            self._nominal = hit = (key, dense, out)
+        return hit[2]
+
+    def function_values(self, z):
+        out = self.nominal(z)
+        return out[5], out[6]
+
+    def probe(self, z):
+        out = _primal(self.problem, self.layout, z, self.integrator, self.cost, dense=False)
+        self.simulations += 1
+        self.n_rhs += out[4].n_rhs
+        return out[5], out[6]
+
+    def limit_steps(self, z, h):
+        """A finite-difference step must not push a free ``tf`` through zero."""
+        if self.layout.free_tf:
+            h = np.array(h, dtype=float)
+            h[0] = min(h[0], 0.5 * z[0])
+        return h
+
+    def adjoint_sweep(self, z):
+        tf, nodes, xi, signal, traj, J, phi = self.nominal(z, dense=True)
+        integ = self.adjoint_integrator
+        grads = None
+        if self.batched:
+            grads, n_points = batched_adjoint_gradients(self.problem, traj, integ, self.cost)
+            self.n_rhs += n_points
+        if grads is None:
+            adj, grads, n_rhs = solve_adjoints(self.problem, traj, integ, True, self.cost, dense=self.keep_adjoint)
+            self.n_rhs += n_rhs
+            self.adjoint = adj
+        return _assemble(self.layout, grads, self.cost.num, traj.final_state, tf, xi)
+
+    @property
+    def batched(self) -> bool:
+        """Whether :meth:`adjoint_sweep` runs :func:`batched_adjoint_gradients` (explicit adaptive
+        integrators, at most ``_BATCHED_MAX_STATES`` states, no dense adjoint kept); it falls
+        back to :func:`solve_adjoints` when the forward steps cannot be brought within tolerance."""
+        integ = self.adjoint_integrator
+        return (
+            self.use_batched
+            and not self.keep_adjoint
+            and getattr(integ, "method", None) in _EXPLICIT_METHODS
+            and self.problem.n_states <= _BATCHED_MAX_STATES
+        )
+
+    def forward_sweep(self, z):
+        gJ, jphi, n_rhs = _forward_sensitivities(self.problem, self.layout, z, self.integrator, self.cost)
+        self.n_rhs += n_rhs
+        return gJ, jphi
+
+    def work_estimate(self) -> dict:
+        return Auto.work(self.size, 1 + self.q)
+
+    def time_sweeps(self, z, repeat: int = 1) -> dict:
+        """Wall seconds of one adjoint and one forward sweep at ``z`` (the nominal simulation excluded)."""
+        self.nominal(z, dense=True)
+        if self.batched:
+            _compiled(self.problem.dynamics)  # compiling once is not the sweep's cost
+        return time_sweeps(self, z, repeat)
+
+
 def evaluate(
     problem,
     z,
@@ -613,7 +964,9 @@ def evaluate(
         Packed as described by :class:`DecisionLayout`.
     layout : DecisionLayout, optional
         Defaults to ``DecisionLayout(problem)``.
-    gradient : AdjointGradient, ForwardGradient, FiniteDifferenceGradient, or 'auto'
+    gradient : a :mod:`pyomo_ancf.gradients` method or a name
+        ``'auto'`` is ``Auto('count')`` (adjoint when there are more variables than
+        functions).
     integrator : Adaptive or RK4
         Forward (and FD) simulations.
     adjoint_integrator : Adaptive or RK4, optional
@@ -627,52 +980,21 @@ def evaluate(
     Returns
     -------
     Evaluation
+        ``seconds`` is the wall time of the derivatives, including the nominal
+        simulation when the method needs it with dense output (the adjoint).
     """
-    layout = layout or DecisionLayout(problem)
-    cost = cost or RunningCost(problem)
-    num = cost.num
-    method = choose_gradient(gradient, layout.size, 1 + num.q)
+    fun = ShootingFunctions(problem, layout, integrator, adjoint_integrator, cost, keep_adjoint)
+    method = as_method(gradient, NAMES).resolve(fun, z)
     z = np.asarray(z, dtype=float)
-    # the nominal trajectory needs dense output only when a backward solve reads it
-    need_dense = with_gradient and isinstance(method, AdjointGradient)
-    tf, nodes, xi, signal, traj, J, phi = _primal(problem, layout, z, integrator, cost, dense=need_dense or keep_adjoint)
-    ev = Evaluation(z=z.copy(), J=J, phi=phi, trajectory=traj, method=method.name, n_rhs=traj.n_rhs)
-    if not with_gradient:
-        return ev
+    grads = None
     t0 = time.perf_counter()
-    if isinstance(method, AdjointGradient):
-        adj, grads, n_rhs = solve_adjoints(
-            problem, traj, adjoint_integrator or integrator, True, cost, dense=keep_adjoint
-        )
-        ev.grad_J, ev.jac_phi = _assemble(layout, grads, num, traj.final_state, tf, xi)
-        ev.adjoint = adj
-        ev.n_rhs += n_rhs
-    elif isinstance(method, ForwardGradient):
-        ev.grad_J, ev.jac_phi, n_rhs = _forward_sensitivities(problem, layout, z, integrator, cost)
-        ev.n_rhs += n_rhs
-    else:
-        gJ = np.zeros(layout.size)
-        jphi = np.zeros((num.q, layout.size))
-        central = method.scheme == "central"
-        for i in range(layout.size):
-            h = method.step * max(1.0, abs(z[i]))
-            if layout.free_tf and i == 0:
-                h = min(h, 0.5 * z[0])  # a step must not push tf through zero
-            zp = z.copy()
-            zp[i] += h
-            _, _, _, _, tp, Jp, php = _primal(problem, layout, zp, integrator, cost, dense=False)
-            ev.n_rhs += tp.n_rhs
-            if central:
-                zm = z.copy()
-                zm[i] -= h
-                _, _, _, _, tm, Jm, phm = _primal(problem, layout, zm, integrator, cost, dense=False)
-                ev.n_rhs += tm.n_rhs
-                gJ[i] = (Jp - Jm) / (2 * h)
-                jphi[:, i] = (php - phm) / (2 * h)
-            else:
-                gJ[i] = (Jp - J) / h
-                jphi[:, i] = (php - phi) / h
-        ev.grad_J, ev.jac_phi = gJ, jphi
-        ev.simulations += (2 if central else 1) * layout.size
-    ev.seconds = time.perf_counter() - t0
+    if with_gradient:
+        grads = method(fun, z)
+    seconds = time.perf_counter() - t0
+    tf, nodes, xi, signal, traj, J, phi = fun.nominal(z)
+    ev = Evaluation(z=z.copy(), J=J, phi=phi, trajectory=traj, method=method.name, simulations=fun.simulations,
+                    n_rhs=fun.n_rhs, adjoint=fun.adjoint)
+    if grads is not None:
+        ev.grad_J, ev.jac_phi = grads
+        ev.seconds = seconds
     return ev
