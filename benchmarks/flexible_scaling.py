@@ -82,12 +82,41 @@ def run(label, counts, build, first_start, nfe, options):
     return rows
 
 
+def compare_scaling(args):
+    """The SCARA chain once per ``mumps_scaling`` value, then one table of the ratios against the first."""
+    results = {}
+    for value in args.mumps_scaling:
+        results[value] = run(
+            f"flexible SCARA, mumps_scaling {value}", args.scara,
+            lambda n: (lambda sc: (sc.system, time_optimal_problem(sc)))(flexible_scara(elements_per_arm=n)),
+            RigidMotion(final=ELBOW_RIGHT, tf=5.0), args.nfe,
+            IpoptOptions(extra={"mu_strategy": "adaptive", "mumps_scaling": value}))
+    first = args.mumps_scaling[0]
+    print(f"\nside by side (nfe = {args.nfe}): per value of mumps_scaling, iterations / s per iteration / tf; "
+          f"ratios against {first}")
+    for i, n in enumerate(args.scara):
+        cells = []
+        for value, rows in results.items():
+            if i < len(rows):
+                r, b = rows[i], results[first][i] if i < len(results[first]) else None
+                ratio = f" ({r['per_it'] / b['per_it']:.2f}x)" if b else ""
+                cells.append(f"{value}: {r['it']} it, {r['per_it']:.2f} s/it{ratio}, tf {r['tf']:.5f} {r['status']}")
+            else:
+                cells.append(f"{value}: not reached")
+        print(f"N = {n}:  " + " | ".join(cells))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--nfe", type=int, default=48)
     ap.add_argument("--scara", type=int, nargs="*", default=[1, 2, 4, 8])
     ap.add_argument("--link", type=int, nargs="*", default=[1, 2, 4, 8, 16])
+    ap.add_argument("--mumps-scaling", type=int, nargs="+", default=None, metavar="ICNTL8",
+                    help="run the SCARA chain once per MUMPS scaling option (e.g. 77 8) and print them side by side")
     args = ap.parse_args(argv)
+    if args.mumps_scaling:
+        compare_scaling(args)
+        return
     if args.link:
         run("single link", args.link, lambda n: (lambda s: (s, link_problem(s)))(flexible_link(n)),
             RigidMotion(final=[1.0]), args.nfe, IpoptOptions())

@@ -26,9 +26,9 @@ import time
 import numpy as np
 
 from pyomo_ancf.adjoint import DecisionLayout, ShootingFunctions, evaluate
-from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.case_study import format_table
 from pyomo_ancf.controls import CubicSpline, PenaltyBounds
+from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.rigid_scara import time_optimal_problem
 from pyomo_ancf.simulation import Adaptive
 
@@ -60,10 +60,10 @@ def main(argv=None) -> int:
     for k in KS:
         pb, layout, z = point(k)
 
-        def grad(method):
+        def grad(method, pb=pb, z=z, layout=layout):
             return lambda: evaluate(pb, z, layout=layout, gradient=method, integrator=integ)
 
-        def adjoint_ode():
+        def adjoint_ode(pb=pb, z=z, layout=layout):
             fun = ShootingFunctions(pb, layout, integ)
             fun.use_batched = False  # the adaptive backward solve of p, R and the quadratures
             g = Adjoint()(fun, z)
@@ -74,7 +74,8 @@ def main(argv=None) -> int:
             "adjoint": grad(Adjoint()),
             "adj_ode": adjoint_ode,
             "forward": grad(Forward()),
-            "sim": lambda: evaluate(pb, z, layout=layout, integrator=integ, with_gradient=False),
+            "sim": lambda pb=pb, z=z, layout=layout: evaluate(pb, z, layout=layout, integrator=integ,
+                                                              with_gradient=False),
         }
         grad(Adjoint())()  # compile once
         r = {"k": k, "variables": layout.size}
@@ -87,7 +88,9 @@ def main(argv=None) -> int:
         r["fd"], r["fd_cpu"], out["fd"] = _timed(grad(FiniteDifference(step=1e-5)))
         for name, (w, c) in best.items():
             r[name], r[name + "_cpu"] = w, c
-        G = {name: np.vstack([ev.grad_J, ev.jac_phi]) for name, ev in out.items() if name in ("adjoint", "forward", "fd")}
+        G = {
+            name: np.vstack([ev.grad_J, ev.jac_phi]) for name, ev in out.items() if name in ("adjoint", "forward", "fd")
+        }
         G["adj_ode"] = np.vstack(out["adj_ode"])
         r["fd/adjoint"] = r["fd_cpu"] / r["adjoint_cpu"]
         r["forward/adjoint"] = r["forward_cpu"] / r["adjoint_cpu"]

@@ -47,13 +47,37 @@ from pathlib import Path
 
 import numpy as np
 
-from pyomo_ancf.case_study import Stopwatch, float_in, format_table, int_at_least, output_directory, positive_float, say, write_summary
+from pyomo_ancf.case_study import (
+    Stopwatch,
+    float_in,
+    format_table,
+    int_at_least,
+    output_directory,
+    positive_float,
+    say,
+    write_summary,
+)
 from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
 from pyomo_ancf.models.flexible_scara import sizing_scara
-from pyomo_ancf.models.sizing import GRAVITY, H_BOUNDS, SIGMA_MAX, TARGET, beam_mass, control_stage, sizing_problem, verify_design
-from pyomo_ancf.solver import FLEXIBLE_WARM_START, IpoptOptions
+from pyomo_ancf.models.sizing import (
+    GRAVITY,
+    H_BOUNDS,
+    SIGMA_MAX,
+    TARGET,
+    beam_mass,
+    control_stage,
+    sizing_problem,
+    verify_design,
+)
+from pyomo_ancf.solver import IpoptOptions
 
-PAPER = {"mass_initial": 0.1040, "mass_final": 0.0450, "reduction_percent": 56.7, "fd_seconds": 592.4, "adjoint_seconds": 52.2}
+PAPER = {
+    "mass_initial": 0.1040,
+    "mass_final": 0.0450,
+    "reduction_percent": 56.7,
+    "fd_seconds": 592.4,
+    "adjoint_seconds": 52.2,
+}
 
 #: Newton settings of implicit Euler: modified Newton, converged when the correction
 #: is below 1e-10 (1 + |x|) (the residual of this stiff system cannot get below ~1e-8).
@@ -129,8 +153,17 @@ def figures(out: Path, scara, sol1, sol2, nlp2):
     from pyomo_ancf.plots import plot_controls, plot_snapshots
 
     files = {}
-    files["controls"] = str(plot_controls([sol1, sol2], out / "controls.png", u_lower=[-5, -5], u_upper=[5, 5], units=["N m"] * 2,
-                                          labels=["stage 1 (h = 0.02 m)", "stage 2 (sized)"], title="Optimal controls (cf. Fig. 8)"))
+    files["controls"] = str(
+        plot_controls(
+            [sol1, sol2],
+            out / "controls.png",
+            u_lower=[-5, -5],
+            u_upper=[5, 5],
+            units=["N m"] * 2,
+            labels=["stage 1 (h = 0.02 m)", "stage 2 (sized)"],
+            title="Optimal controls (cf. Fig. 8)",
+        )
+    )
     t = sol2.t
     X, xi = sol2.states, sol2.xi
     P, V = scara.tcp(X), scara.tcp_dot(X)
@@ -284,8 +317,12 @@ def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements", elements_p
 
         coarse = coarse_system if coarse_system is not None else case.scara.system
         segs = coarse.n_parameters // 2  # design heights (the guess carries their values)
-        fine = sizing_scara(heights=np.asarray(coarse.parameter_values, dtype=float), elements_per_arm=int(elements_per_arm), segments_per_arm=segs,
-                            **(scara_kwargs or {}))
+        fine = sizing_scara(
+            heights=np.asarray(coarse.parameter_values, dtype=float),
+            elements_per_arm=int(elements_per_arm),
+            segments_per_arm=segs,
+            **(scara_kwargs or {}),
+        )
         case = sizing_problem(fine, k=case.problem.control.k)
         guess = RefinedStart(sol2, coarse)
     cm = Collocation(nfe=nfe, ncp=ncp).transcribe(case.problem, guess)
@@ -294,8 +331,16 @@ def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements", elements_p
     # with Ipopt's defaults this warm start never converged (dual infeasibility 1e9 and more); the
     # MUMPS pivot tolerance and ordering come from the model (FlexibleMultibodySystem.ipopt_settings):
     # passing them here would override the model's choice
-    sol = cm.solve(IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=progress_every, print_level=print_level,
-                                extra={"mu_strategy": "adaptive", **(ipopt_extra or {})}))
+    sol = cm.solve(
+        IpoptOptions(
+            tol=1e-6,
+            max_iter=max_iter,
+            progress=True,
+            progress_every=progress_every,
+            print_level=print_level,
+            extra={"mu_strategy": "adaptive", **(ipopt_extra or {})},
+        )
+    )
     return cm, sol, build, case
 
 
@@ -312,27 +357,55 @@ def resolved_scheme(name: str):
     return ImplicitEuler(tol=1e-10, max_newton=30, newton="modified")
 
 
-def run_resolved(start_nodes, start_heights, *, k, max_iter, tol, gravity, scara_kwargs=None, elements_per_arm=None, dt=None,
-                 macro=None, rho=None, points=None, scheme=None, h_max=None):
+def run_resolved(
+    start_nodes,
+    start_heights,
+    *,
+    k,
+    max_iter,
+    tol,
+    gravity,
+    scara_kwargs=None,
+    elements_per_arm=None,
+    dt=None,
+    macro=None,
+    rho=None,
+    points=None,
+    scheme=None,
+    h_max=None,
+):
     """The resolved sizing problem by discrete shooting: the same design space (2 height segments per arm)
     on ``elements_per_arm`` elements per arm, the stress as a KS aggregate per element of the axial stress
     (midpoint recovery) at ``points`` points along every element and both outer fibres, on a macro mesh of
     ``macro`` intervals, integrated by ``scheme`` at ``dt``.  Returns ``(case, nlp, sol, build_seconds)``."""
     cfg = dict(RESOLVED)
-    for key, v in dict(elements_per_arm=elements_per_arm, dt=dt, macro=macro, rho=rho, points=points, scheme=scheme, h_max=h_max).items():
+    for key, v in dict(
+        elements_per_arm=elements_per_arm, dt=dt, macro=macro, rho=rho, points=points, scheme=scheme, h_max=h_max
+    ).items():
         if v is not None:
             cfg[key] = v
     t0 = time.perf_counter()
     scara = sizing_scara(heights=0.02, elements_per_arm=cfg["elements_per_arm"], segments_per_arm=2,
                          **dict(scara_kwargs or {}, gravity=gravity))
-    case = sizing_problem(scara, k=k, stress="aggregate", stress_options=dict(rho=cfg["rho"], points=cfg["points"], group="element"),
-                          h_bounds=(H_BOUNDS[0], cfg["h_max"]))
-    shooting = DiscreteShooting(resolved_scheme(cfg["scheme"]), dt=cfg["dt"], macro_intervals=cfg["macro"], gradient="auto")
+    case = sizing_problem(
+        scara,
+        k=k,
+        stress="aggregate",
+        stress_options=dict(rho=cfg["rho"], points=cfg["points"], group="element"),
+        h_bounds=(H_BOUNDS[0], cfg["h_max"]),
+    )
+    shooting = DiscreteShooting(
+        resolved_scheme(cfg["scheme"]), dt=cfg["dt"], macro_intervals=cfg["macro"], gradient="auto"
+    )
     nlp = shooting.transcribe(case.problem)
     build = time.perf_counter() - t0
     z0 = nlp.join(np.asarray(start_nodes, dtype=float), np.asarray(start_heights, dtype=float))
-    say(f"resolved: {cfg['elements_per_arm']} elements per arm, {cfg['scheme']} dt = {cfg['dt']:g} s, M = {cfg['macro']}, "
-        f"KS rho = {cfg['rho']:g} over {cfg['points']} points x 2 fibres per element: {nlp.nz} variables, {nlp.nc} constraints")
+    say(
+        f"resolved: {cfg['elements_per_arm']} elements per arm, {cfg['scheme']} dt = {cfg['dt']:g} s, M = "
+        f"{cfg['macro']}, "
+        f"KS rho = {cfg['rho']:g} over {cfg['points']} points x 2 fibres per element: {nlp.nz} variables, "
+        f"{nlp.nc} constraints"
+    )
     sol = nlp.solve(z0, ipopt(max_iter, tol))
     sol.info["resolved_settings"] = cfg
     return case, nlp, sol, build
@@ -348,38 +421,77 @@ def main(argv=None) -> int:
     ap.add_argument("--k", type=int_at_least(2), help="spline nodes per control")
     ap.add_argument("--iter1", type=int_at_least(0), help="Ipopt iterations, stage 1")
     ap.add_argument("--iter2", type=int_at_least(0), help="Ipopt iterations, stage 2")
-    ap.add_argument("--repeat", type=int_at_least(1), default=1, help="repetitions of the exact-gradient timings (best of)")
-    ap.add_argument("--collocation", type=int_at_least(0), default=0, metavar="NFE", help="also solve by collocation with NFE elements (0: skip)")
-    ap.add_argument("--collocation-elements", type=int_at_least(1), default=None, metavar="N",
-                    help="collocation at N elements per arm (same 2 height segments per arm), started from the shooting "
-                         "optimum carried onto the finer arms (RefinedStart); default: the shooting's 2")
-    ap.add_argument("--collocation-ordering", choices=("library", "pord", "qamd"), default="library",
-                    help="MUMPS ordering of the collocation solve: the library's choice (PORD, default), or PORD / QAMD")
+    ap.add_argument(
+        "--repeat", type=int_at_least(1), default=1, help="repetitions of the exact-gradient timings (best of)"
+    )
+    ap.add_argument(
+        "--collocation",
+        type=int_at_least(0),
+        default=0,
+        metavar="NFE",
+        help="also solve by collocation with NFE elements (0: skip)",
+    )
+    ap.add_argument(
+        "--collocation-elements",
+        type=int_at_least(1),
+        default=None,
+        metavar="N",
+        help="collocation at N elements per arm (same 2 height segments per arm), started from the shooting "
+        "optimum carried onto the finer arms (RefinedStart); default: the shooting's 2",
+    )
+    ap.add_argument(
+        "--collocation-ordering",
+        choices=("library", "pord", "qamd"),
+        default="library",
+        help="MUMPS ordering of the collocation solve: the library's choice (PORD, default), or PORD / QAMD",
+    )
     ap.add_argument("--ncp", type=int_at_least(1), default=2)
-    ap.add_argument("--collocation-iter", type=int_at_least(0), default=1000, help="Ipopt iterations of the collocation solve")
+    ap.add_argument(
+        "--collocation-iter", type=int_at_least(0), default=1000, help="Ipopt iterations of the collocation solve"
+    )
     ap.add_argument("--stress-points", choices=("elements", "points"), default="elements",
                     help="collocation: stress limit on element boundaries (default) or on every collocation point")
-    ap.add_argument("--gravity", type=float_in(0.0), default=GRAVITY,
-                    help="in-plane gravity along -y [m/s^2] (default %(default)s: gravity normal to the plane of motion; "
-                         "see pyomo_ancf.models.sizing)")
+    ap.add_argument(
+        "--gravity",
+        type=float_in(0.0),
+        default=GRAVITY,
+        help="in-plane gravity along -y [m/s^2] (default %(default)s: gravity normal to the plane of motion; "
+        "see pyomo_ancf.models.sizing)",
+    )
     ap.add_argument("--marker", type=float_in(0.0, 1.0), default=0.0, metavar="XI",
                     help="stress markers at unit coordinate XI along each element, upper fibre (default 0: first node)")
     ap.add_argument("--poisson", choices=("centerline", "plane_stress"), default="centerline",
                     help="Poisson coupling of the Omar-Shabana element (default %(default)s)")
-    ap.add_argument("--nu", type=float_in(0.0, 0.5, upper_open=True), default=0.3, help="Poisson ratio (default %(default)s)")
-    ap.add_argument("--verify", action="store_true",
-                    help="re-simulate the sized design on a finer model (see pyomo_ancf.models.sizing.verify_design) and "
-                         "write summary.json 'verification'")
+    ap.add_argument(
+        "--nu", type=float_in(0.0, 0.5, upper_open=True), default=0.3, help="Poisson ratio (default %(default)s)"
+    )
+    ap.add_argument(
+        "--verify",
+        action="store_true",
+        help="re-simulate the sized design on a finer model (see pyomo_ancf.models.sizing.verify_design) and "
+        "write summary.json 'verification'",
+    )
     ap.add_argument("--verify-elements", type=int_at_least(1), default=None, metavar="N",
                     help="verifier: elements per arm (default twice the design's 2)")
     ap.add_argument("--verify-dt", type=positive_float, default=None, help="verifier: time step [s] (default dt / 4)")
     ap.add_argument("--verify-scheme", choices=("implicit_euler", "trapezoidal"), default="implicit_euler")
-    ap.add_argument("--resolved", action="store_true",
-                    help="also solve the resolved problem (issue 14): 4 elements per arm, trapezoidal 1 ms, KS aggregate of the "
-                         "resolved stress per element on M = 400, from the stage-1 controls; verified on 8 elements at 0.5 ms")
-    ap.add_argument("--resolved-elements", type=int_at_least(2), default=None, metavar="N", help="resolved: elements per arm (default 4)")
+    ap.add_argument(
+        "--resolved",
+        action="store_true",
+        help="also solve the resolved problem (issue 14): 4 elements per arm, trapezoidal 1 ms, KS aggregate of the "
+        "resolved stress per element on M = 400, from the stage-1 controls; verified on 8 elements at 0.5 ms",
+    )
+    ap.add_argument(
+        "--resolved-elements",
+        type=int_at_least(2),
+        default=None,
+        metavar="N",
+        help="resolved: elements per arm (default 4)",
+    )
     ap.add_argument("--resolved-dt", type=positive_float, default=None, help="resolved: time step [s] (default 1e-3)")
-    ap.add_argument("--resolved-macro", type=int_at_least(1), default=None, help="resolved: macro intervals (default 400)")
+    ap.add_argument(
+        "--resolved-macro", type=int_at_least(1), default=None, help="resolved: macro intervals (default 400)"
+    )
     ap.add_argument("--resolved-scheme", choices=("trapezoidal", "implicit_euler"), default=None)
     ap.add_argument("--resolved-iter", type=int_at_least(0), default=300, help="resolved: Ipopt iterations")
     ap.add_argument("--resolved-hmax", type=positive_float, default=None, metavar="H",
@@ -400,7 +512,12 @@ def main(argv=None) -> int:
     clock = Stopwatch()
     shooting = DiscreteShooting(SCHEME, dt=cfg["dt"], macro_intervals=cfg["macro"], gradient="auto")
     cfg.update(gravity_in_plane=args.gravity, marker_xi=args.marker, poisson=args.poisson, nu=args.nu)
-    summary = {"case": "flexible SCARA sizing (Publication III, Sect. 5.3)", "settings": cfg, "paper": PAPER, "status": "running"}
+    summary = {
+        "case": "flexible SCARA sizing (Publication III, Sect. 5.3)",
+        "settings": cfg,
+        "paper": PAPER,
+        "status": "running",
+    }
 
     # -- stage 1 -----------------------------------------------------------------------
     scara_kwargs = dict(gravity=args.gravity, marker=(args.marker, 0.5), poisson=args.poisson, nu=args.nu)
@@ -417,8 +534,11 @@ def main(argv=None) -> int:
     nlp2 = shooting.transcribe(case.problem)
     z0 = nlp2.join(sol1.node_values, np.full(4, 0.02))
     J0, c0 = nlp2.values(z0)
-    say(f"stage 2: combined, {nlp2.nz} variables, {nlp2.nc} constraints; start: mass {beam_mass(case.scara, z0[:4]):.4f} kg, "
-        f"max stress ratio {1 + c0[4:].max():.3f}")
+    say(
+        f"stage 2: combined, {nlp2.nz} variables, {nlp2.nc} constraints; start: mass "
+        f"{beam_mass(case.scara, z0[:4]):.4f} kg, "
+        f"max stress ratio {1 + c0[4:].max():.3f}"
+    )
     sol2 = nlp2.solve(z0, ipopt(cfg["iter2"], cfg["tol"]))
     h = np.asarray(sol2.xi, dtype=float)
     _, cf = nlp2.values(nlp2.join(sol2.node_values, h))
@@ -463,14 +583,25 @@ def main(argv=None) -> int:
     # -- verification on a finer model -------------------------------------------------------------------
     if args.verify:
         say("verifying the design on a finer model ...")
-        ver = verify_design(h, sol2.node_values, elements_per_arm=2, dt=cfg["dt"], verify_elements_per_arm=args.verify_elements,
-                            verify_dt=args.verify_dt, scheme=args.verify_scheme, gravity=args.gravity,
-                            scara_kwargs=dict(marker=(args.marker, 0.5), poisson=args.poisson, nu=args.nu))
+        ver = verify_design(
+            h,
+            sol2.node_values,
+            elements_per_arm=2,
+            dt=cfg["dt"],
+            verify_elements_per_arm=args.verify_elements,
+            verify_dt=args.verify_dt,
+            scheme=args.verify_scheme,
+            gravity=args.gravity,
+            scara_kwargs=dict(marker=(args.marker, 0.5), poisson=args.poisson, nu=args.nu),
+        )
         summary["verification"] = ver
         write_summary(out, summary)
-        say(f"verification ({ver['elements_per_arm']} elements per arm, dt = {ver['dt']:g} s, {ver['scheme']}): "
-            f"{ver['verdict']}; TCP defect {ver['tcp_defect']['position']:.3g} m / {ver['tcp_defect']['velocity']:.3g} m/s, "
-            f"max stress ratio {ver['max_stress_ratio']:.3g}" + "".join(f"\n  - {r}" for r in ver["reasons"]))
+        say(
+            f"verification ({ver['elements_per_arm']} elements per arm, dt = {ver['dt']:g} s, {ver['scheme']}): "
+            f"{ver['verdict']}; TCP defect {ver['tcp_defect']['position']:.3g} m / "
+            f"{ver['tcp_defect']['velocity']:.3g} m/s, "
+            f"max stress ratio {ver['max_stress_ratio']:.3g}" + "".join(f"\n  - {r}" for r in ver["reasons"])
+        )
 
     # -- collocation ---------------------------------------------------------------------------------
     if args.collocation:
@@ -478,16 +609,33 @@ def main(argv=None) -> int:
         say(f"collocation: nfe = {args.collocation}, ncp = {args.ncp}, {n_col} elements per arm")
         try:
             cm, solc, build, ccase = run_collocation(
-                case, sol2, args.collocation, args.ncp, args.collocation_iter, args.stress_points,
-                elements_per_arm=args.collocation_elements, coarse_system=case.scara.system, scara_kwargs=scara_kwargs,
-                ipopt_extra={"library": {}, "pord": {"mumps_pivot_order": 4}, "qamd": {"mumps_pivot_order": 6}}[args.collocation_ordering])
+                case,
+                sol2,
+                args.collocation,
+                args.ncp,
+                args.collocation_iter,
+                args.stress_points,
+                elements_per_arm=args.collocation_elements,
+                coarse_system=case.scara.system,
+                scara_kwargs=scara_kwargs,
+                ipopt_extra={"library": {}, "pord": {"mumps_pivot_order": 4}, "qamd": {"mumps_pivot_order": 6}}[
+                    args.collocation_ordering
+                ],
+            )
             hc = np.asarray(solc.xi, dtype=float)
             summary["collocation"] = {
-                "nfe": args.collocation, "ncp": args.ncp, "elements_per_arm": n_col, "stress_points": args.stress_points,
+                "nfe": args.collocation,
+                "ncp": args.ncp,
+                "elements_per_arm": n_col,
+                "stress_points": args.stress_points,
                 "ordering": args.collocation_ordering,
-                "start": "shooting optimum" + (f" carried to {n_col} elements per arm (RefinedStart)" if n_col != 2 else ""),
-                "status": solc.status, "iterations": solc.iterations,
-                "solve_seconds": solc.solve_seconds, "build_seconds": build, "heights": hc.tolist(),
+                "start": "shooting optimum"
+                + (f" carried to {n_col} elements per arm (RefinedStart)" if n_col != 2 else ""),
+                "status": solc.status,
+                "iterations": solc.iterations,
+                "solve_seconds": solc.solve_seconds,
+                "build_seconds": build,
+                "heights": hc.tolist(),
                 "nl_variables": solc.info.get("nl_variables"),
                 "mass_final": beam_mass(ccase.scara, hc),
                 "max_stress_ratio": float(stress_ratio(ccase.scara, solc.states, hc).max()),
@@ -500,23 +648,52 @@ def main(argv=None) -> int:
         write_summary(out, summary)
 
     # -- the resolved problem (issue 14) -----------------------------------------------------------------
-    entries = [dict(label=f"published-style ({case.scara.system.n_parameters // 2} el./arm, implicit Euler {cfg['dt']:g} s, marker): "
-                          f"{m_final:.4f} kg", scara=case.scara, t=sol2.t, X=sol2.states, heights=h)]
+    entries = [
+        dict(
+            label=f"published-style ({case.scara.system.n_parameters // 2} el./arm, implicit Euler "
+                  f"{cfg['dt']:g} s, marker): "
+            f"{m_final:.4f} kg",
+            scara=case.scara,
+            t=sol2.t,
+            X=sol2.states,
+            heights=h,
+        )
+    ]
     resolved_ok = True
     if args.resolved:
-        rcase, rnlp, solr, rbuild = run_resolved(sol1.node_values, np.full(4, 0.02), k=cfg["k"], max_iter=args.resolved_iter,
-                                                 tol=cfg["tol"], gravity=args.gravity, scara_kwargs=scara_kwargs,
-                                                 elements_per_arm=args.resolved_elements, dt=args.resolved_dt,
-                                                 macro=args.resolved_macro, scheme=args.resolved_scheme, h_max=args.resolved_hmax)
+        rcase, rnlp, solr, rbuild = run_resolved(
+            sol1.node_values,
+            np.full(4, 0.02),
+            k=cfg["k"],
+            max_iter=args.resolved_iter,
+            tol=cfg["tol"],
+            gravity=args.gravity,
+            scara_kwargs=scara_kwargs,
+            elements_per_arm=args.resolved_elements,
+            dt=args.resolved_dt,
+            macro=args.resolved_macro,
+            scheme=args.resolved_scheme,
+            h_max=args.resolved_hmax,
+        )
         hr = np.asarray(solr.xi, dtype=float)
         rcfg = solr.info["resolved_settings"]
         _, cr = rnlp.values(rnlp.join(solr.node_values, hr))
         resolved_ok = solr.status == "optimal"
         summary["resolved"] = {
-            "settings": rcfg, "gravity_in_plane": args.gravity, "status": solr.status, "iterations": solr.iterations,
-            "solve_seconds": solr.solve_seconds, "build_seconds": rbuild, "n_variables": rnlp.nz, "n_constraints": rnlp.nc,
-            "heights": hr.tolist(), "mass_final": beam_mass(rcase.scara, hr), "max_ks": 1.0 + float(cr[4:].max()),
-            "final_defect": solr.info.get("final_defect"), "gradient_mode": solr.info.get("gradient"), "timers": solr.info.get("timers"),
+            "settings": rcfg,
+            "gravity_in_plane": args.gravity,
+            "status": solr.status,
+            "iterations": solr.iterations,
+            "solve_seconds": solr.solve_seconds,
+            "build_seconds": rbuild,
+            "n_variables": rnlp.nz,
+            "n_constraints": rnlp.nc,
+            "heights": hr.tolist(),
+            "mass_final": beam_mass(rcase.scara, hr),
+            "max_ks": 1.0 + float(cr[4:].max()),
+            "final_defect": solr.info.get("final_defect"),
+            "gradient_mode": solr.info.get("gradient"),
+            "timers": solr.info.get("timers"),
         }
         solr.save(out / "resolved.json")
         write_summary(out, summary)
@@ -528,13 +705,26 @@ def main(argv=None) -> int:
                                     scheme=rcfg["scheme"], gravity=args.gravity, return_trajectory=True,
                                     scara_kwargs={k: v for k, v in scara_kwargs.items() if k != "gravity"})
         summary["resolved"]["verification"] = ver_r
-        summary["resolved"]["verified_vs_constrained_stress"] = ver_r["max_stress_ratio"] / summary["resolved"]["max_ks"]
+        summary["resolved"]["verified_vs_constrained_stress"] = (
+            ver_r["max_stress_ratio"] / summary["resolved"]["max_ks"]
+        )
         write_summary(out, summary)
-        say(f"resolved, verified ({ver_r['elements_per_arm']} el./arm, dt = {ver_r['dt']:g} s, {ver_r['scheme']}): {ver_r['verdict']}; "
+        say(
+            f"resolved, verified ({ver_r['elements_per_arm']} el./arm, dt = {ver_r['dt']:g} s, "
+            f"{ver_r['scheme']}): {ver_r['verdict']}; "
             f"TCP defect {ver_r['tcp_defect']['position']:.3g} m / {ver_r['tcp_defect']['velocity']:.3g} m/s, "
-            f"max stress ratio {ver_r['max_stress_ratio']:.4g}" + "".join(f"\n  - {r}" for r in ver_r["reasons"]))
-        entries.append(dict(label=f"resolved ({rcfg['elements_per_arm']} el./arm, {rcfg['scheme']} {rcfg['dt']:g} s, KS): "
-                                  f"{summary['resolved']['mass_final']:.4f} kg", scara=rcase.scara, t=solr.t, X=solr.states, heights=hr))
+            f"max stress ratio {ver_r['max_stress_ratio']:.4g}" + "".join(f"\n  - {r}" for r in ver_r["reasons"])
+        )
+        entries.append(
+            dict(
+                label=f"resolved ({rcfg['elements_per_arm']} el./arm, {rcfg['scheme']} {rcfg['dt']:g} s, KS): "
+                f"{summary['resolved']['mass_final']:.4f} kg",
+                scara=rcase.scara,
+                t=solr.t,
+                X=solr.states,
+                heights=hr,
+            )
+        )
 
     if not args.no_figures:
         summary["figures"] = figures(out, case.scara, sol1, sol2, nlp2)
@@ -554,7 +744,11 @@ def main(argv=None) -> int:
         {"quantity": "simulation alone [s]", "paper": None, "here": gt["simulation"]},
     ]
     say(format_table(rows, ["quantity", "paper", "here"]))
-    say("heights [mm]:", np.round(1e3 * h, 3).tolist(), f"status {sol2.status}, {summary['total_seconds']:.0f} s in total")
+    say(
+        "heights [mm]:",
+        np.round(1e3 * h, 3).tolist(),
+        f"status {sol2.status}, {summary['total_seconds']:.0f} s in total",
+    )
     return 0 if (sol1.status == "optimal" and sol2.status == "optimal" and resolved_ok) else 1
 
 

@@ -91,7 +91,7 @@ def element_chains(counts, args, out):
             continue
         chains.setdefault(rec["parameters"]["guess"], []).append((rec, results.solution(rec)))
     for name, chain in chains.items():
-        for rec, sol in chain:
+        for rec, _sol in chain:
             extra = rec["record"]
             say(f"  {name}, {rec['parameters']['elements_per_arm']} element(s) per arm: tf = {rec['tf']} s "
                 f"({rec['status']}, nfe {extra.get('nfe')}, iterations per mesh {extra.get('iterations_per_mesh')})")
@@ -174,17 +174,24 @@ def main(argv=None) -> int:
         for rec, sol in chains[best_name]:
             N = rec["parameters"]["elements_per_arm"]
             extra = rec["record"]
-            table.append({
-                "elements_per_arm": N, "states": extra.get("states"), "tf": rec["tf"], "status": rec["status"],
-                "branch": extra.get("branch"), "nfe": extra.get("nfe"), "mesh_converged": extra.get("mesh_converged", False),
-                "meshes": extra.get("meshes", []),
-                "iterations": [st["iterations"] for st in extra.get("meshes", [])],
-                "build_seconds": extra.get("build_seconds_all_meshes"),
-                "handover_seconds": extra.get("handover_seconds_all_meshes"),
-                "solve_seconds": extra.get("solve_seconds_all_meshes"),
-                "wall_seconds": rec["wall_seconds"],
-                "deviation_percent": None if rec["tf"] is None else 100 * (rec["tf"] - PUBLISHED_TF) / PUBLISHED_TF,
-            })
+            table.append(
+                {
+                    "elements_per_arm": N,
+                    "states": extra.get("states"),
+                    "tf": rec["tf"],
+                    "status": rec["status"],
+                    "branch": extra.get("branch"),
+                    "nfe": extra.get("nfe"),
+                    "mesh_converged": extra.get("mesh_converged", False),
+                    "meshes": extra.get("meshes", []),
+                    "iterations": [st["iterations"] for st in extra.get("meshes", [])],
+                    "build_seconds": extra.get("build_seconds_all_meshes"),
+                    "handover_seconds": extra.get("handover_seconds_all_meshes"),
+                    "solve_seconds": extra.get("solve_seconds_all_meshes"),
+                    "wall_seconds": rec["wall_seconds"],
+                    "deviation_percent": None if rec["tf"] is None else 100 * (rec["tf"] - PUBLISHED_TF) / PUBLISHED_TF,
+                }
+            )
             if sol is not None:
                 sol.save(out / f"solution_N{N}")
             if rec["status"] != "optimal":
@@ -217,9 +224,23 @@ def main(argv=None) -> int:
     say(format_table(runs, ["guess", "branch", "tf", "deviation_percent", "status", "nfe", "solve_seconds"],
                      ["start", "branch", "tf [s]", "vs 3.7289 [%]", "status", "nfe", "solve [s]"]))
     say("")
-    say(format_table([{**r, "iterations": "/".join(map(str, r["iterations"]))} for r in table],
-                     ["elements_per_arm", "states", "tf", "status", "branch", "nfe", "iterations", "solve_seconds", "wall_seconds"],
-                     ["N", "states", "tf [s]", "status", "branch", "nfe", "iterations per mesh", "solve [s]", "wall [s]"]))
+    say(
+        format_table(
+            [{**r, "iterations": "/".join(map(str, r["iterations"]))} for r in table],
+            [
+                "elements_per_arm",
+                "states",
+                "tf",
+                "status",
+                "branch",
+                "nfe",
+                "iterations",
+                "solve_seconds",
+                "wall_seconds",
+            ],
+            ["N", "states", "tf [s]", "status", "branch", "nfe", "iterations per mesh", "solve [s]", "wall [s]"],
+        )
+    )
     summary.update({
         "tf": best.tf, "status": best.status, "iterations": best.iterations, "build_seconds": best.build_seconds,
         "handover_seconds": best.handover_seconds, "solve_seconds": best.solve_seconds, "objective": best.objective,
@@ -250,7 +271,9 @@ def main(argv=None) -> int:
         path = write_summary(out, summary)
     say(f"\nfinest: {table[-1]['elements_per_arm']} element(s) per arm, tf = {best.tf:.5f} s ({best.status}; "
         f"published {PUBLISHED_TF} s, a different local optimum); wrote {path}")
-    return exit_code([best]) if all(r["status"] == "optimal" and (r["mesh_converged"] or args.quick) for r in table) else 1
+    return (
+        exit_code([best]) if all(r["status"] == "optimal" and (r["mesh_converged"] or args.quick) for r in table) else 1
+    )
 
 
 if __name__ == "__main__":

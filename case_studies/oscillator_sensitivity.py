@@ -92,13 +92,19 @@ def main(argv=None) -> int:
     zero_after = {f"h{j}": bool(np.all(R[e * j + 1 :, j, :] == 0.0)) for j in range(PAPER_M + 1)}
 
     say(f"one-mass oscillator, explicit Euler dt = {dt:g} s, nodes u = {list(PAPER_NODES)}, M = {PAPER_M}")
-    say(f"h = c x + d v - f_max at t = {nlp.grid.macro_t.tolist()} s: {np.round(h, 6).tolist()} (f_max = {args.f_max} N)")
+    say(
+        f"h = c x + d v - f_max at t = {nlp.grid.macro_t.tolist()} s: {np.round(h, 6).tolist()} (f_max = "
+        f"{args.f_max} N)"
+    )
     say("dh/du (rows h_0..h_2, columns u_0..u_2):")
     for name in ("adjoint", "forward", "fd_central", "fd_forward"):
         say(f"  {name:10s} " + "  ".join("[" + ", ".join(f"{v: .9f}" for v in row) + "]" for row in grads[name]))
     mrd = rel(grads["fd_central"], grads["adjoint"])
-    say(f"max relative difference adjoint vs central FD: {mrd:.2e}; vs forward FD: {rel(grads['fd_forward'], grads['adjoint']):.2e}; "
-        f"adjoint vs forward mode: {rel(grads['forward'], grads['adjoint']):.2e}")
+    say(
+        f"max relative difference adjoint vs central FD: {mrd:.2e}; vs forward FD: "
+        f"{rel(grads['fd_forward'], grads['adjoint']):.2e}; "
+        f"adjoint vs forward mode: {rel(grads['forward'], grads['adjoint']):.2e}"
+    )
     say(f"adjoint rows exactly zero after t_j: {zero_after}")
     out = Path(args.out)
     fig = plot_adjoints(nlp.grid.t, R, nlp.grid.macro_t, out / "adjoint_variables.png")

@@ -29,8 +29,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from pyomo_ancf.adjoint import AdjointGradient, FiniteDifferenceGradient, ForwardGradient
 from pyomo_ancf.case_study import format_table, int_at_least, output_directory, positive_float, say
 from pyomo_ancf.controls import CubicSpline, PenaltyBounds
@@ -143,8 +141,11 @@ def main(argv=None) -> int:
     ap.add_argument("--k", type=int_at_least(2), default=50, help="spline nodes per control (default 50)")
     ap.add_argument("--gradient", choices=("adjoint", "forward", "fd"), default="adjoint")
     ap.add_argument("--out", type=output_directory, default="results/rigid_scara_shooting")
-    ap.add_argument("--quick", action="store_true",
-                    help="k = 5 only (measured on the 2-core machine: 15 s wall, 89 s while other jobs held both cores)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="k = 5 only (measured on the 2-core machine: 15 s wall, 89 s while other jobs held both cores)",
+    )
     ap.add_argument("--table", action="store_true", help="Publication I, Table 1: adjoint vs FD at k = 5 and 50")
     ap.add_argument("--tol", type=positive_float, default=1e-8, help="Ipopt tol (default 1e-8)")
     ap.add_argument("--max-iter", type=int_at_least(0), default=3000)

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -56,7 +55,10 @@ def spline_continuation(k_target, collocation, options, ks=CONTINUATION, bounds=
     chain = [k for k in ks if k < k_target] + [k_target]
 
     def report(k, sol):
-        log(f"  spline k = {k:3d}: tf = {sol.tf:.5f} s  ({sol.status}, {sol.iterations} iterations, {sol.solve_seconds:.1f} s)")
+        log(
+            f"  spline k = {k:3d}: tf = {sol.tf:.5f} s  ({sol.status}, {sol.iterations} iterations, "
+            f"{sol.solve_seconds:.1f} s)"
+        )
 
     return continuation([(k, make_problem("spline", bounds, k)) for k in chain], collocation, LinearGuess(), options,
                         report=report)
@@ -85,9 +87,14 @@ def table_chain(ks, args, out):
     for rec in results.records:
         sol = results.solution(rec)
         if sol is None:
-            raise SystemExit(f"spline k = {rec['parameters']['k']}: {rec['status']}: {rec.get('error') or rec.get('message')}")
-        say(f"  spline k = {rec['parameters']['k']:3d}: tf = {sol.tf:.5f} s  ({sol.status}, {sol.iterations} iterations, "
-            f"{sol.solve_seconds:.1f} s)")
+            raise SystemExit(
+                f"spline k = {rec['parameters']['k']}: {rec['status']}: {rec.get('error') or rec.get('message')}"
+            )
+        say(
+            f"  spline k = {rec['parameters']['k']:3d}: tf = {sol.tf:.5f} s  ({sol.status}, {sol.iterations} "
+            "iterations, "
+            f"{sol.solve_seconds:.1f} s)"
+        )
         sols.append(sol)
     return sols
 
@@ -123,7 +130,7 @@ def verify_into(summary, sol, problem, out):
     try:
         from pyomo_ancf.verification import plot_verification, verify
     except ImportError as err:  # the shooting side is not installed in this checkout
-        raise SystemExit(f"--verify needs pyomo_ancf.verification: {err}")
+        raise SystemExit(f"--verify needs pyomo_ancf.verification: {err}") from err
     report = verify(sol, problem)
     summary["verification"] = report.as_dict()
     plot_verification(report, out / "verification.png")
@@ -224,7 +231,12 @@ def main(argv=None) -> int:
     try:
         figures(out, sols, labels, problem)
         if args.verify:
-            verify_into(summary, sols[0], problem if not (args.demo or args.table) else make_problem("spline", "penalty", top["k"]), out)
+            verify_into(
+                summary,
+                sols[0],
+                problem if not (args.demo or args.table) else make_problem("spline", "penalty", top["k"]),
+                out,
+            )
     finally:
         path = write_summary(out, summary)
     say(f"\nwrote {path} and figures in {out}")

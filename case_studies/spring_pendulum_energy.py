@@ -71,7 +71,8 @@ def discrete_run(k, gradient, dt, M, options, fd_central=False, log=say):
     }
     log(
         f"  k = {k:2d} {row['gradient']:>8s}: {sol.status}, {sol.iterations} iterations, {sol.solve_seconds:6.1f} s, "
-        f"energy {sol.objective:.6f}, max |q|/l_max {row['max_length']:.7f} (all steps {row['max_length_all_steps']:.7f}), "
+        f"energy {sol.objective:.6f}, max |q|/l_max {row['max_length']:.7f} (all steps "
+        f"{row['max_length_all_steps']:.7f}), "
         f"final defect {row['final_defect']:.1e}"
     )
     return sol, row
@@ -146,7 +147,13 @@ def plot_length(sols, labels, path):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    ap.add_argument("--k", type=int_at_least(2), nargs="+", default=None, help="spline nodes per control (default 10 20; --quick: 4)")
+    ap.add_argument(
+        "--k",
+        type=int_at_least(2),
+        nargs="+",
+        default=None,
+        help="spline nodes per control (default 10 20; --quick: 4)",
+    )
     ap.add_argument("--gradient", nargs="+", default=["adjoint", "fd"], choices=["adjoint", "fd", "forward", "auto"])
     ap.add_argument(
         "--fd", choices=["central", "forward"], default="central",
@@ -155,7 +162,9 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--max-iter", type=int_at_least(0), default=3000, help="Ipopt max_iter")
     ap.add_argument("--collocation", action="store_true", help="also solve by Pyomo.DAE collocation")
-    ap.add_argument("--nfe", type=int_at_least(1), default=None, help="collocation finite elements (default 100; --quick: 25)")
+    ap.add_argument(
+        "--nfe", type=int_at_least(1), default=None, help="collocation finite elements (default 100; --quick: 25)"
+    )
     ap.add_argument("--quick", action="store_true", help="k = 4, dt = 10 ms, M = 50")
     ap.add_argument("--tol", type=positive_float, default=1e-8, help="Ipopt tol")
     ap.add_argument("--out", type=output_directory, default="results/spring_pendulum_energy")
@@ -196,8 +205,22 @@ def main(argv=None) -> int:
     finally:
         if runs:
             say("")
-            say(format_table(runs, ["k", "gradient", "status", "iterations", "solve_seconds", "published_seconds", "energy",
-                                    "max_length", "final_defect"]))
+            say(
+                format_table(
+                    runs,
+                    [
+                        "k",
+                        "gradient",
+                        "status",
+                        "iterations",
+                        "solve_seconds",
+                        "published_seconds",
+                        "energy",
+                        "max_length",
+                        "final_defect",
+                    ],
+                )
+            )
         if sols:
             plot_controls(sols, out / "controls.png", [-U_MAX] * 3, [U_MAX] * 3, labels=labels, units=["N"] * 3,
                           title="energy-optimal controls (dots: spline nodes)")

@@ -18,13 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: Paths being rewritten on other branches, left out here (not in the config) until
 #: those rewrites are merged and cleaned; remove an entry once its path is clean.
 PENDING = (
-    "pyomo_ancf/adjoint",
-    "pyomo_ancf/discrete",
-    "pyomo_ancf/transcription/shooting.py",
     "pyomo_ancf/transcription/collocation.py",
     "pyomo_ancf/solver.py",
-    "pyomo_ancf/study",
-    "case_studies",
 )
 
 

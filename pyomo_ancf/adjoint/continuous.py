@@ -52,8 +52,8 @@ from __future__ import annotations
 
 import time
 import weakref
-from dataclasses import dataclass, field
-from typing import Optional, Union
+from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 import sympy as sp
@@ -64,7 +64,6 @@ from pyomo_ancf.gradients import GradientMethod as _GradientMethod
 from pyomo_ancf.simulation import (
     Adaptive,
     PiecewiseDense,
-    RK4,
     SampledSignal,
     Trajectory,
     integrate_piecewise,
@@ -251,7 +250,9 @@ class DecisionLayout:
         if self.free_tf:
             lo[0], hi[0] = pb.tf_bounds
         # on a piecewise-constant control the values are the control: bounding them is exact
-        if isinstance(pb.bounds, HardBounds) and (pb.bounds.where == "nodes" or isinstance(pb.control, PiecewiseConstant)):
+        if isinstance(pb.bounds, HardBounds) and (
+            pb.bounds.where == "nodes" or isinstance(pb.control, PiecewiseConstant)
+        ):
             lo[self.nodes_slice] = np.repeat(pb.u_lower, self.nb)
             hi[self.nodes_slice] = np.repeat(pb.u_upper, self.nb)
         if self.n_design:
@@ -633,7 +634,6 @@ def batched_adjoint_gradients(problem, trajectory, integrator, cost: Optional[Ru
         order = range(nseg - 1, -1, -1)
         t0 = np.concatenate([grids[i][1:][::-1] for i in order])  # where each step starts (later time)
         h = np.concatenate([(grids[i][:-1] - grids[i][1:])[::-1] for i in order])  # < 0
-        seg_of = np.concatenate([np.full(grids[i].size - 1, i) for i in order])
         S = h.size
         T_st = t0[:, None] + Cn[None, :] * h[:, None]  # (S, ns) stage times
         T_end = t0 + h  # the 13th stage of the error estimate
@@ -706,7 +706,9 @@ def batched_adjoint_gradients(problem, trajectory, integrator, cost: Optional[Ru
             wts = (h[:, None] * Bw[None, :]).reshape(-1)
             k = S * ns
             Wq = Wi.reshape(k, n, c)
-            pick = lambda A_, d: A_.reshape((S, ns + 1) + A_.shape[1:])[:, :ns].reshape((k,) + A_.shape[1:])
+            def pick(A_, d, S=S, k=k):
+                return A_.reshape((S, ns + 1) + A_.shape[1:])[:, :ns].reshape((k,) + A_.shape[1:])
+
             fu_, lu_, f_, l_ = pick(fu, 2), pick(lu, 1), pick(f, 1), pick(l, 0)
             Bq = Bs[:, :ns].reshape(k, nb)
             aU = np.einsum("pnm,pnc->pcm", fu_, Wq)

@@ -198,7 +198,10 @@ class CompiledDynamics:
 
     # -- single point -----------------------------------------------------
     def _point_functions(self, xi):
-        """The dynamics' own single-state ``(f, f_x)`` for ``xi`` (``point_functions``), if it has them; cached per ``xi``."""
+        """The dynamics' own single-state ``(f, f_x)`` for ``xi`` (``point_functions``), if it has them.
+
+        Cached per ``xi``.
+        """
         maker = getattr(self.dynamics, "point_functions", None)
         if maker is None:
             return None

@@ -498,7 +498,9 @@ class Trapezoidal(_OneStep):
 
     def simulate(self, cd, x0, U, xi, dt):
         if self.newton == "modified":
-            return _modified_newton_euler(self, cd, x0, U, xi, dt, trapezoidal=True, theta=MODIFIED_NEWTON_THETA_TRAPEZOIDAL)
+            return _modified_newton_euler(
+                self, cd, x0, U, xi, dt, trapezoidal=True, theta=MODIFIED_NEWTON_THETA_TRAPEZOIDAL
+            )
         N = U.shape[0] - 1
         X = np.empty((N + 1, cd.n))
         X[0] = x0
@@ -519,7 +521,9 @@ class Trapezoidal(_OneStep):
 
     def discrete_map(self, cd, x_i, x_next, u_i, u_next, xi, dt):
         x_i, x_next = np.asarray(x_i, float), np.asarray(x_next, float)
-        return x_i + 0.5 * dt * (cd.rhs(x_i, np.asarray(u_i, float), xi) + cd.rhs(x_next, np.asarray(u_next, float), xi))
+        return x_i + 0.5 * dt * (
+            cd.rhs(x_i, np.asarray(u_i, float), xi) + cd.rhs(x_next, np.asarray(u_next, float), xi)
+        )
 
     def map_partials(self, cd, x_i, x_next, u_i, u_next, xi, dt):
         _, fx0, fu0, fp0 = _single(cd, x_i, u_i, xi)

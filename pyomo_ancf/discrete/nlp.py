@@ -150,7 +150,8 @@ class DiscreteShooting:
     def __post_init__(self):
         if not isinstance(self.scheme, _SCHEME_TYPES):
             raise ValueError(
-                f"DiscreteShooting.scheme: expected ExplicitEuler(), ImplicitEuler() or Trapezoidal(), got {self.scheme!r}"
+                "DiscreteShooting.scheme: expected ExplicitEuler(), ImplicitEuler() or Trapezoidal(), got "
+                f"{self.scheme!r}"
             )
         if self.quadrature not in QUADRATURES:
             raise ValueError(f"DiscreteShooting.quadrature: expected one of {QUADRATURES}, got {self.quadrature!r}")
@@ -291,7 +292,9 @@ class DiscreteShootingNLP(CallbackNLP):
         """``(xi (p,), nodes (m, k))`` from ``z (nz,)``; ``xi`` is the nominal value unless ``design``."""
         z = np.asarray(z, dtype=float).reshape(-1)
         if z.size != self.nz:
-            raise ValueError(f"z: expected {self.nz} variables ({self.n_xi} design + {self.m} x {self.k} nodes), got {z.size}")
+            raise ValueError(
+                f"z: expected {self.nz} variables ({self.n_xi} design + {self.m} x {self.k} nodes), got {z.size}"
+            )
         xi = z[: self.n_xi].copy() if self.problem.design else self.problem.xi.copy()
         return xi, z[self.n_xi :].reshape(self.m, self.k)
 
@@ -457,7 +460,9 @@ class DiscreteShootingNLP(CallbackNLP):
     def _sensitivities(self, tr, cache):
         if "sens" not in cache:
             t0 = time.perf_counter()
-            cache["sens"] = self.scheme.sensitivities(self.cd, tr.X, tr.U, tr.xi, self.grid.dt, need_xi=self.problem.design)
+            cache["sens"] = self.scheme.sensitivities(
+                self.cd, tr.X, tr.U, tr.xi, self.grid.dt, need_xi=self.problem.design
+            )
             self._tick("sensitivity", t0)
         return cache["sens"]
 
@@ -641,12 +646,15 @@ class DiscreteShootingNLP(CallbackNLP):
         R = -MU
         if sens.D is not None:
             # R_{i+1} D_i = -mu_{i+1}  ->  solve D_i^T R_{i+1}^T = -mu_{i+1}^T
-            R[1:] = np.linalg.solve(np.transpose(sens.D, (0, 2, 1)), np.transpose(-MU[1:], (0, 2, 1))).transpose(0, 2, 1)
+            R[1:] = np.linalg.solve(np.transpose(sens.D, (0, 2, 1)), np.transpose(-MU[1:], (0, 2, 1))).transpose(
+                0, 2, 1
+            )
         return R
 
     # -- solving ----------------------------------------------------------------
     def initial_z(self, initial_guess=None) -> np.ndarray:
-        """``z0`` from None (zero nodes, nominal xi), a Solution / guess with ``node_values``, nodes ``(m, k)`` or ``z``."""
+        """``z0`` from None (zero nodes, nominal xi), a Solution or guess with ``node_values``,
+        nodes ``(m, k)`` or ``z``."""
         if initial_guess is None:
             return self.join(np.zeros((self.m, self.k)))
         if isinstance(initial_guess, Solution):
@@ -666,7 +674,10 @@ class DiscreteShootingNLP(CallbackNLP):
             return self.join(arr)
         if arr.size == self.nz:
             return arr.reshape(-1).copy()
-        raise ProblemError(f"initial_guess: expected None, a Solution, nodes {(self.m, self.k)} or z ({self.nz},), got shape {arr.shape}")
+        raise ProblemError(
+            f"initial_guess: expected None, a Solution, nodes {(self.m, self.k)} or z ({self.nz},), got shape "
+            f"{arr.shape}"
+        )
 
     def solve(self, initial_guess=None, options: IpoptOptions | None = None) -> Solution:
         """Solve with Ipopt (limited-memory Hessian) from ``initial_guess``; returns a :class:`Solution`.

@@ -235,7 +235,8 @@ class RandomStarts(ParameterSet):
         return [[p] for p in self.points()]
 
     def __repr__(self):
-        return f"RandomStarts(n={self.n}, seed={self.seed}, uniform={self.uniform}, choice={self.choice}, fixed={self.fixed})"
+        return (f"RandomStarts(n={self.n}, seed={self.seed}, uniform={self.uniform}, choice={self.choice}, "
+                f"fixed={self.fixed})")
 
 
 class Chain(ParameterSet):
@@ -420,7 +421,8 @@ class Study:
             raise StudyError(f"Study {self.name!r}: run must be a function of the parameters, got {_short(self.run)}")
         if not isinstance(self.parameters, ParameterSet):
             raise StudyError(
-                f"Study {self.name!r}: parameters must be a Grid, ListOf, RandomStarts or Chain, got {_short(self.parameters)}"
+                f"Study {self.name!r}: parameters must be a Grid, ListOf, RandomStarts or Chain, got "
+                f"{_short(self.parameters)}"
             )
         if self.kind not in ("table", "multistart"):
             raise StudyError(f"Study {self.name!r}: kind must be 'table' or 'multistart', got {self.kind!r}")

@@ -74,7 +74,11 @@ def csv_text(results) -> str:
     rs = rows(results, extras)
     cols = ["run", *parameter_names(results.records), *COLUMNS, "solve_seconds", "cpu_seconds", *extras, "error", "key"]
     for row, r in zip(rs, results.records):
-        row["solve_seconds"], row["cpu_seconds"], row["key"] = r.get("solve_seconds"), r.get("cpu_seconds"), r.get("key")
+        row["solve_seconds"], row["cpu_seconds"], row["key"] = (
+            r.get("solve_seconds"),
+            r.get("cpu_seconds"),
+            r.get("key"),
+        )
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
@@ -142,7 +146,10 @@ def cluster_optima(records, rtol: float = 1e-3, labels=("branch",)) -> list:
 
 
 def optima_text(optima, n_starts: int) -> str:
-    rs = [{"optimum": k + 1, **o.as_dict(), "runs": ", ".join(map(str, o.as_dict()["runs"]))} for k, o in enumerate(optima)]
+    rs = [
+        {"optimum": k + 1, **o.as_dict(), "runs": ", ".join(map(str, o.as_dict()["runs"]))}
+        for k, o in enumerate(optima)
+    ]
     cols = ["optimum", "objective", "tf", "count", *sorted({k for o in optima for k in o.labels}), "best_run", "runs"]
     reached = sum(o.count for o in optima)
     return (f"{len(optima)} distinct local optim{'um' if len(optima) == 1 else 'a'} "

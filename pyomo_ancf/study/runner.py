@@ -148,7 +148,7 @@ def run_unit(task: UnitTask, emit=None) -> list:
         run = pickle.loads(run)
     stop = pickle.loads(task.stop) if isinstance(task.stop, bytes) else task.stop
     records, start, stopped = [], None, False
-    for i, (params, key) in enumerate(zip(task.steps, task.keys)):
+    for params, key in zip(task.steps, task.keys):
         rec = None if stopped else store.complete(key, task.redo)
         if rec is not None:
             # a finished step of an interrupted chain: reuse it (and its warm start)
@@ -410,7 +410,9 @@ def connect(scheduler=None, workers=None, timeout: float = 10.0, n_tasks=None):
         except (OSError, TimeoutError) as err:
             raise StudyError(f"cannot reach the Dask scheduler at {scheduler!r} within {timeout:g} s: {err}") from None
         except Exception as err:
-            raise StudyError(f"cannot connect to the Dask scheduler at {scheduler!r}: {type(err).__name__}: {err}") from None
+            raise StudyError(
+                f"cannot connect to the Dask scheduler at {scheduler!r}: {type(err).__name__}: {err}"
+            ) from None
         return client, None
     n = int(workers) if workers else machine_cores()
     if n_tasks is not None:

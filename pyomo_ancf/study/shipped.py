@@ -250,7 +250,11 @@ def sizing_choice(marker: float = 0.0, poisson: str = "centerline", nu: float = 
     from pyomo_ancf.models.sizing import SIGMA_MAX, beam_mass, control_stage, sizing_problem
     from pyomo_ancf.solver import IpoptOptions
 
-    cfg = dict(dt=0.01, macro=10, k=4, iter1=100, iter2=200) if quick else dict(dt=0.001, macro=100, k=21, iter1=200, iter2=300)
+    cfg = (
+        dict(dt=0.01, macro=10, k=4, iter1=100, iter2=200)
+        if quick
+        else dict(dt=0.001, macro=100, k=21, iter1=200, iter2=300)
+    )
 
     def ipopt(max_iter):
         return IpoptOptions(tol=1e-6, acceptable_tol=1e-4, max_iter=max_iter, hessian_approximation="limited-memory",

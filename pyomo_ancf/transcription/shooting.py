@@ -99,7 +99,9 @@ class Shooting:
     def transcribe(self, problem: OptimalControlProblem) -> "ShootingNLP":
         return ShootingNLP(problem, self)
 
-    def solve(self, problem: OptimalControlProblem, initial_guess=None, options: IpoptOptions | None = None) -> Solution:
+    def solve(
+        self, problem: OptimalControlProblem, initial_guess=None, options: IpoptOptions | None = None
+    ) -> Solution:
         """Solve with Ipopt; see :meth:`ShootingNLP.solve`."""
         return self.transcribe(problem).solve(initial_guess, options)
 
@@ -273,7 +275,7 @@ class ShootingNLP(CallbackNLP):
             options = options.replace(
                 extra={**options.extra, "limited_memory_max_history": int(self.settings.lbfgs_history)}
             )
-        lay, pb = self.layout, self.problem
+        lay = self.layout
         z0 = self.initial_point(initial_guess)
         self.trial_values(z0)  # a start that cannot be simulated raises here, saying where it broke
         choice = {}
@@ -320,7 +322,13 @@ class ShootingNLP(CallbackNLP):
         tau = np.linspace(0.0, 1.0, self.settings.output_points)
         integ = self.settings.adjoint_integrator or self.settings.integrator
         ev = evaluate(
-            pb, z, layout=lay, integrator=self.settings.integrator, with_gradient=False, cost=self.cost, keep_adjoint=True
+            pb,
+            z,
+            layout=lay,
+            integrator=self.settings.integrator,
+            with_gradient=False,
+            cost=self.cost,
+            keep_adjoint=True,
         )
         traj = ev.trajectory
         adj, _, _ = solve_adjoints(pb, traj, integ, gradients=False, cost=self.cost)
