@@ -443,8 +443,8 @@ class CollocationModel:
         m, pb = self.model, self.problem
         n, mc = pb.n_states, pb.n_controls
         tau = self.tau
-        X = np.array([[pyo.value(m.x[float(t), i]) for i in range(n)] for t in tau])
-        U = np.array([[pyo.value(m.u[float(t), j]) for j in range(mc)] for t in tau]).reshape(tau.size, mc)
+        X = _values(m.x, tau, n)
+        U = _values(m.u, tau, mc)
         if isinstance(pb.control, FreeControl):
             # values at inactive points are not part of the NLP: take the neighbouring active value
             act = np.flatnonzero(self.active)
@@ -564,20 +564,119 @@ def _keep_rows_of_used_derivatives(m) -> None:
                     row.activate()
 
 
+def _values(comp, tau, width) -> np.ndarray:
+    """``comp[t, i]`` at every point ``t`` of ``tau`` and ``i < width`` as an array ``(len(tau), width)``.
+
+    Var entries are read directly (an unset one raises like ``pyo.value``), Expressions evaluated.
+    """
+    import pyomo.environ as pyo
+
+    out = np.empty((len(tau), width))
+    for r, t in enumerate(tau.tolist()):
+        for i in range(width):
+            c = comp[t, i]
+            v = c.value if c.is_variable_type() else None
+            out[r, i] = pyo.value(c) if v is None else v
+    return out
+
+
 def _assign_from_equations(con) -> None:
     """Set the left-hand Var of each ``var == expression`` row of ``con`` to the expression's value.
 
     Rows are taken in the order of their index, so that a row may use a Var set by an
-    earlier one (Legendre's element-end states chain along the mesh).
+    earlier one (Legendre's element-end states chain along the mesh).  Rows whose
+    right-hand sides are linear in Vars that no row sets (the derivative rows of
+    ``dae.collocation``) are evaluated at once, as one sparse product (:class:`_LinearRows`).
     """
     import pyomo.environ as pyo
 
     if con is None:
         return
-    for k in sorted(con.keys()):
+    keys = sorted(con.keys())
+    fast = _LinearRows.of(con, keys)
+    if fast is not None and fast.assign():
+        return
+    for k in keys:
         lhs, rhs = con[k].expr.args
         if not lhs.fixed:
             lhs.set_value(float(pyo.value(rhs)))
+
+
+class _LinearRows:
+    """Rows ``lhs_r == sum_c a_rc v_c + b_r`` of one Constraint, read once into index arrays.
+
+    The structure is kept on the Constraint (``_pyomo_ancf_linear_rows``) and reused
+    while every row still holds the expression it was read from; a row that is not a
+    plain linear sum of Vars, or a Var that is both set and read, means no fast path.
+    """
+
+    __slots__ = ("exprs", "lhs", "vars", "rows", "cols", "coefs", "const")
+
+    @classmethod
+    def of(cls, con, keys):
+        from pyomo.core.expr.numeric_expr import LinearExpression, MonomialTermExpression
+
+        cached = getattr(con, "_pyomo_ancf_linear_rows", None)
+        rows = [con[k] for k in keys]
+        if cached is not None and len(cached.exprs) == len(rows) and all(
+            r.expr is e for r, e in zip(rows, cached.exprs)
+        ):
+            return cached
+        self = cls()
+        self.exprs = [r.expr for r in rows]
+        self.lhs, self.vars = [], []
+        col_of = {}
+        r_idx, c_idx, coefs, const = [], [], [], np.zeros(len(rows))
+        for r, expr in enumerate(self.exprs):
+            lhs, rhs = expr.args
+            if not getattr(lhs, "is_variable_type", lambda: False)():
+                return None
+            self.lhs.append(lhs)
+            if type(rhs) is LinearExpression:
+                terms = rhs.args
+            elif type(rhs) is MonomialTermExpression:
+                terms = (rhs,)
+            else:
+                return None
+            for term in terms:
+                if type(term) is MonomialTermExpression:
+                    a, v = term.args
+                elif getattr(term, "is_variable_type", lambda: False)():
+                    a, v = 1.0, term
+                elif type(term) in (int, float):
+                    const[r] += term
+                    continue
+                else:
+                    return None
+                if type(a) not in (int, float):
+                    return None
+                c = col_of.get(id(v))
+                if c is None:
+                    c = col_of[id(v)] = len(self.vars)
+                    self.vars.append(v)
+                r_idx.append(r)
+                c_idx.append(c)
+                coefs.append(float(a))
+        if any(id(v) in col_of for v in self.lhs):
+            return None  # chained rows: evaluate in order instead
+        self.rows = np.asarray(r_idx, dtype=np.intp)
+        self.cols = np.asarray(c_idx, dtype=np.intp)
+        self.coefs = np.asarray(coefs, dtype=float)
+        self.const = const
+        con._pyomo_ancf_linear_rows = self
+        return self
+
+    def assign(self) -> bool:
+        """Set the (unfixed) left-hand Vars; ``False`` (nothing set) if a right-hand Var has no value."""
+        values = [v.value for v in self.vars]
+        if any(x is None for x in values):
+            return False
+        x = np.asarray(values, dtype=float)
+        out = self.const + np.bincount(self.rows, weights=self.coefs * x[self.cols], minlength=len(self.lhs))
+        for v, val in zip(self.lhs, out.tolist()):
+            if not v.fixed:
+                v.set_value(val)
+        return True
 
 
 def _solve_linear(constraints, unknowns) -> None:
