@@ -408,9 +408,25 @@ class CollocationModel:
             for (t, j) in m.slack_lo:
                 m.slack_lo[t, j].set_value(max(0.0, pb.u_lower[j] - pyo.value(m.u[t, j])))
 
+    def initialize(self, initial_guess=None) -> None:
+        """Set every unknown of the model from ``initial_guess`` again (as :meth:`Collocation.transcribe` does).
+
+        For a new start of the same model (a warm start from another solution, the next
+        point of a sweep): the next :meth:`solve` reuses the NLP interface.
+        """
+        self._initialize(as_guess(initial_guess))
+
     # -- solving ---------------------------------------------------------------
     def solve(self, options: IpoptOptions | None = None) -> Solution:
-        """Hand the model to Ipopt; return a Solution whose ``status`` says what happened."""
+        """Hand the model to Ipopt; return a Solution whose ``status`` says what happened.
+
+        The first solve writes the NLP interface (the NL file: ``handover_seconds``); a
+        later solve of this model reuses it as long as no constraint, objective or named
+        expression was added, removed, switched or rewritten (``info['nlp_reused']``).
+        New Var values, bounds and fixed values (``model.x[0, i].fix(...)``,
+        ``model.xi[l].fix(...)``, ``model.tf.setub(...)``, :meth:`initialize`) are taken
+        as they are at each solve.
+        """
         if self.problem.path_outputs and not getattr(self, "path_outputs_constrained", False):
             # a problem's numeric path outputs are constraints: never solve without them
             from pyomo_ancf.outputs import add_path_outputs
@@ -418,7 +434,9 @@ class CollocationModel:
             add_path_outputs(self)
         if self.form == "compact":
             _keep_rows_of_used_derivatives(self.model)
-        report = solve_pyomo(self.model, options or IpoptOptions())
+        # a model solved before keeps its NLP interface: unchanged structure, no new NL file
+        report = solve_pyomo(self.model, options or IpoptOptions(), interface=getattr(self, "_interface", None))
+        self._interface = report.interface
         if self.form == "compact":
             # dx is no unknown of the compact NLP: give it the values the scheme defines
             _assign_from_equations(self.model.dx_disc_eq)
@@ -434,6 +452,7 @@ class CollocationModel:
         sol.info["ipopt_return_code"] = report.return_code
         sol.info["nl_variables"] = report.n_variables
         sol.info["nl_constraints"] = report.n_constraints
+        sol.info["nlp_reused"] = report.reused_interface
         return sol
 
     def to_solution(self) -> Solution:
