@@ -460,7 +460,8 @@ def _model_structure(model):
 
     rows = [(c, c.expr) for c in model.component_data_objects(pyo.Constraint, active=True, descend_into=True)]
     objectives = [(o, o.expr, o.sense) for o in model.component_data_objects(pyo.Objective, active=True, descend_into=True)]
-    named = [(e, e.expr) for e in model.component_data_objects(pyo.Expression, descend_into=True)]
+    # arg(0) is the stored expression itself (.expr may wrap a number anew on every call)
+    named = [(e, e.arg(0)) for e in model.component_data_objects(pyo.Expression, descend_into=True)]
     params = [(p, p.value) for p in model.component_data_objects(pyo.Param, descend_into=True) if p.parent_component().mutable]
     return rows, objectives, named, params
 
