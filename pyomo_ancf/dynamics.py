@@ -340,12 +340,20 @@ class SymbolicDynamics(Dynamics):
             raise ValueError(f"u: expected {self.n_controls} controls, got {u.size}")
         return (*x, *u, *self._xi(xi))
 
+    def _mass_function(self):
+        # E alone, without the Jacobians _compile forms: collocation's costates need only E
+        if self._numeric is not None:
+            return self._numeric["E"]
+        if getattr(self, "_mass_fn", None) is None:
+            args = (*self.state_symbols, *self.control_symbols, *self.parameter_symbols)
+            self._mass_fn = sympy_bridge.to_numpy_function(args, self.E)
+        return self._mass_fn
+
     def mass_matrix(self, x, xi=None):
         if self.identity_mass:
             return np.eye(self.n_states)
-        num = self._compile()
         args = self._args(x, np.zeros(self.n_controls), xi)
-        return np.asarray(num["E"](*args), dtype=float).reshape(self.n_states, self.n_states)
+        return np.asarray(self._mass_function()(*args), dtype=float).reshape(self.n_states, self.n_states)
 
     def force(self, x, u, xi=None):
         num = self._compile()

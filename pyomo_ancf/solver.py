@@ -30,10 +30,10 @@ def _finalize_scipy_light(module, available):
     """Pyomo's post-import step for scipy without the eager ``import scipy.stats``.
 
     Pyomo's own callback imports scipy.stats, .integrate, .sparse and .spatial as soon
-    as anything imports scipy (cyipopt does, on every collocation solve); scipy.stats
-    alone costs about a second of a fresh process.  scipy loads its submodules on
-    first attribute access, so ``pyomo.common.dependencies.scipy.stats`` still works;
-    only scipy.sparse, which PyNumero uses on every solve, is imported here.
+    as anything imports scipy (cyipopt does, on every collocation solve), and scipy.stats
+    is the dearest import of a fresh process that solves (docs/problems.md).  scipy loads
+    its submodules on first attribute access, so ``pyomo.common.dependencies.scipy.stats``
+    still works; only scipy.sparse, which PyNumero uses on every solve, is imported here.
     """
     if available:
         import scipy.sparse  # noqa: F401
@@ -544,6 +544,7 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
     """
     options = options or IpoptOptions()
     check_pynumero()
+    import pyomo.environ as pyo
     from pyomo.contrib.pynumero.interfaces.cyipopt_interface import CyIpoptNLP
 
     t0 = time.perf_counter()
@@ -564,7 +565,11 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
     ipopt_options = {**model_ipopt_settings(model, nlp.n_primals() - n_fixed), **options.as_ipopt()}
     # A `scaling_factor` Suffix on the model (e.g. written by an ANCF system's add_to_pyomo)
     # is Ipopt's user scaling; CyIpoptNLP reads it but leaves passing it on to the caller.
-    obj_s, x_s, g_s = problem.scaling_factors()
+    # (looking the factors up walks every Var and row: skip it when there is no such Suffix)
+    has_scaling = any(
+        sfx.local_name == "scaling_factor" for sfx in model.component_objects(pyo.Suffix, descend_into=True)
+    )
+    obj_s, x_s, g_s = problem.scaling_factors() if has_scaling else (None, None, None)
     if any(s is not None for s in (obj_s, x_s, g_s)) and "nlp_scaling_method" not in options.extra:
         import numpy as np
 
