@@ -15,12 +15,18 @@ Pyomo.DAE does, the derivative as the Lagrange combination of the element's stat
 ``E(x_j) dx_j = tf F(x_j, u_j)`` at every collocation point, x0 substituted), one SX
 graph for the whole NLP, and solves it with CasADi's own Ipopt and the same options.
 
+Two CasADi variants: ``casadi_sx``, one SX graph of the whole NLP, and ``casadi_mx``, an
+SX function of one collocation point mapped over the mesh in an MX graph (CasADi's
+usual idiom; cheaper to hand over, dearer to evaluate).
+
 Every measurement is one fresh process; the processes run interleaved (rep 1: every
-nfe, both tools; rep 2: ...) and the table shows minima over --reps (default 3):
+nfe, every tool; rep 2: ...) and the table shows minima over --reps (default 3):
+imports (for the package also what its first transcription and solve import: Pyomo,
+Pyomo.DAE, PyNumero, cyipopt), model (the rigid SCARA's derivation or cache load),
 build (model construction and initialization), hand-over (PyomoNLP / nlpsol), Ipopt
-(the solve call, callbacks included), iterations, total (build to solution in hand) and
-whole process (wall time of the process from outside: interpreter, imports, model
-derivation or cache load, everything).  Then the NLP sizes of the package's classic
+(the solve call, callbacks included), iterations, total (build to solution in hand,
+load-back included) and whole process (wall time of the process from outside:
+interpreter, imports, everything, exit).  Then the NLP sizes of the package's classic
 and compact forms, for the rigid SCARA and the flexible SCARA (1 and 4 elements per
 arm, spline k = 10 with penalty, nfe = 48).
 
