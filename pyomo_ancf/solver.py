@@ -543,6 +543,8 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         either way.
     """
     options = options or IpoptOptions()
+    if interface is not None and not isinstance(interface, NLPInterface):
+        raise ValueError(f"solve_pyomo: interface must be an NLPInterface (a report's .interface) or None, got {interface!r}")
     check_pynumero()
     import pyomo.environ as pyo
     from pyomo.contrib.pynumero.interfaces.cyipopt_interface import CyIpoptNLP

@@ -129,3 +129,25 @@ def test_nlp_interface_on_a_plain_pyomo_model(require_ipopt):
     assert pyo.value(m.x) == pytest.approx(1.0, abs=1e-7)
     other = m.clone()
     assert not solve_pyomo(other, interface=fourth.interface).reused_interface
+
+
+def test_a_solved_model_still_deep_copies(require_ipopt):
+    import copy
+
+    cm = Collocation(nfe=10, ncp=3).transcribe(double_integrator(), LinearGuess())
+    first = cm.solve()
+    other = copy.deepcopy(cm)
+    sol = other.solve()
+    assert sol.info["nlp_reused"] is False  # its own model: its own interface
+    assert sol.tf == pytest.approx(first.tf, abs=1e-10)
+    assert cm.solve().info["nlp_reused"] is True
+
+
+def test_solve_pyomo_names_a_wrong_interface():
+    import pyomo.environ as pyo
+
+    m = pyo.ConcreteModel()
+    m.x = pyo.Var()
+    m.obj = pyo.Objective(expr=m.x**2)
+    with pytest.raises(ValueError, match="interface must be an NLPInterface.*'nl file'"):
+        solve_pyomo(m, interface="nl file")

@@ -408,6 +408,12 @@ class CollocationModel:
             for (t, j) in m.slack_lo:
                 m.slack_lo[t, j].set_value(max(0.0, pb.u_lower[j] - pyo.value(m.u[t, j])))
 
+    def __getstate__(self):
+        # the NLP interface holds the ASL's C structures: a copy or a pickle writes its own
+        state = self.__dict__.copy()
+        state.pop("_interface", None)
+        return state
+
     def initialize(self, initial_guess=None) -> None:
         """Set every unknown of the model from ``initial_guess`` again (as :meth:`Collocation.transcribe` does).
 
