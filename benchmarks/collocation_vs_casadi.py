@@ -58,17 +58,15 @@ IPOPT = {"tol": 1e-8, "acceptable_tol": 1e-6, "max_iter": 3000, "linear_solver":
 
 # -- the package's side ----------------------------------------------------------------------
 def run_pyomo_ancf(nfe: int, form: str) -> dict:
-    from pyomo_ancf.controls import FreeControl, HardBounds
-    from pyomo_ancf.models.rigid_scara import time_optimal_problem
-    from pyomo_ancf.solver import IpoptOptions
-    from pyomo_ancf.transcription import Collocation, LinearGuess
-
     # what the package imports on its first transcription and solve, counted as imports, not as build
     import pyomo.dae  # noqa: F401
     import pyomo.environ  # noqa: F401
     from pyomo.contrib.pynumero.interfaces import cyipopt_interface, pyomo_nlp  # noqa: F401
 
-    from pyomo_ancf.solver import check_pynumero
+    from pyomo_ancf.controls import FreeControl, HardBounds
+    from pyomo_ancf.models.rigid_scara import time_optimal_problem
+    from pyomo_ancf.solver import IpoptOptions, check_pynumero
+    from pyomo_ancf.transcription import Collocation, LinearGuess
 
     check_pynumero()
     t_import = time.perf_counter()
@@ -78,9 +76,19 @@ def run_pyomo_ancf(nfe: int, form: str) -> dict:
     sol = model.solve(IpoptOptions(tol=IPOPT["tol"], acceptable_tol=IPOPT["acceptable_tol"],
                                    max_iter=IPOPT["max_iter"], linear_solver=IPOPT["linear_solver"]))
     t1 = time.perf_counter()
-    return dict(imports=t_import - _T_START, model=t0 - t_import, build=sol.build_seconds, handover=sol.handover_seconds,
-                ipopt=sol.solve_seconds, iterations=sol.iterations, total=t1 - t0, tf=sol.tf, status=sol.status,
-                n=sol.info["nl_variables"], m=sol.info["nl_constraints"])
+    return dict(
+        imports=t_import - _T_START,
+        model=t0 - t_import,
+        build=sol.build_seconds,
+        handover=sol.handover_seconds,
+        ipopt=sol.solve_seconds,
+        iterations=sol.iterations,
+        total=t1 - t0,
+        tf=sol.tf,
+        status=sol.status,
+        n=sol.info["nl_variables"],
+        m=sol.info["nl_constraints"],
+    )
 
 
 # -- the CasADi side ---------------------------------------------------------------------------
@@ -101,7 +109,9 @@ def write_casadi_model(path: str) -> None:
         used = {f.func.__name__ for f in sp.sympify(e).atoms(sp.Function)}
         if used - allowed:
             raise SystemExit(f"the CasADi writer knows {sorted(allowed)}, the model uses {sorted(used - allowed)}")
-    code = lambda e: lambdarepr(sp.sympify(e))
+    def code(e):
+        return lambdarepr(sp.sympify(e))
+
     args = ", ".join(str(s) for s in (*xs, *us))
     xargs = ", ".join(str(s) for s in xs)
     n = len(xs)
@@ -214,10 +224,20 @@ def run_casadi(nfe: int, model_path: str, graph: str = "sx") -> dict:
     Xg = x0[:, None] + (xf - x0)[:, None] * tau[None, 1:]
     Wg = np.vstack([Xg, np.zeros((mc, npt))])
     w0 = np.concatenate([Wg.reshape(-1, order="F"), [min(max(mdl.TF_GUESS, mdl.TF_BOUNDS[0]), mdl.TF_BOUNDS[1])]])
-    lbw = np.concatenate([np.vstack([np.full((n, npt), -np.inf), np.tile(np.array(mdl.U_LOWER)[:, None], npt)]).reshape(-1, order="F"),
-                          [mdl.TF_BOUNDS[0]]])
-    ubw = np.concatenate([np.vstack([np.full((n, npt), np.inf), np.tile(np.array(mdl.U_UPPER)[:, None], npt)]).reshape(-1, order="F"),
-                          [mdl.TF_BOUNDS[1]]])
+    lbw = np.concatenate(
+        [
+            np.vstack([np.full((n, npt), -np.inf), np.tile(np.array(mdl.U_LOWER)[:, None], npt)]).reshape(
+                -1, order="F"
+            ),
+            [mdl.TF_BOUNDS[0]],
+        ]
+    )
+    ubw = np.concatenate(
+        [
+            np.vstack([np.full((n, npt), np.inf), np.tile(np.array(mdl.U_UPPER)[:, None], npt)]).reshape(-1, order="F"),
+            [mdl.TF_BOUNDS[1]],
+        ]
+    )
     t1 = time.perf_counter()
     solver = ca.nlpsol("solver", "ipopt", {"x": w, "f": tf, "g": g},
                        {"print_time": False, "ipopt": {**IPOPT, "sb": "yes"}})
@@ -291,7 +311,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--nfe", type=int, nargs="+", default=[100, 200, 400, 800])
     ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--form", default="auto", choices=("auto", "compact", "classic"), help="the package's collocation form")
+    ap.add_argument(
+        "--form", default="auto", choices=("auto", "compact", "classic"), help="the package's collocation form"
+    )
     ap.add_argument("--no-sizes", action="store_true", help="skip the NLP size table")
     ap.add_argument("--worker", choices=TOOLS, help=argparse.SUPPRESS)
     ap.add_argument("--model-file", help=argparse.SUPPRESS)
@@ -306,7 +328,7 @@ def main(argv=None):
     try:
         import casadi
     except ImportError:
-        raise SystemExit("this benchmark needs casadi: pip install -e '.[bench]'")
+        raise SystemExit("this benchmark needs casadi: pip install -e '.[bench]'") from None
     print(f"casadi {casadi.__version__}; load before: {os.getloadavg()}", flush=True)
     tools = TOOLS
     with tempfile.TemporaryDirectory() as tmp:
@@ -318,30 +340,43 @@ def main(argv=None):
                 for tool in tools:
                     r = measure(tool, nfe, model_path, args.form)
                     runs[tool, nfe].append(r)
-                    print(f"  rep {rep + 1} nfe {nfe:4d} {tool:10s}: total {r['total']:.3f} s, process {r['process']:.3f} s, "
-                          f"{r['iterations']} it., tf {r['tf']:.10f} ({r['status']})", flush=True)
+                    print(
+                        f"  rep {rep + 1} nfe {nfe:4d} {tool:10s}: total {r['total']:.3f} s, process "
+                        f"{r['process']:.3f} s, "
+                        f"{r['iterations']} it., tf {r['tf']:.10f} ({r['status']})",
+                        flush=True,
+                    )
     print(f"load after: {os.getloadavg()}")
     keys = ("imports", "model", "build", "handover", "ipopt", "total", "process")
     best = {k: {q: min(r[q] for r in v) for q in keys} | {q: v[0][q] for q in ("iterations", "tf", "status", "n", "m")}
             for k, v in runs.items()}
     print(f"\nminima of {args.reps} fresh processes each [s]; pyomo_ancf form={args.form}; "
           "total = build + hand-over + Ipopt + load-back; process = whole process from outside")
-    head = (f"{'nfe':>4} {'tool':>10} {'NLP size':>13} {'imports':>8} {'model':>6} {'build':>6} {'hand-over':>9} {'ipopt':>6} "
-            f"{'it.':>4} {'total':>6} {'process':>7}  tf")
+    head = (
+        f"{'nfe':>4} {'tool':>10} {'NLP size':>13} {'imports':>8} {'model':>6} {'build':>6} {'hand-over':>9} "
+        f"{'ipopt':>6} "
+        f"{'it.':>4} {'total':>6} {'process':>7}  tf"
+    )
     print(head)
     for nfe in args.nfe:
         for tool in tools:
             b = best[tool, nfe]
-            print(f"{nfe:>4} {tool:>10} {b['n']:>6}x{b['m']:<6} {b['imports']:>8.3f} {b['model']:>6.3f} {b['build']:>6.3f} "
-                  f"{b['handover']:>9.3f} {b['ipopt']:>6.3f} {b['iterations']:>4} {b['total']:>6.3f} {b['process']:>7.3f}  "
-                  f"{b['tf']:.10f}")
+            print(
+                f"{nfe:>4} {tool:>10} {b['n']:>6}x{b['m']:<6} {b['imports']:>8.3f} {b['model']:>6.3f} "
+                f"{b['build']:>6.3f} "
+                f"{b['handover']:>9.3f} {b['ipopt']:>6.3f} {b['iterations']:>4} {b['total']:>6.3f} "
+                f"{b['process']:>7.3f}  "
+                f"{b['tf']:.10f}"
+            )
     for other in tools[1:]:
         print(f"\npyomo_ancf / {other} (targets: total <= 0.7 at nfe >= 200, process <= 1.0 at nfe = 400)")
         print(f"{'nfe':>4} {'build':>6} {'hand-over':>9} {'ipopt':>6} {'ipopt/it.':>9} {'total':>6} {'process':>7} "
               f"{'|tf diff|':>10}")
         for nfe in args.nfe:
             a, c = best["pyomo_ancf", nfe], best[other, nfe]
-            ratio = lambda q: a[q] / c[q]
+            def ratio(q, a=a, c=c):
+                return a[q] / c[q]
+
             per_it = (a["ipopt"] / max(a["iterations"], 1)) / (c["ipopt"] / max(c["iterations"], 1))
             print(f"{nfe:>4} {ratio('build'):>6.2f} {ratio('handover'):>9.2f} {ratio('ipopt'):>6.2f} {per_it:>9.2f} "
                   f"{ratio('total'):>6.2f} {ratio('process'):>7.2f} {abs(a['tf'] - c['tf']):>10.1e}")

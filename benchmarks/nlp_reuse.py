@@ -60,14 +60,20 @@ def compare(label, problem, collocation, start, options, reps):
         sol, s = timed_solve(model, options)
         assert sol.info["nlp_reused"], "the re-solve wrote the NLP again"
         rows["reused"].append((b, sol.handover_seconds, sol.solve_seconds, b + s, sol))
-    print(f"\n{label}: {first.info['nl_variables']} unknowns, {first.info['nl_constraints']} rows; first build {build:.2f} s")
+    print(
+        f"\n{label}: {first.info['nl_variables']} unknowns, {first.info['nl_constraints']} rows; first build "
+        f"{build:.2f} s"
+    )
     print(f"{'':>8} {'build/init s':>12} {'hand-over s':>11} {'ipopt s':>8} {'total s':>8} {'it.':>4}")
     for kind, rs in rows.items():
         best = [min(r[q] for r in rs) for q in range(4)]
         print(f"{kind:>8} {best[0]:>12.3f} {best[1]:>11.3f} {best[2]:>8.3f} {best[3]:>8.3f} {rs[0][4].iterations:>4}")
     f, r = rows["fresh"][0][4], rows["reused"][0][4]
-    print(f"  same iterations: {f.iterations == r.iterations}; max |states difference| {np.max(np.abs(f.states - r.states)):.1e}; "
-          f"hand-over fresh / reused {min(x[1] for x in rows['fresh']) / min(x[1] for x in rows['reused']):.0f}x")
+    print(
+        f"  same iterations: {f.iterations == r.iterations}; max |states difference| "
+        f"{np.max(np.abs(f.states - r.states)):.1e}; "
+        f"hand-over fresh / reused {min(x[1] for x in rows['fresh']) / min(x[1] for x in rows['reused']):.0f}x"
+    )
 
 
 def sweep(values, nfe, options):
@@ -88,8 +94,11 @@ def sweep(values, nfe, options):
         sol = model.solve(options)
         reused_t += time.perf_counter() - t0
         worst = max(worst, abs(sol.tf - fresh.tf))
-    print(f"\nsweep of the initial angle over {len(values)} values (nfe {nfe}): fresh models {fresh_t:.2f} s, one reused model "
-          f"{reused_t:.2f} s (ratio {reused_t / fresh_t:.2f}); max |tf difference| {worst:.1e}")
+    print(
+        f"\nsweep of the initial angle over {len(values)} values (nfe {nfe}): fresh models {fresh_t:.2f} s, one "
+        "reused model "
+        f"{reused_t:.2f} s (ratio {reused_t / fresh_t:.2f}); max |tf difference| {worst:.1e}"
+    )
 
 
 def main(argv=None):

@@ -94,9 +94,14 @@ def main(argv=None):
         for case, label in (("rigid", f"rigid SCARA nfe {args.nfe}, first solve"),
                             ("flexible", "flexible SCARA nfe 48, build + first solve (1 it.)")):
             rows = res[tree, case]
-            best = lambda k: min(float(r[1][k]) for r in rows)
-            print(f"  {label}: process {min(r[0] for r in rows):.3f}; imports {best(0):.3f}, model/build {best(1):.3f}, "
-                  f"first solve {best(2):.3f} (hand-over {best(3):.3f}, {rows[0][1][4]} it.); scipy.stats imported: {rows[0][1][5]}")
+            def best(k, rows=rows):
+                return min(float(r[1][k]) for r in rows)
+
+            print(
+                f"  {label}: process {min(r[0] for r in rows):.3f}; imports {best(0):.3f}, model/build {best(1):.3f}, "
+                f"first solve {best(2):.3f} (hand-over {best(3):.3f}, {rows[0][1][4]} it.); scipy.stats "
+                f"imported: {rows[0][1][5]}"
+            )
 
 
 if __name__ == "__main__":

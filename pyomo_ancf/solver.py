@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import io
 import math
 import numbers
 import os
@@ -195,7 +194,8 @@ def _check_ipopt_option(key, value):
         raise ValueError(f"IpoptOptions.extra: option names must be non-empty strings, got {key!r}")
     if not (isinstance(value, str) or _is_number(value)):
         raise ValueError(
-            f"IpoptOptions.extra[{key!r}]: Ipopt options take a string or a number, got {value!r} ({type(value).__name__})"
+            f"IpoptOptions.extra[{key!r}]: Ipopt options take a string or a number, got {value!r} "
+            f"({type(value).__name__})"
         )
     if not cyipopt_available:
         return
@@ -459,10 +459,14 @@ def _model_structure(model):
     import pyomo.environ as pyo
 
     rows = [(c, c.expr) for c in model.component_data_objects(pyo.Constraint, active=True, descend_into=True)]
-    objectives = [(o, o.expr, o.sense) for o in model.component_data_objects(pyo.Objective, active=True, descend_into=True)]
+    objectives = [
+        (o, o.expr, o.sense) for o in model.component_data_objects(pyo.Objective, active=True, descend_into=True)
+    ]
     # arg(0) is the stored expression itself (.expr may wrap a number anew on every call)
     named = [(e, e.arg(0)) for e in model.component_data_objects(pyo.Expression, descend_into=True)]
-    params = [(p, p.value) for p in model.component_data_objects(pyo.Param, descend_into=True) if p.parent_component().mutable]
+    params = [
+        (p, p.value) for p in model.component_data_objects(pyo.Param, descend_into=True) if p.parent_component().mutable
+    ]
     return rows, objectives, named, params
 
 
@@ -544,7 +548,9 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
     """
     options = options or IpoptOptions()
     if interface is not None and not isinstance(interface, NLPInterface):
-        raise ValueError(f"solve_pyomo: interface must be an NLPInterface (a report's .interface) or None, got {interface!r}")
+        raise ValueError(
+            f"solve_pyomo: interface must be an NLPInterface (a report's .interface) or None, got {interface!r}"
+        )
     check_pynumero()
     import pyomo.environ as pyo
     from pyomo.contrib.pynumero.interfaces.cyipopt_interface import CyIpoptNLP

@@ -17,10 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: Paths being rewritten on other branches, left out here (not in the config) until
 #: those rewrites are merged and cleaned; remove an entry once its path is clean.
-PENDING = (
-    "pyomo_ancf/transcription/collocation.py",
-    "pyomo_ancf/solver.py",
-)
+PENDING = ()
 
 
 def _ruff():

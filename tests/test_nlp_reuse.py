@@ -20,7 +20,9 @@ def double_integrator(u_upper=1.0):
 
 def lq(x0=1.0, tf=1.0):
     x, u = sp.symbols("x u")
-    return OptimalControlProblem(SymbolicDynamics([x], [u], [0.5 * x + u]), x0=[x0], tf=tf, lagrange=(2 * x**2 + 0.5 * u**2) / 2)
+    return OptimalControlProblem(
+        SymbolicDynamics([x], [u], [0.5 * x + u]), x0=[x0], tf=tf, lagrange=(2 * x**2 + 0.5 * u**2) / 2
+    )
 
 
 def assert_same(a, b, tol):

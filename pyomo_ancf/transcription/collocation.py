@@ -34,13 +34,13 @@ every point but ``tau = 0`` for Radau, the interior points for Legendre.
 from __future__ import annotations
 
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from pyomo_ancf import sympy_bridge
+from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PiecewiseConstant
 from pyomo_ancf.dynamics import PointScale, scale_at
-from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds, PiecewiseConstant
 from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import IpoptOptions, solve_pyomo
@@ -116,7 +116,9 @@ class Collocation:
         """Build the Pyomo model (not solved)."""
         return CollocationModel(problem, self, initial_guess)
 
-    def solve(self, problem: OptimalControlProblem, initial_guess=None, options: IpoptOptions | None = None) -> Solution:
+    def solve(
+        self, problem: OptimalControlProblem, initial_guess=None, options: IpoptOptions | None = None
+    ) -> Solution:
         """Transcribe and solve in one call."""
         return self.transcribe(problem, initial_guess).solve(options)
 
@@ -270,9 +272,11 @@ class CollocationModel:
                     rule=lambda _m, e, j, k: _m.u_nodes_elem[e, j, k]
                     == (_m.u_nodes[j, k] if e == 0 else _m.u_nodes_elem[e - 1, j, k]),
                 )
-                node = lambda _m, t, j, k: _m.u_nodes_elem[elem_of[float(t)], j, k]
+                def node(_m, t, j, k):
+                    return _m.u_nodes_elem[elem_of[float(t)], j, k]
             else:
-                node = lambda _m, t, j, k: _m.u_nodes[j, k]
+                def node(_m, t, j, k):
+                    return _m.u_nodes[j, k]
             if not hasattr(m, "u"):
                 def u_rule(_m, t, j):
                     row = rows[float(t)]
@@ -300,7 +304,8 @@ class CollocationModel:
 
         # hard bounds
         lo_u, hi_u = pb.u_lower, pb.u_upper
-        bnd = lambda v: None if np.isinf(v) else float(v)
+        def bnd(v):
+            return None if np.isinf(v) else float(v)
         if isinstance(pb.bounds, HardBounds):
             if isinstance(ctrl, FreeControl):
                 for t in tau:
@@ -340,8 +345,12 @@ class CollocationModel:
             lo_j = [j for j in range(mc) if np.isfinite(lo_u[j])]
             m.slack_up = pyo.Var(active_pts, up_j, bounds=(0.0, None), initialize=0.0)
             m.slack_lo = pyo.Var(active_pts, lo_j, bounds=(0.0, None), initialize=0.0)
-            m.slack_up_def = pyo.Constraint(active_pts, up_j, rule=lambda _m, t, j: _m.slack_up[t, j] >= _m.u[t, j] - float(hi_u[j]))
-            m.slack_lo_def = pyo.Constraint(active_pts, lo_j, rule=lambda _m, t, j: _m.slack_lo[t, j] >= float(lo_u[j]) - _m.u[t, j])
+            m.slack_up_def = pyo.Constraint(
+                active_pts, up_j, rule=lambda _m, t, j: _m.slack_up[t, j] >= _m.u[t, j] - float(hi_u[j])
+            )
+            m.slack_lo_def = pyo.Constraint(
+                active_pts, lo_j, rule=lambda _m, t, j: _m.slack_lo[t, j] >= float(lo_u[j]) - _m.u[t, j]
+            )
 
             def penalty(_m, t):
                 return sum(0.5 * mu[j] * _m.slack_up[t, j] ** 2 for j in up_j if mu[j] != 0) + sum(
@@ -432,7 +441,9 @@ class CollocationModel:
         _assign_from_equations(getattr(m, "x_tau_cont_eq", None))
         _assign_from_equations(m.dx_disc_eq)
         # consistent cost state and slacks
-        u_now = np.array([[pyo.value(m.u[float(t), j]) for j in range(mc)] for t in tau]) if mc else np.zeros((tau.size, 0))
+        u_now = (
+            np.array([[pyo.value(m.u[float(t), j]) for j in range(mc)] for t in tau]) if mc else np.zeros((tau.size, 0))
+        )
         if hasattr(m, "cost"):
             num = pb.numeric()
             X_now = np.array([[pyo.value(m.x[float(t), i]) for i in range(n)] for t in tau])
@@ -442,7 +453,10 @@ class CollocationModel:
             for r, t in enumerate(tau):
                 m.dcost[float(t)].set_value(float(tf * integrand[r]))
             # the cost state is linear in its derivative: solve its collocation equations exactly
-            _solve_linear([m.dcost_disc_eq, getattr(m, "cost_tau_cont_eq", None)], [m.cost[t] for t in m.tau if not m.cost[t].fixed])
+            _solve_linear(
+                [m.dcost_disc_eq, getattr(m, "cost_tau_cont_eq", None)],
+                [m.cost[t] for t in m.tau if not m.cost[t].fixed],
+            )
         if hasattr(m, "slack_up"):
             for (t, j) in m.slack_up:
                 m.slack_up[t, j].set_value(max(0.0, pyo.value(m.u[t, j]) - pb.u_upper[j]))
@@ -608,8 +622,23 @@ def _keep_rows_of_used_derivatives(m) -> None:
     import pyomo.environ as pyo
     from pyomo.core.expr.visitor import identify_variables
 
-    own = {"ode", "cost_ode", "final", "path", "u_bound", "slack_up_def", "slack_lo_def", "dx_disc_eq", "tf_link", "u_nodes_link", "u_moment_eq", "u_spline_eq",
-           "dcost_disc_eq", "x_tau_cont_eq", "cost_tau_cont_eq"}
+    own = {
+        "ode",
+        "cost_ode",
+        "final",
+        "path",
+        "u_bound",
+        "slack_up_def",
+        "slack_lo_def",
+        "dx_disc_eq",
+        "tf_link",
+        "u_nodes_link",
+        "u_moment_eq",
+        "u_spline_eq",
+        "dcost_disc_eq",
+        "x_tau_cont_eq",
+        "cost_tau_cont_eq",
+    }
     derivs = [(m.dx, m.dx_disc_eq)]
     if hasattr(m, "dcost"):
         derivs.append((m.dcost, m.dcost_disc_eq))
