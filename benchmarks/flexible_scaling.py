@@ -83,27 +83,35 @@ def run(label, counts, build, first_start, nfe, options):
 
 
 def compare_scaling(args):
-    """The SCARA chain once per ``mumps_scaling`` value, then one table of the ratios against the first."""
-    results = {}
-    for value in args.mumps_scaling:
-        results[value] = run(
-            f"flexible SCARA, mumps_scaling {value}", args.scara,
-            lambda n: (lambda sc: (sc.system, time_optimal_problem(sc)))(flexible_scara(elements_per_arm=n)),
-            RigidMotion(final=ELBOW_RIGHT, tf=5.0), args.nfe,
-            IpoptOptions(extra={"mu_strategy": "adaptive", "mumps_scaling": value}))
+    """Each chain (single link, SCARA) once per ``mumps_scaling`` value, then the ratios against the first."""
+    chains = []
+    if args.link:
+        chains.append(("single link", args.link, lambda n: (lambda s: (s, link_problem(s)))(flexible_link(n)),
+                       RigidMotion(final=[1.0]), {}))
+    if args.scara:
+        chains.append(("flexible SCARA", args.scara,
+                       lambda n: (lambda sc: (sc.system, time_optimal_problem(sc)))(flexible_scara(elements_per_arm=n)),
+                       RigidMotion(final=ELBOW_RIGHT, tf=5.0), {"mu_strategy": "adaptive"}))
     first = args.mumps_scaling[0]
-    print(f"\nside by side (nfe = {args.nfe}): per value of mumps_scaling, iterations / s per iteration / tf; "
-          f"ratios against {first}")
-    for i, n in enumerate(args.scara):
-        cells = []
-        for value, rows in results.items():
-            if i < len(rows):
-                r, b = rows[i], results[first][i] if i < len(results[first]) else None
+    pivtol = {} if args.mumps_pivtol is None else {"mumps_pivtol": args.mumps_pivtol}
+    for label, counts, build, start, extra in chains:
+        results = {value: run(f"{label}, mumps_scaling {value}", counts, build, start, args.nfe,
+                              IpoptOptions(extra={**extra, "mumps_scaling": value, **pivtol}))
+                   for value in args.mumps_scaling}
+        print(f"\n{label} side by side (nfe = {args.nfe}): iterations, s per iteration (ratio against "
+              f"mumps_scaling {first}), tf or objective, status")
+        for i, n in enumerate(counts):
+            cells = []
+            for value, rows in results.items():
+                if i >= len(rows):
+                    cells.append(f"{value}: not reached")
+                    continue
+                r = rows[i]
+                b = results[first][i] if i < len(results[first]) else None
                 ratio = f" ({r['per_it'] / b['per_it']:.2f}x)" if b else ""
-                cells.append(f"{value}: {r['it']} it, {r['per_it']:.2f} s/it{ratio}, tf {r['tf']:.5f} {r['status']}")
-            else:
-                cells.append(f"{value}: not reached")
-        print(f"N = {n}:  " + " | ".join(cells))
+                cells.append(f"{value}: {r['it']} it, {r['per_it']:.2f} s/it{ratio}, {r['tf']:.5f} / "
+                             f"{r['objective']:.6f} {r['status']}")
+            print(f"N = {n}:  " + " | ".join(cells))
 
 
 def main(argv=None):
@@ -113,6 +121,8 @@ def main(argv=None):
     ap.add_argument("--link", type=int, nargs="*", default=[1, 2, 4, 8, 16])
     ap.add_argument("--mumps-scaling", type=int, nargs="+", default=None, metavar="ICNTL8",
                     help="run the SCARA chain once per MUMPS scaling option (e.g. 77 8) and print them side by side")
+    ap.add_argument("--mumps-pivtol", type=float, default=None,
+                    help="with --mumps-scaling: this MUMPS pivot tolerance instead of the library's")
     args = ap.parse_args(argv)
     if args.mumps_scaling:
         compare_scaling(args)

@@ -148,21 +148,26 @@ _ALLOWED_LINEAR_SOLVERS = ("mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "par
 #:   against 103 with PORD): the ordering changes the pivot sequence and so the path.
 FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5, "mumps_pivot_order": 4})
 
-#: Kept for callers of the earlier rule; the library no longer switches by size.
+#: Kept for callers of an earlier rule (a switch by the number of unknowns, withdrawn).
 FLEXIBLE_LARGE_NLP = 20000
 
-#: ``mumps_pivot_order = 6`` (QAMD, approximate minimum degree with detection of
-#: quasi-dense rows), to pass yourself (``IpoptOptions(extra=dict(FLEXIBLE_MULTIBODY_LARGE))``)
-#: on long time meshes.  Measured: flexible SCARA, 1 element per arm, spline control,
-#: nfe 192 (31,000 unknowns): PORD about 40 s per Ipopt iteration and no convergence from
-#: the nfe-96 solution (regularization to 1e8), QAMD 16 iterations in 43 s; nfe 384 with
-#: free control and fixed tf: 3 iterations in 176 s (PORD) against 19-27 s (QAMD).  But
-#: PORD won elsewhere, so it stays the default at every size: nfe 48 with 4 elements per
-#: arm (21,000 unknowns) 1.4 s per iteration against 21.8 s with QAMD, 8 elements per arm
-#: 5.0 s against 7.6 s (benchmarks/flexible_scaling.py); the sizing robot's collocation
-#: (4 elements per arm, nfe 100) first factorization 7.7 s against 110 s of CPU; and from
-#: the rigid start at nfe 12 PORD converges in 103 iterations where QAMD wandered off.
-FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_pivot_order": 6})
+#: Added to :data:`FLEXIBLE_MULTIBODY` on long time meshes (at least
+#: :data:`FLEXIBLE_LONG_MESH_POINTS` time points; ``FlexibleMultibodySystem.ipopt_settings``
+#: applies it): ``mumps_scaling = 8``, MUMPS' iterative row and column scaling, instead of
+#: its automatic choice (77, here the scaling of the maximum-matching permutation).  On long
+#: meshes the automatic scaling gives a factorization whose inertia is wrong (flexible SCARA,
+#: 1 element per arm, nfe 192: 8 negative pivots too many in Ipopt's first matrix, and the
+#: pivots it delays swell the fronts; benchmarks/mumps_factorization.py), so Ipopt keeps
+#: regularizing and stalls; at nfe 384 the delayed pivots outgrow MUMPS' workspace (INFO -9)
+#: in the first factorization.  With scaling 8 the inertia is right and the same solves
+#: converge: nfe 192 from the nfe-96 solution in 23 iterations (60 s), nfe 384 in 16, nfe
+#: 768 (125,000 unknowns) in 16.  On short meshes the automatic scaling is kept: it is
+#: cheaper per factorization and those solves converge with it (nfe 48, 1 to 8 elements).
+FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8})
+
+#: Time points from which a collocation counts as a long mesh (nfe 96 with Radau ncp = 3
+#: has 289 points and converges with MUMPS' automatic scaling; nfe 192, 577 points, did not).
+FLEXIBLE_LONG_MESH_POINTS = 400
 
 #: Kept for callers of the earlier name: the flexible settings plus an adaptive barrier.
 FLEXIBLE_WARM_START = MappingProxyType({**FLEXIBLE_MULTIBODY, "mu_strategy": "adaptive"})

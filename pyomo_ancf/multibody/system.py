@@ -30,7 +30,7 @@ from pyomo_ancf.multibody import forces, pyomo_backend
 from pyomo_ancf.multibody.layout import MIN_SLOPE_NORM, CoordinateLayout
 from pyomo_ancf.multibody.pointwise import PointFunctions
 from pyomo_ancf.multibody.quantities import SystemQuantities
-from pyomo_ancf.solver import FLEXIBLE_MULTIBODY
+from pyomo_ancf.solver import FLEXIBLE_LONG_MESH_POINTS, FLEXIBLE_MULTIBODY, FLEXIBLE_MULTIBODY_LARGE
 
 __all__ = ["FlexibleMultibodySystem", "MIN_SLOPE_NORM"]
 
@@ -62,15 +62,26 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
     #: stalled with PORD and with QAMD); see Collocation's ``form``
     COLLOCATION_FORM = "classic"
 
-    def ipopt_settings(self, n_variables=None, design: bool = False) -> dict:
-        """:data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY` at every size.
+    def ipopt_settings(self, n_variables=None, design: bool = False, n_points: int | None = None) -> dict:
+        """:data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY`, plus
+        :data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY_LARGE` on long time meshes.
 
-        ``n_variables`` and ``design`` are accepted for size- and design-dependent
-        rules; none is applied: the QAMD ordering of
-        :data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY_LARGE` won on one long mesh and lost
-        on three other large NLPs (see its comment), so it is the user's choice.
+        Parameters
+        ----------
+        n_variables : int, optional
+            Unknowns of the NLP (accepted for size rules; none applies: the mesh length,
+            not the number of unknowns, is what the measurements single out).
+        design : bool
+            Whether design parameters are free (accepted; no rule depends on it).
+        n_points : int, optional
+            Time points of the collocation (``add_to_pyomo`` records them); from
+            :data:`~pyomo_ancf.solver.FLEXIBLE_LONG_MESH_POINTS` on, MUMPS' iterative
+            scaling is added (see that constant).
         """
-        return dict(self.IPOPT_SETTINGS)
+        settings = dict(self.IPOPT_SETTINGS)
+        if n_points is not None and n_points >= FLEXIBLE_LONG_MESH_POINTS:
+            settings.update(FLEXIBLE_MULTIBODY_LARGE)
+        return settings
 
     def __init__(self, model):
         self.model = model

@@ -1,0 +1,100 @@
+#!/usr/bin/env python
+"""Why MUMPS fails on long flexible meshes, and what fixes it (a script, not a test).
+
+Builds the flexible SCARA collocation NLP (1 element per arm, spline k = 10, penalty
+mu = 50, Radau ncp = 3) at a given nfe, forms the first matrix Ipopt factors (the
+least-squares multiplier system ``[I J^T; J 0]``, inequality rows with their slacks),
+and factors it with MUMPS directly (python-mumps), once per scaling option, printing
+MUMPS' own statistics side by side: estimated and actual factor entries, the largest
+front (estimated and actual), delayed pivots, negative pivots (equal to the number of
+rows when the inertia is right) and the factorization time.
+
+    python benchmarks/mumps_factorization.py --nfe 384 --start results/flex/solution_N1 --scaling 77 8
+
+Needs ``pip install pymumps`` (and Debian's libmumps-dev); optional, like casadi.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def lsm_matrix(nlp):
+    """Ipopt's least-squares multiplier matrix of a PyNumero NLP, lower triangle, 1-based (rows, cols, values)."""
+    J = nlp.evaluate_jacobian().tocsr()
+    lo, up = nlp.constraints_lb(), nlp.constraints_ub()
+    ineq = np.flatnonzero(lo != up)
+    m = nlp.n_constraints()
+    S = sp.csr_matrix((-np.ones(ineq.size), (ineq, np.arange(ineq.size))), shape=(m, ineq.size))
+    Jf = sp.hstack([J, S]).tocsr()
+    K = sp.bmat([[sp.identity(Jf.shape[1]), Jf.T], [Jf, None]]).tocoo()
+    low = K.row >= K.col
+    return K.shape[0], m, K.row[low] + 1, K.col[low] + 1, K.data[low]
+
+
+def factor(n, r, c, v, ordering, scaling, pivtol):
+    import mumps
+
+    ctx = mumps.DMumpsContext(sym=2, par=1)
+    try:
+        ctx.set_shape(n)
+        ctx.set_centralized_assembled(r.astype(np.int32), c.astype(np.int32), v.astype(float))
+        ctx.set_silent()
+        ctx.set_icntl(7, ordering)
+        ctx.set_icntl(8, scaling)
+        ctx.set_icntl(14, 1000)  # Ipopt's default workspace margin, mumps_mem_percent = 1000
+        ctx.id.cntl[0] = pivtol
+        ctx.run(job=1)
+        est = dict(entries=ctx.id.infog[2], front=ctx.id.infog[4])
+        t0 = time.perf_counter()
+        try:
+            ctx.run(job=2)
+        except RuntimeError:
+            pass  # the status is in INFOG(1)
+        g = ctx.id.infog
+        return dict(status=g[0], est_entries=est["entries"], entries=g[8], est_front=est["front"], front=g[10],
+                    delayed=g[12], negative=g[11], seconds=time.perf_counter() - t0)
+    finally:
+        ctx.destroy()
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--nfe", type=int, default=384)
+    ap.add_argument("--control", choices=("spline", "free"), default="spline")
+    ap.add_argument("--start", default=None, help="a saved Solution to start from (default: the rigid motion)")
+    ap.add_argument("--scaling", type=int, nargs="+", default=[77, 8], help="MUMPS ICNTL(8) values to compare")
+    ap.add_argument("--ordering", type=int, default=4, help="MUMPS ICNTL(7) (4 = PORD, the library's choice)")
+    ap.add_argument("--pivtol", type=float, default=0.1, help="CNTL(1) (the library's mumps_pivtol)")
+    args = ap.parse_args(argv)
+
+    from pyomo.contrib.pynumero.interfaces.pyomo_nlp import PyomoNLP
+
+    from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
+    from pyomo_ancf.multibody import RigidMotion
+    from pyomo_ancf.solution import Solution
+    from pyomo_ancf.transcription import Collocation
+
+    scara = flexible_scara(elements_per_arm=1)
+    problem = time_optimal_problem(scara, control=args.control)
+    start = Solution.load(args.start) if args.start else RigidMotion(final=ELBOW_RIGHT, tf=5.0)
+    model = Collocation(nfe=args.nfe, ncp=3).transcribe(problem, start)
+    n, m, r, c, v = lsm_matrix(PyomoNLP(model.model))
+    print(f"flexible SCARA, {args.control} control, nfe {args.nfe}: matrix {n} x {n}, {m} rows, {v.size} entries "
+          f"(lower triangle); ordering ICNTL(7) = {args.ordering}, pivtol {args.pivtol}")
+    print(f"{'ICNTL(8)':>8} {'status':>6} {'entries est.':>12} {'actual':>10} {'ratio':>6} {'front est.':>10} "
+          f"{'actual':>7} {'delayed':>8} {'negative':>8} {'inertia':>8} {'seconds':>8}")
+    for scaling in args.scaling:
+        f = factor(n, r, c, v, args.ordering, scaling, args.pivtol)
+        inertia = "right" if f["status"] == 0 and f["negative"] == m else ("-" if f["status"] else "wrong")
+        print(f"{scaling:>8} {f['status']:>6} {f['est_entries']:>12} {f['entries']:>10} "
+              f"{f['entries'] / max(f['est_entries'], 1):>6.2f} {f['est_front']:>10} {f['front']:>7} {f['delayed']:>8} "
+              f"{f['negative']:>8} {inertia:>8} {f['seconds']:>8.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
