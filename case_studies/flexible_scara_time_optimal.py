@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     ap.add_argument("--bounds", choices=("penalty", "hard"), default="penalty")
     ap.add_argument("--nfe", type=int_at_least(1), default=96,
                     help="smallest final mesh (default 96); meshes double from 12 until tf settles")
-    ap.add_argument("--max-nfe", type=int_at_least(1), default=384, help="largest mesh (default 384)")
+    ap.add_argument("--max-nfe", type=int_at_least(1), default=768, help="largest mesh (default 768)")
     ap.add_argument("--rtol", type=float, default=1e-4, help="relative tf change that counts as mesh-converged")
     ap.add_argument("--ncp", type=int_at_least(1), default=3)
     ap.add_argument("--guesses", nargs="+", choices=sorted(GUESSES), default=["elbow-right", "elbow-up"],

@@ -305,7 +305,7 @@ def _flexible_options(max_iter):
 
 
 def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-right", k: int = 10, nfe: int = 96,
-                                 max_nfe: int = 384, rtol: float = 1e-4, ncp: int = 3, max_iter: int = 1000,
+                                 max_nfe: int = 768, rtol: float = 1e-4, ncp: int = 3, max_iter: int = 1000,
                                  start=None):
     """One element count of the convergence chain, mesh-refined from nfe = 12 until tf settles.
 
@@ -345,7 +345,7 @@ def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-righ
 
 
 def flexible_scara_elements(quick: bool = False, counts=(1, 2, 4, 8), guesses=("elbow-right", "elbow-up"),
-                            nfe: int = 96, max_nfe: int = 384, **options) -> Study:
+                            nfe: int = 96, max_nfe: int = 768, **options) -> Study:
     """Element-count chains (one per guess): 1, 2, 4, 8 elements per arm, each from the last.
 
     A chain stops at the first count that is not optimal.  ``options``: further parameters of
@@ -382,7 +382,7 @@ def flexible_scara_mesh_step(nfe: int, guess: str = "elbow-right", elements_per_
     return Outcome(solution=sol, record={"branch": branch_of(scara, sol.states[-1])})
 
 
-def flexible_scara_mesh(quick: bool = False, meshes=(12, 24, 48, 96, 192, 384), guesses=("elbow-right", "elbow-up"),
+def flexible_scara_mesh(quick: bool = False, meshes=(12, 24, 48, 96, 192, 384, 768), guesses=("elbow-right", "elbow-up"),
                         elements_per_arm: int = 1, rtol: float = 1e-4, min_nfe: int = 96, **options) -> Study:
     """Time-mesh chains (one per guess): nfe doubling from 12, each from the last, until tf changes < ``rtol``.
 
