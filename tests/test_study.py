@@ -377,24 +377,23 @@ def test_import_does_not_load_dask():
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
-def test_rigid_table_script_runs_the_study_with_the_numbers_of_its_old_loop(tmp_path, require_ipopt):
-    root = Path(__file__).resolve().parents[1]
-    sys.path.insert(0, str(root / "case_studies"))
-    try:
-        import rigid_scara_time_optimal as cs
-    finally:
-        sys.path.pop(0)
-    from pyomo_ancf.solver import IpoptOptions
-    from pyomo_ancf.transcription import Collocation
+def test_rigid_table_script_runs_the_study_with_the_numbers_of_a_serial_chain(tmp_path, require_ipopt):
+    """The script's --table study gives the numbers of the library's continuation run in this process."""
+    from pyomo_ancf.controls import CubicSpline, PenaltyBounds
+    from pyomo_ancf.models.rigid_scara import time_optimal_problem
+    from pyomo_ancf.transcription import Collocation, LinearGuess, continuation
 
-    assert cs.main(["--table", "--quick", "--workers", "0", "--out", str(tmp_path / "t")]) == 0
+    script = Path(__file__).resolve().parents[1] / "case_studies" / "rigid_scara_time_optimal.py"
+    cmd = [sys.executable, str(script), "--table", "--quick", "--workers", "0", "--out", str(tmp_path / "t")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
     rows = json.loads((tmp_path / "t" / "summary.json").read_text())["runs"]
-    loop = cs.spline_continuation(10, Collocation(nfe=30, ncp=3, scheme="radau"), IpoptOptions(), ks=(5, 10),
-                                  log=lambda *a: None)
-    assert [r["tf"] for r in rows] == [s.tf for s in loop] and [r["iterations"] for r in rows] == [
-        s.iterations for s in loop
-    ]
+    problems = [time_optimal_problem(control=CubicSpline(k), bounds=PenaltyBounds(10.0)) for k in (5, 10)]
+    loop = continuation(problems, Collocation(nfe=30, ncp=3, scheme="radau"), LinearGuess())
+    assert [r["tf"] for r in rows] == [s.tf for s in loop]
+    assert [r["iterations"] for r in rows] == [s.iterations for s in loop]
     assert (tmp_path / "t" / "study" / "results.csv").exists()
     # a second run reuses the study's results
-    assert cs.main(["--table", "--quick", "--workers", "0", "--out", str(tmp_path / "t")]) == 0
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
     assert json.loads((tmp_path / "t" / "study" / "summary.json").read_text())["ran_now"] == 0
