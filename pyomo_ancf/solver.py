@@ -160,10 +160,14 @@ FLEXIBLE_LARGE_NLP = 20000
 #: pivots it delays swell the fronts; benchmarks/mumps_factorization.py), so Ipopt keeps
 #: regularizing and stalls; at nfe 384 the delayed pivots outgrow MUMPS' workspace (INFO -9)
 #: in the first factorization.  With scaling 8 the inertia is right and the same solves
-#: converge: nfe 192 from the nfe-96 solution in 23 iterations (60 s), nfe 384 in 16, nfe
-#: 768 (125,000 unknowns) in 16.  On short meshes the automatic scaling is kept: it is
-#: cheaper per factorization and those solves converge with it (nfe 48, 1 to 8 elements).
-FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8})
+#: converge: nfe 192 from the nfe-96 solution in 23 iterations, nfe 384 in 16, nfe 768
+#: (125,000 unknowns) in 16.  With this scaling the pivot tolerance can be 0.01 instead of
+#: 0.1 (less fill): 2 elements per arm at nfe 192, 156 s instead of 705 s (the first
+#: factorization 101 s instead of 647 s), the same 17 iterations and tf; 1 element, 52 s
+#: instead of 60 s.  On short meshes the automatic scaling is kept: it is cheaper per
+#: factorization and those solves converge with it (nfe 48, 1 to 8 elements; with scaling
+#: 8 the 8-element solve at nfe 48 ran longer than 15 minutes against about 3).
+FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.01})
 
 #: Time points from which a collocation counts as a long mesh (nfe 96 with Radau ncp = 3
 #: has 289 points and converges with MUMPS' automatic scaling; nfe 192, 577 points, did not).
