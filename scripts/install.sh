@@ -8,7 +8,9 @@ VENV=${VENV:-.venv}
 PY=${PYTHON:-python3}
 
 need=()
-for pkg in coinor-libipopt-dev libamplsolver-dev libmumps-seq-dev liblapack-dev libblas-dev pkg-config cmake g++; do
+# libopenblas0-serial: Debian's MUMPS otherwise runs on the reference BLAS (its dense fronts
+# are dgemm calls); single-threaded, so parallel studies do not oversubscribe the cores
+for pkg in coinor-libipopt-dev libamplsolver-dev libmumps-seq-dev liblapack-dev libblas-dev libopenblas0-serial pkg-config cmake g++; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 if ! "$PY" -c 'import venv, ensurepip' >/dev/null 2>&1; then need+=(python3-venv); fi
