@@ -24,7 +24,7 @@ import numpy as np
 import sympy as sp
 
 from pyomo_ancf import sympy_bridge
-from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds, PiecewiseConstant
+from pyomo_ancf.controls import BoundHandling, ControlParameterization, FreeControl, HardBounds
 from pyomo_ancf.dynamics import Dynamics
 
 #: The final time as a sympy symbol, for Mayer terms.
@@ -155,29 +155,16 @@ class OptimalControlProblem:
                     f"u_lower[{i}] = {self.u_lower[i]} is above u_upper[{i}] = {self.u_upper[i]} "
                     f"(control {dyn.control_names[i]!r})"
                 )
-        if not isinstance(self.control, (FreeControl, PiecewiseConstant, CubicSpline)):
+        if not isinstance(self.control, ControlParameterization):
             raise ProblemError(
                 f"control: expected FreeControl(), PiecewiseConstant() or CubicSpline(k), got {self.control!r}"
             )
-        if not isinstance(self.bounds, (HardBounds, PenaltyBounds)):
+        if not isinstance(self.bounds, BoundHandling):
             raise ProblemError(f"bounds: expected HardBounds() or PenaltyBounds(mu), got {self.bounds!r}")
-        if isinstance(self.bounds, PenaltyBounds):
-            try:
-                mu = self.bounds.weights(m)
-            except ValueError as err:
-                raise ProblemError(str(err)) from None
-            for i in range(m):
-                # the penalty acts only outside finite bounds: with none it is identically zero
-                if mu[i] > 0 and not (np.isfinite(self.u_lower[i]) or np.isfinite(self.u_upper[i])):
-                    raise ProblemError(
-                        f"bounds: {self.bounds!r} penalizes control {dyn.control_names[i]!r} outside "
-                        f"[u_lower[{i}], u_upper[{i}]] = [{self.u_lower[i]}, {self.u_upper[i]}], which has no finite "
-                        "end, so the penalty is zero; give finite bounds, or weight 0 for this control"
-                    )
-        if isinstance(self.bounds, HardBounds) and self.bounds.where == "nodes" and not isinstance(
-            self.control, CubicSpline
-        ):
-            raise ProblemError("bounds: HardBounds(where='nodes') needs control=CubicSpline(k)")
+        try:
+            self.bounds.check(self.control, self.u_lower, self.u_upper, dyn.control_names)
+        except ValueError as err:
+            raise ProblemError(str(err)) from None
         self.tf = positive_number("tf", self.tf)
         try:
             lo, hi = (float(b) for b in self.tf_bounds)
@@ -323,20 +310,14 @@ class OptimalControlProblem:
 
     @property
     def has_penalty(self) -> bool:
-        return isinstance(self.bounds, PenaltyBounds)
+        return self.bounds.penalizes
 
     def penalty(self, u) -> np.ndarray:
         """Penalty ``P(u)`` at controls of shape ``(N, m)``; zeros under hard bounds."""
-        u = np.atleast_2d(u)
-        if not self.has_penalty:
-            return np.zeros(u.shape[0])
-        return self.bounds.value(u, self.u_lower, self.u_upper)
+        return self.bounds.value(np.atleast_2d(u), self.u_lower, self.u_upper)
 
     def penalty_gradient(self, u) -> np.ndarray:
-        u = np.atleast_2d(u)
-        if not self.has_penalty:
-            return np.zeros_like(u)
-        return self.bounds.gradient(u, self.u_lower, self.u_upper)
+        return self.bounds.gradient(np.atleast_2d(u), self.u_lower, self.u_upper)
 
     def replace(self, **changes) -> "OptimalControlProblem":
         """A copy with some fields changed, validated again."""

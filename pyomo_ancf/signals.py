@@ -22,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-from pyomo_ancf.controls import CubicSpline, FreeControl, PiecewiseConstant, spline_matrix
+from pyomo_ancf.spline import spline_matrix
 
 __all__ = [
     "Signal",
@@ -86,7 +86,7 @@ class SplineSignal(Signal):
     Notes
     -----
     ``c(tau)`` is a cubic polynomial on each of the ``k - 1`` intervals; its
-    coefficients are tabulated once from :func:`pyomo_ancf.controls.spline_matrix`
+    coefficients are tabulated once from :func:`pyomo_ancf.spline.spline_matrix`
     so that evaluating ``u`` and ``c`` inside the integrator costs a Horner step.
     """
 
@@ -315,25 +315,7 @@ def signal_for(problem, parameters, intervals: Optional[int] = None) -> Signal:
         Number of intervals for a :class:`~pyomo_ancf.controls.PiecewiseConstant`
         control (defaults to the number of columns of ``parameters``).
     """
-    ctrl = problem.control
     m = problem.n_controls
     if m == 0:
         return no_control()
-    arr = np.atleast_2d(np.asarray(parameters, dtype=float))
-    if isinstance(ctrl, CubicSpline):
-        if arr.shape != (m, ctrl.k):
-            raise ValueError(f"node_values: expected shape ({m}, {ctrl.k}) for CubicSpline({ctrl.k}), got {arr.shape}")
-        return SplineSignal(arr)
-    if isinstance(ctrl, PiecewiseConstant):
-        N = arr.shape[1] if intervals is None else int(intervals)
-        if arr.shape != (m, N):
-            raise ValueError(
-                f"node_values: expected shape ({m}, {N}) for {N} piecewise-constant intervals, got {arr.shape}"
-            )
-        return PiecewiseConstantSignal(arr)
-    if isinstance(ctrl, FreeControl):
-        raise ValueError(
-            "control: FreeControl has no finite parameterization to simulate; "
-            "use SampledSignal(tau, values) for a sampled control"
-        )
-    raise ValueError(f"control: unsupported parameterization {ctrl!r}")
+    return problem.control.signal(parameters, m, intervals)

@@ -58,7 +58,6 @@ from typing import Optional
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.controls import CubicSpline, HardBounds, PiecewiseConstant
 from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward, as_method, time_sweeps
 from pyomo_ancf.gradients import GradientMethod as _GradientMethod
 from pyomo_ancf.simulation import (
@@ -171,20 +170,7 @@ class DecisionLayout:
     """
 
     def __init__(self, problem, intervals: Optional[int] = None):
-        ctrl = problem.control
-        if isinstance(ctrl, CubicSpline):
-            nb = ctrl.k
-        elif isinstance(ctrl, PiecewiseConstant):
-            if intervals is None or int(intervals) < 1:
-                raise ValueError(
-                    f"intervals: a PiecewiseConstant control needs a positive number of intervals, got {intervals!r}"
-                )
-            nb = int(intervals)
-        else:
-            raise ValueError(
-                f"control: shooting needs CubicSpline(k) or PiecewiseConstant(), got {ctrl!r} "
-                "(a FreeControl has one value per collocation point and no finite parameterization)"
-            )
+        nb = problem.control.parameter_count(intervals)
         self.problem = problem
         self.m = problem.n_controls
         self.nb = nb
@@ -249,10 +235,7 @@ class DecisionLayout:
         lo, hi = np.full(self.size, -np.inf), np.full(self.size, np.inf)
         if self.free_tf:
             lo[0], hi[0] = pb.tf_bounds
-        # on a piecewise-constant control the values are the control: bounding them is exact
-        if isinstance(pb.bounds, HardBounds) and (
-            pb.bounds.where == "nodes" or isinstance(pb.control, PiecewiseConstant)
-        ):
+        if pb.bounds.bounds_parameters(pb.control):
             lo[self.nodes_slice] = np.repeat(pb.u_lower, self.nb)
             hi[self.nodes_slice] = np.repeat(pb.u_upper, self.nb)
         if self.n_design:

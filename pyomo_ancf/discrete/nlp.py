@@ -35,7 +35,6 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.controls import CubicSpline, HardBounds
 from pyomo_ancf.discrete.evaluation import CompiledDynamics, _MatrixFunction
 from pyomo_ancf.discrete.grid import TimeGrid
 from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, Trapezoidal
@@ -219,9 +218,9 @@ class DiscreteShootingNLP(CallbackNLP):
             raise ProblemError(f"problem: expected an OptimalControlProblem, got {type(problem).__name__}")
         if problem.free_final_time:
             raise ProblemError("discrete shooting: the final time must be fixed (free_final_time=False)")
-        if not isinstance(problem.control, CubicSpline):
+        if not problem.control.smooth:
             raise ProblemError(f"discrete shooting: needs control=CubicSpline(k), got {problem.control!r}")
-        if isinstance(problem.bounds, HardBounds) and problem.bounds.where != "nodes":
+        if problem.bounds.bounds_along_motion(problem.control):
             raise ProblemError(
                 "discrete shooting: control bounds are variable bounds on the spline nodes; "
                 "use HardBounds(where='nodes') or PenaltyBounds(mu)"
@@ -314,7 +313,7 @@ class DiscreteShootingNLP(CallbackNLP):
         if pb.design:
             lo.append(pb.xi_bounds[0])
             hi.append(pb.xi_bounds[1])
-        if isinstance(pb.bounds, HardBounds):
+        if pb.bounds.bounds_parameters(pb.control):
             lo.append(np.repeat(pb.u_lower, self.k))
             hi.append(np.repeat(pb.u_upper, self.k))
         else:

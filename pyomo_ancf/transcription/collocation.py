@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pyomo_ancf import sympy_bridge
-from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PiecewiseConstant
+from pyomo_ancf.controls import CollocationMesh
 from pyomo_ancf.dynamics import PointScale, scale_at
 from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
 from pyomo_ancf.solution import Solution
@@ -179,8 +179,8 @@ class CollocationModel:
         if has_cost:
             m.cost = pyo.Var(m.tau, initialize=0.0)
             m.dcost = dae.DerivativeVar(m.cost, wrt=m.tau, initialize=0.0)
-        if isinstance(pb.control, FreeControl):
-            m.u = pyo.Var(m.tau, range(mc), initialize=0.0)
+        # a control that is a Var at every point must exist before the discretization
+        pb.control.declare_pyomo(m, mc)
         pyo.TransformationFactory("dae.collocation").apply_to(
             m, nfe=col.nfe, ncp=col.ncp, scheme=_SCHEMES[col.scheme], wrt=m.tau
         )
@@ -232,60 +232,13 @@ class CollocationModel:
         if not pb.design:
             m.xi.fix()
 
-        # controls
+        # controls: each parameterization adds its own unknowns and model.u
         ctrl = pb.control
-        if isinstance(ctrl, CubicSpline):
-            C = ctrl.matrix(tau)
-            self._C = C
-            m.u_nodes = pyo.Var(range(mc), range(ctrl.k), initialize=0.0)
-            rows = {float(t): C[i] for i, t in enumerate(tau)}
-            if col.spline_form == "local" and not col.lifted:
-                # u at each point from its own segment: two node values and two moments
-                seg, wy, wm, A, B = ctrl.local_form(tau)
-                self._spline_moments = np.linalg.solve(A, B)
-                m.u_moments = pyo.Var(range(mc), range(ctrl.k), initialize=0.0)
-                m.u_moment_eq = pyo.Constraint(
-                    range(mc), range(ctrl.k),
-                    rule=lambda _m, j, i: sum(float(A[i, l]) * _m.u_moments[j, l] for l in range(ctrl.k) if A[i, l])
-                    == sum(float(B[i, l]) * _m.u_nodes[j, l] for l in range(ctrl.k) if B[i, l]),
-                )
-                local = {float(t): (int(seg[i]), wy[i], wm[i]) for i, t in enumerate(tau)}
-
-                def u_rule(_m, t, j):
-                    g, a, b = local[float(t)]
-                    return (float(a[0]) * _m.u_nodes[j, g] + float(a[1]) * _m.u_nodes[j, g + 1]
-                            + float(b[0]) * _m.u_moments[j, g] + float(b[1]) * _m.u_moments[j, g + 1])
-
-                m.u = pyo.Expression(m.tau, range(mc), rule=u_rule)
-            elif col.spline_form == "points" and not col.lifted:
-                # u an unknown at every point, tied to the nodes by one row each
-                m.u = pyo.Var(m.tau, range(mc), initialize=0.0)
-                m.u_spline_eq = pyo.Constraint(
-                    [float(t) for t in tau], range(mc),
-                    rule=lambda _m, t, j: _m.u[t, j] == sum(float(rows[t][k]) * _m.u_nodes[j, k]
-                                                            for k in range(ctrl.k) if rows[t][k] != 0.0),
-                )
-            elif col.lifted:
-                m.u_nodes_elem = pyo.Var(range(col.nfe), range(mc), range(ctrl.k), initialize=0.0)
-                m.u_nodes_link = pyo.Constraint(
-                    range(col.nfe), range(mc), range(ctrl.k),
-                    rule=lambda _m, e, j, k: _m.u_nodes_elem[e, j, k]
-                    == (_m.u_nodes[j, k] if e == 0 else _m.u_nodes_elem[e - 1, j, k]),
-                )
-                def node(_m, t, j, k):
-                    return _m.u_nodes_elem[elem_of[float(t)], j, k]
-            else:
-                def node(_m, t, j, k):
-                    return _m.u_nodes[j, k]
-            if not hasattr(m, "u"):
-                def u_rule(_m, t, j):
-                    row = rows[float(t)]
-                    return sum(float(row[k]) * node(_m, t, j, k) for k in range(ctrl.k) if row[k] != 0.0)
-
-                m.u = pyo.Expression(m.tau, range(mc), rule=u_rule)
-        elif isinstance(ctrl, PiecewiseConstant):
-            m.u_elem = pyo.Var(range(col.nfe), range(mc), initialize=0.0)
-            m.u = pyo.Expression(m.tau, range(mc), rule=lambda _m, t, j: _m.u_elem[elem_of[float(t)], j])
+        mesh = CollocationMesh(
+            tau=tau, element_of_point=elem, active=active, nfe=col.nfe, spline_form=col.spline_form, lifted=col.lifted
+        )
+        self.mesh = mesh
+        ctrl.add_to_pyomo(m, mesh, mc)
 
         # initial state
         for i in range(n):
@@ -302,65 +255,16 @@ class CollocationModel:
                 for i in range(n):
                     ode[float(t), i].deactivate()
 
-        # hard bounds
+        # the bounds' rows, or the slacks of a smooth penalty
         lo_u, hi_u = pb.u_lower, pb.u_upper
-        def bnd(v):
-            return None if np.isinf(v) else float(v)
-        if isinstance(pb.bounds, HardBounds):
-            if isinstance(ctrl, FreeControl):
-                for t in tau:
-                    for j in range(mc):
-                        m.u[float(t), j].setlb(bnd(lo_u[j]))
-                        m.u[float(t), j].setub(bnd(hi_u[j]))
-            elif isinstance(ctrl, PiecewiseConstant):
-                for e in range(col.nfe):
-                    for j in range(mc):
-                        m.u_elem[e, j].setlb(bnd(lo_u[j]))
-                        m.u_elem[e, j].setub(bnd(hi_u[j]))
-            elif pb.bounds.where == "nodes":
-                for j in range(mc):
-                    for k in range(ctrl.k):
-                        m.u_nodes[j, k].setlb(bnd(lo_u[j]))
-                        m.u_nodes[j, k].setub(bnd(hi_u[j]))
-            else:
-                # a spline is a control everywhere, so it is bounded at every mesh point
-                m.u_bound = pyo.Constraint(
-                    [float(t) for t in tau],
-                    range(mc),
-                    rule=lambda _m, t, j: (bnd(lo_u[j]), _m.u[t, j], bnd(hi_u[j]))
-                    if not (np.isinf(lo_u[j]) and np.isinf(hi_u[j]))
-                    else pyo.Constraint.Skip,
-                )
+        penalty = pb.bounds.add_to_pyomo(m, ctrl, mesh, lo_u, hi_u)
 
-        # running cost with the smooth penalty
+        # running cost
         xs, us, ps = dyn.state_symbols, dyn.control_symbols, dyn.parameter_symbols
         L = sympy_bridge.to_pyomo_function((*xs, *us, *ps), pb.lagrange)
 
         def vals(_m, t):
             return [_m.x[t, i] for i in range(n)] + [_m.u[t, j] for j in range(mc)] + [_m.xi[l] for l in range(p)]
-
-        if pb.has_penalty:
-            mu = pb.bounds.weights(mc)
-            up_j = [j for j in range(mc) if np.isfinite(hi_u[j])]
-            lo_j = [j for j in range(mc) if np.isfinite(lo_u[j])]
-            m.slack_up = pyo.Var(active_pts, up_j, bounds=(0.0, None), initialize=0.0)
-            m.slack_lo = pyo.Var(active_pts, lo_j, bounds=(0.0, None), initialize=0.0)
-            m.slack_up_def = pyo.Constraint(
-                active_pts, up_j, rule=lambda _m, t, j: _m.slack_up[t, j] >= _m.u[t, j] - float(hi_u[j])
-            )
-            m.slack_lo_def = pyo.Constraint(
-                active_pts, lo_j, rule=lambda _m, t, j: _m.slack_lo[t, j] >= float(lo_u[j]) - _m.u[t, j]
-            )
-
-            def penalty(_m, t):
-                return sum(0.5 * mu[j] * _m.slack_up[t, j] ** 2 for j in up_j if mu[j] != 0) + sum(
-                    0.5 * mu[j] * _m.slack_lo[t, j] ** 2 for j in lo_j if mu[j] != 0
-                )
-
-        else:
-
-            def penalty(_m, t):
-                return 0.0
 
         if has_cost:
             m.cost[0.0].fix(0.0)
@@ -405,35 +309,7 @@ class CollocationModel:
             for i in range(n):
                 if not m.x[t, i].fixed:
                     m.x[t, i].set_value(float(g.states[r, i]))
-        ctrl = pb.control
-        if isinstance(ctrl, FreeControl):
-            for r, t in enumerate(tau):
-                for j in range(mc):
-                    v = m.u[float(t), j]
-                    val = float(g.controls[r, j])
-                    if v.lb is not None:
-                        val = max(val, v.lb)
-                    if v.ub is not None:
-                        val = min(val, v.ub)
-                    v.set_value(val)
-        elif isinstance(ctrl, CubicSpline):
-            nodes = g.node_values if g.node_values is not None else np.zeros((mc, ctrl.k))
-            for j in range(mc):
-                for k in range(ctrl.k):
-                    m.u_nodes[j, k].set_value(float(nodes[j, k]))
-                    if hasattr(m, "u_spline_eq"):
-                        for r, t in enumerate(tau):
-                            m.u[float(t), j].set_value(float(self._C[r] @ nodes[j]))
-                    if hasattr(m, "u_moments"):
-                        m.u_moments[j, k].set_value(float(self._spline_moments[k] @ nodes[j]))
-                    if hasattr(m, "u_nodes_elem"):
-                        for e in range(self.collocation.nfe):
-                            m.u_nodes_elem[e, j, k].set_value(float(nodes[j, k]))
-        else:
-            for e in range(self.collocation.nfe):
-                pts = self.element_of_point == e
-                for j in range(mc):
-                    m.u_elem[e, j].set_value(float(np.mean(g.controls[pts, j])))
+        pb.control.initialize_pyomo(m, self.mesh, g)
         # Derivative Vars from the discretization itself, never from the guess: a guess's own
         # derivative (a spline's, a finite difference) leaves every collocation equation
         # violated, and Ipopt's first steps then throw a good warm start away.  (Derivative
@@ -525,14 +401,7 @@ class CollocationModel:
         tau = self.tau
         X = _values(m.x, tau, n)
         U = _values(m.u, tau, mc)
-        if isinstance(pb.control, FreeControl):
-            # values at inactive points are not part of the NLP: take the neighbouring active value
-            act = np.flatnonzero(self.active)
-            for r in np.flatnonzero(~self.active):
-                U[r] = U[act[np.argmin(np.abs(act - r))]]
-        nodes = None
-        if isinstance(pb.control, CubicSpline):
-            nodes = np.array([[pyo.value(m.u_nodes[j, k]) for k in range(pb.control.k)] for j in range(mc)])
+        nodes = pb.control.read_pyomo(m, self.mesh, U)
         xi = np.array([pyo.value(m.xi[l]) for l in range(pb.n_parameters)])
         col = self.collocation
         return Solution(

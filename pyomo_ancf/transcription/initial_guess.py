@@ -12,8 +12,6 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from pyomo_ancf.controls import CubicSpline
-
 
 @dataclass
 class Guess:
@@ -37,9 +35,7 @@ def _controls(problem, tau, value):
 
 
 def _nodes_from_controls(problem, controls_at):
-    if isinstance(problem.control, CubicSpline):
-        return np.asarray(controls_at(problem.control.nodes), dtype=float).T
-    return None
+    return problem.control.nodes_from_controls(controls_at)
 
 
 @dataclass(frozen=True)
@@ -97,12 +93,12 @@ class SimulationGuess:
             return lambda s: np.asarray(c(s), dtype=float).reshape(-1)
         arr = np.asarray(c, dtype=float)
         if arr.ndim == 2:
-            if not isinstance(problem.control, CubicSpline) or arr.shape != (problem.n_controls, problem.control.k):
+            fn = problem.control.node_function(arr, problem.n_controls)
+            if fn is None:
                 raise ValueError(
                     f"SimulationGuess.control: node values of shape {arr.shape} do not match the problem's control"
                 )
-            spline = problem.control
-            return lambda s: spline.evaluate([s], arr)[0]
+            return fn
         return lambda s: _controls(problem, np.atleast_1d(s), c)[0]
 
     def trajectory(self, problem, tau) -> Guess:

@@ -42,7 +42,6 @@ from pyomo_ancf.adjoint.continuous import (
     evaluate,
     solve_adjoints,
 )
-from pyomo_ancf.controls import CubicSpline, HardBounds
 from pyomo_ancf.gradients import as_method
 from pyomo_ancf.problem import OptimalControlProblem, ProblemError
 from pyomo_ancf.simulation import Adaptive, SimulationError
@@ -136,11 +135,7 @@ class ShootingNLP(CallbackNLP):
                 f"path_outputs: single shooting here handles final constraints only, got {len(problem.path_outputs)} "
                 "numeric path output(s); use Collocation or DiscreteShooting"
             )
-        if (
-            isinstance(problem.bounds, HardBounds)
-            and problem.bounds.where == "points"
-            and isinstance(problem.control, CubicSpline)
-        ):
+        if problem.bounds.bounds_along_motion(problem.control):
             lo, hi = problem.u_lower, problem.u_upper
             if np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)):
                 raise ProblemError(
@@ -256,10 +251,7 @@ class ShootingNLP(CallbackNLP):
         return np.clip(z, lo, hi)
 
     def _node_times(self):
-        if isinstance(self.problem.control, CubicSpline):
-            return self.problem.control.nodes
-        N = self.layout.nb
-        return (np.arange(N) + 0.5) / N
+        return self.problem.control.node_times(self.layout.nb)
 
     # -- solve -----------------------------------------------------------------
     def solve(self, initial_guess=None, options: IpoptOptions | None = None) -> Solution:

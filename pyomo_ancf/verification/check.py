@@ -8,9 +8,8 @@ import numpy as np
 import sympy as sp
 
 from pyomo_ancf.adjoint.continuous import RunningCost, solve_adjoints
-from pyomo_ancf.controls import CubicSpline, PiecewiseConstant
 from pyomo_ancf.dynamics import control_units_of
-from pyomo_ancf.signals import PiecewiseConstantSignal, SampledSignal, SplineSignal
+from pyomo_ancf.signals import SampledSignal
 from pyomo_ancf.simulation import Adaptive, simulate
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.verification.conditions import (
@@ -46,11 +45,7 @@ def check_dimensions(solution: Solution, problem):
         raise ValueError(
             f"solution.control: the solution's control is {solution.control!r}, the problem's {problem.control.name!r}"
         )
-    if isinstance(problem.control, CubicSpline):
-        k = problem.control.k
-        if solution.node_values is None or solution.node_values.shape != (m, k):
-            shape = None if solution.node_values is None else solution.node_values.shape
-            raise ValueError(f"solution.node_values: expected shape ({m}, {k}) for CubicSpline({k}), got {shape}")
+    problem.control.check_solution(solution, m)
     if not (np.isfinite(solution.tf) and solution.tf > 0):
         raise ValueError(f"solution.tf: must be a positive number of seconds, got {solution.tf!r}")
     if solution.tau.size < 2 or solution.tau[0] > 1e-12 or solution.tau[-1] < 1 - 1e-12:
@@ -59,14 +54,7 @@ def check_dimensions(solution: Solution, problem):
 
 def control_signal(solution: Solution, problem, interpolation: str):
     """The signal that re-simulates ``solution`` (see the package docstring for ``interpolation``)."""
-    if isinstance(problem.control, CubicSpline):
-        return SplineSignal(solution.node_values)
-    if isinstance(problem.control, PiecewiseConstant) and solution.node_values is not None:
-        return PiecewiseConstantSignal(solution.node_values)
-    kind = interpolation
-    if kind == "auto":
-        kind = "next" if isinstance(problem.control, PiecewiseConstant) else "linear"
-    return SampledSignal(solution.tau, solution.controls, kind)
+    return problem.control.resimulation_signal(solution, interpolation)
 
 
 def verify(

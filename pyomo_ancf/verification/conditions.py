@@ -12,7 +12,6 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.controls import HardBounds
 from pyomo_ancf.verification.costates import trapezoid_weights
 
 __all__ = [
@@ -149,7 +148,7 @@ def stationarity_figures(problem, conditions, h, Hu, U, *, saturation_tol):
     span = hi_u - lo_u
     finite = np.isfinite(lo_u) & np.isfinite(hi_u)
     st_res, st_scale, st_rel, sign_viol = [], [], [], []
-    hard = isinstance(pb.bounds, HardBounds)
+    hard = pb.bounds.saturates
     for i in range(m):
         if conditions[i] == "switching":
             # H_u = h there: "off the bounds" are the switching instants, where the

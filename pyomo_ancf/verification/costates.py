@@ -16,7 +16,6 @@ from typing import Optional
 import numpy as np
 
 from pyomo_ancf.adjoint.continuous import DecisionLayout, _assemble
-from pyomo_ancf.controls import CubicSpline, HardBounds
 
 __all__ = ["GridPieces", "Multipliers", "trapezoid_weights", "sample_pieces", "fit_multipliers"]
 
@@ -204,7 +203,7 @@ def fit_multipliers(problem, pieces: GridPieces, signal, grads, num, xf, tf, xi,
     # Node gradients are the NLP's stationarity rows only when no hard bound along
     # the motion adds multipliers of its own (a spline under HardBounds('points')).
     use_kkt = parameterized and not (
-        isinstance(pb.bounds, HardBounds) and pb.bounds.where == "points" and isinstance(pb.control, CubicSpline)
+        pb.bounds.bounds_along_motion(pb.control)
     )
     kkt = None
     if use_kkt:
@@ -213,7 +212,7 @@ def fit_multipliers(problem, pieces: GridPieces, signal, grads, num, xf, tf, xi,
         keep = np.ones(layout.size, dtype=bool)
         held_up = np.zeros(layout.size, dtype=bool)
         held_lo = np.zeros(layout.size, dtype=bool)
-        if isinstance(pb.bounds, HardBounds):
+        if pb.bounds.bounds_parameters(pb.control):
             # nodes held at a bound have a bound multiplier: no stationarity row
             nodes = signal.nodes
             tol = 1e-6 * np.where(finite, span, 1.0)[:, None]
