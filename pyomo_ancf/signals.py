@@ -59,6 +59,8 @@ class Signal:
     m: int
     n_basis: int
     breakpoints: np.ndarray
+    #: The signal is a function of ``n_basis`` parameters per control (not sampled values).
+    parameterized = True
 
     def segment_of(self, tau) -> np.ndarray:
         b = self.breakpoints
@@ -195,6 +197,7 @@ class SampledSignal(Signal):
     """
 
     n_basis = 0
+    parameterized = False
 
     def __init__(self, tau, values, kind: str = "linear"):
         tau = np.asarray(tau, dtype=float).reshape(-1)

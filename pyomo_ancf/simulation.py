@@ -82,6 +82,30 @@ class _Blowup(Exception):
         self.what = what
 
 
+@dataclass
+class SegmentRun:
+    """One segment integrated by an integrator's ``integrate_segment``.
+
+    Attributes
+    ----------
+    piece : callable
+        Dense output of the segment (``piece(tau) -> (ny,)`` or ``(ny, N)``); None if not asked for.
+    tau : ndarray, shape (N,)
+        Step points in integration order.
+    y : ndarray, shape (N, ny)
+    n_rhs : int
+        Right-hand-side evaluations.
+    next_step : float or None
+        Step size to start the next segment with.
+    """
+
+    piece: object
+    tau: np.ndarray
+    y: np.ndarray
+    n_rhs: int
+    next_step: Optional[float]
+
+
 # ---------------------------------------------------------------------------
 # integrator strategies
 # ---------------------------------------------------------------------------
@@ -116,6 +140,53 @@ class Adaptive:
         if not self.max_step > 0:
             raise ValueError(f"Adaptive.max_step must be positive, got {self.max_step!r}")
 
+    #: Dense output only when asked for (DOP853 spends three extra evaluations per step on it).
+    always_dense = False
+
+    def integrate_segment(self, fun, seg, t0, t1, y, *, dense, n_controlled, first_step, check, what) -> "SegmentRun":
+        """Integrate ``y' = fun(tau, y, seg)`` from ``t0`` to ``t1`` (see :func:`integrate_piecewise`).
+
+        ``first_step`` is the step size to start with (None: scipy's choice); ``check(tau, y)``
+        raises on a blow-up.  The run's ``next_step`` is the step the error control wanted last.
+        """
+        from scipy.integrate import solve_ivp
+
+        ny = y.size
+        lo, hi = min(t0, t1), max(t0, t1)
+        counter = [0]
+
+        def rhs(t, v):
+            counter[0] += 1
+            out = fun(t, v, seg)
+            if not np.all(np.isfinite(out)):
+                raise _Blowup(t, f"the right-hand side of the {what} became non-finite")
+            return out
+
+        kw = {}
+        rtol, atol = self.rtol, self.atol
+        if n_controlled is not None and n_controlled < ny:
+            shrink = np.sqrt(n_controlled / ny)
+            rtol = max(rtol * shrink, 1e-15)
+            atol = np.full(ny, 1e30)
+            atol[:n_controlled] = self.atol * shrink
+        if first_step is not None and self.method not in ("LSODA",):
+            kw["first_step"] = min(first_step, hi - lo)
+        sol = solve_ivp(
+            rhs, (t0, t1), y, method=self.method, rtol=rtol, atol=atol, max_step=self.max_step,
+            dense_output=dense, **kw,
+        )
+        if sol.status != 0:
+            raise _Blowup(sol.t[-1], sol.message)
+        check(sol.t[-1], sol.y[:, -1])
+        next_step = first_step
+        if sol.t.size > 2:
+            # The last step was cut short to land on the breakpoint; the one
+            # before it is the step size the error control wanted.
+            next_step = float(np.max(np.abs(np.diff(sol.t[-3:]))))
+        elif sol.t.size == 2:
+            next_step = 2.0 * abs(sol.t[-1] - sol.t[0])
+        return SegmentRun(piece=sol.sol, tau=sol.t, y=sol.y.T, n_rhs=counter[0], next_step=next_step)
+
 
 @dataclass(frozen=True)
 class RK4:
@@ -133,6 +204,29 @@ class RK4:
     def __post_init__(self):
         if not isinstance(self.steps, (int, np.integer)) or self.steps < 1:
             raise ValueError(f"RK4.steps must be a positive integer, got {self.steps!r}")
+
+    #: Always dense: the cubic Hermite pieces come from the step values at no extra cost.
+    always_dense = True
+
+    def integrate_segment(self, fun, seg, t0, t1, y, *, dense, n_controlled, first_step, check, what) -> "SegmentRun":
+        """Integrate ``y' = fun(tau, y, seg)`` from ``t0`` to ``t1`` in this segment's share of the steps."""
+        ny = y.size
+        nsteps = max(1, int(np.ceil(self.steps * abs(t1 - t0) - 1e-9)))
+        grid = np.linspace(t0, t1, nsteps + 1)
+        Y = np.empty((nsteps + 1, ny))
+        dY = np.empty((nsteps + 1, ny))
+        Y[0] = y
+        for i in range(nsteps):
+            t, h = grid[i], grid[i + 1] - grid[i]
+            k1 = fun(t, Y[i], seg)
+            dY[i] = k1
+            k2 = fun(t + h / 2, Y[i] + h / 2 * k1, seg)
+            k3 = fun(t + h / 2, Y[i] + h / 2 * k2, seg)
+            k4 = fun(t + h, Y[i] + h * k3, seg)
+            Y[i + 1] = Y[i] + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            check(grid[i + 1], Y[i + 1])
+        dY[-1] = fun(grid[-1], Y[-1], seg)
+        return SegmentRun(piece=CubicHermite(grid, Y, dY), tau=grid, y=Y, n_rhs=4 * nsteps + 1, next_step=first_step)
 
 
 Integrator = Adaptive | RK4
@@ -204,7 +298,6 @@ def integrate_piecewise(
     SimulationError
         The solver failed, or the solution left ``|y| < BLOWUP_LIMIT`` or became non-finite.
     """
-    from scipy.integrate import solve_ivp
 
     b = np.asarray(segments.breaks if isinstance(segments, Segments) else segments, dtype=float)
     y = np.asarray(y0, dtype=float).copy()
@@ -226,71 +319,16 @@ def integrate_piecewise(
         lo, hi = b[seg], b[seg + 1]
         t0, t1 = (hi, lo) if backward else (lo, hi)
         try:
-            if isinstance(integrator, RK4):
-                nsteps = max(1, int(np.ceil(integrator.steps * (hi - lo) - 1e-9)))
-                grid = np.linspace(t0, t1, nsteps + 1)
-                Y = np.empty((nsteps + 1, ny))
-                dY = np.empty((nsteps + 1, ny))
-                Y[0] = y
-                for i in range(nsteps):
-                    t, h = grid[i], grid[i + 1] - grid[i]
-                    k1 = fun(t, Y[i], seg)
-                    dY[i] = k1
-                    k2 = fun(t + h / 2, Y[i] + h / 2 * k1, seg)
-                    k3 = fun(t + h / 2, Y[i] + h / 2 * k2, seg)
-                    k4 = fun(t + h, Y[i] + h * k3, seg)
-                    Y[i + 1] = Y[i] + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-                    check(grid[i + 1], Y[i + 1])
-                dY[-1] = fun(grid[-1], Y[-1], seg)
-                n_rhs += 4 * nsteps + 1
-                pieces[seg] = CubicHermite(grid, Y, dY)
-                taus.append(grid)
-                ys.append(Y)
-                y = Y[-1].copy()
-            else:
-                counter = [0]
-
-                def rhs(t, v, _seg=seg, _counter=counter):
-                    _counter[0] += 1
-                    out = fun(t, v, _seg)
-                    if not np.all(np.isfinite(out)):
-                        raise _Blowup(t, f"the right-hand side of the {what} became non-finite")
-                    return out
-
-                kw = {}
-                rtol, atol = integrator.rtol, integrator.atol
-                if n_controlled is not None and n_controlled < ny:
-                    shrink = np.sqrt(n_controlled / ny)
-                    rtol = max(rtol * shrink, 1e-15)
-                    atol = np.full(ny, 1e30)
-                    atol[:n_controlled] = integrator.atol * shrink
-                if first_step is not None and integrator.method not in ("LSODA",):
-                    kw["first_step"] = min(first_step, hi - lo)
-                sol = solve_ivp(
-                    rhs,
-                    (t0, t1),
-                    y,
-                    method=integrator.method,
-                    rtol=rtol,
-                    atol=atol,
-                    max_step=integrator.max_step,
-                    dense_output=dense,
-                    **kw,
-                )
-                n_rhs += counter[0]
-                if sol.status != 0:
-                    raise _Blowup(sol.t[-1], sol.message)
-                check(sol.t[-1], sol.y[:, -1])
-                if sol.t.size > 2:
-                    # The last step was cut short to land on the breakpoint; the one
-                    # before it is the step size the error control wanted.
-                    first_step = float(np.max(np.abs(np.diff(sol.t[-3:]))))
-                elif sol.t.size == 2:
-                    first_step = 2.0 * abs(sol.t[-1] - sol.t[0])
-                pieces[seg] = sol.sol
-                taus.append(sol.t)
-                ys.append(sol.y.T)
-                y = sol.y[:, -1].copy()
+            run = integrator.integrate_segment(
+                fun, seg, t0, t1, y, dense=dense, n_controlled=n_controlled, first_step=first_step,
+                check=check, what=what,
+            )
+            n_rhs += run.n_rhs
+            first_step = run.next_step
+            pieces[seg] = run.piece
+            taus.append(run.tau)
+            ys.append(run.y)
+            y = run.y[-1].copy()
         except _Blowup as err:
             raise SimulationError(err.what, err.tau, tf) from None
         except (ValueError, np.linalg.LinAlgError, FloatingPointError, ZeroDivisionError) as err:
@@ -298,7 +336,7 @@ def integrate_piecewise(
             raise SimulationError(f"{type(err).__name__}: {err}", t0, tf) from err
     tau = np.concatenate(taus)
     Y = np.concatenate(ys, axis=0)
-    dense_out = PiecewiseDense(b, pieces, ny) if (dense or isinstance(integrator, RK4)) else None
+    dense_out = PiecewiseDense(b, pieces, ny) if (dense or integrator.always_dense) else None
     return PiecewiseResult(tau=tau, y=Y, dense=dense_out, y_end=y, n_rhs=n_rhs)
 
 

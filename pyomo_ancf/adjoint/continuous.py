@@ -63,7 +63,6 @@ from pyomo_ancf.gradients import GradientMethod as _GradientMethod
 from pyomo_ancf.simulation import (
     Adaptive,
     PiecewiseDense,
-    SampledSignal,
     Trajectory,
     integrate_piecewise,
     segments_for,
@@ -460,7 +459,7 @@ def solve_adjoints(
     n, m, p = problem.n_states, problem.n_controls, problem.n_parameters
     q = num.q
     c = 1 + q
-    nb = signal.n_basis if (gradients and not isinstance(signal, SampledSignal)) else 0
+    nb = signal.n_basis if (gradients and signal.parameterized) else 0
     want = gradients and nb > 0
     xf = trajectory.final_state
     Ex, _, _ = num.mayer_grad(xf, tf, xi)

@@ -9,7 +9,6 @@ import sympy as sp
 
 from pyomo_ancf.adjoint.continuous import RunningCost, solve_adjoints
 from pyomo_ancf.dynamics import control_units_of
-from pyomo_ancf.signals import SampledSignal
 from pyomo_ancf.simulation import Adaptive, simulate
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.verification.conditions import (
@@ -124,7 +123,7 @@ def verify(
     num = cost.num
     q = num.q
     signal = control_signal(solution, pb, interpolation)
-    parameterized = not isinstance(signal, SampledSignal)
+    parameterized = signal.parameterized
 
     # 1. re-simulate, 2. adjoints along the motion
     traj = simulate(pb, signal, tf=tf, xi=xi, integrator=integrator)
