@@ -401,12 +401,12 @@ class NumericProblemFunctions:
 
         ``X (K, n)``, ``U (K, m)``; compiled on first use for batched evaluation.
         """
-        from pyomo_ancf.discrete.evaluation import _MatrixFunction  # the discrete package imports this module
+        from pyomo_ancf.discrete.evaluation import MatrixFunction  # the discrete package imports this module
 
         if self._lagrange_batch is None:
             args, L, xs, us, ps = self._lagrange_terms
             parts = [L] + [L.jacobian(s) if s else sp.zeros(1, 0) for s in (xs, us, ps)]
-            self._lagrange_batch = [_MatrixFunction(args, P) for P in parts]
+            self._lagrange_batch = [MatrixFunction(args, P) for P in parts]
         X, U = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
         K = X.shape[0]
         a = (*X.T, *U.T, *np.asarray(xi, dtype=float))

@@ -180,14 +180,14 @@ def test_bad_methods_are_named():
 
 def test_compiled_jacobians_equal_the_lambdified_ones(scara):
     """The batched sweep's f, f_x, f_u, f_xi and l, l_x, l_u, l_xi are the per-point ones to round-off."""
-    from pyomo_ancf.adjoint.continuous import RunningCost, _compiled
+    from pyomo_ancf.adjoint.continuous import RunningCost, compiled_dynamics
 
     fun, z = scara
     pb = fun.problem
     rng = np.random.default_rng(5)
     X = rng.uniform(-1.5, 1.5, (40, pb.n_states))
     U = rng.uniform(-6.0, 6.0, (40, pb.n_controls))  # past the penalty's bounds too
-    batch = _compiled(pb.dynamics).batch(X, U, pb.xi)
+    batch = compiled_dynamics(pb.dynamics).batch(X, U, pb.xi)
     cost = RunningCost(pb)
     cb = cost.batch(X, U, pb.xi)
     for i in range(X.shape[0]):

@@ -35,7 +35,7 @@ from pyomo_ancf.dynamics import Dynamics, SymbolicDynamics
 _SMALL_INVERSE = 48
 
 
-class _MatrixFunction:
+class MatrixFunction:
     """A sympy matrix lambdified for evaluation at one point or at ``K`` points.
 
     Constant entries are stored once; only the entries with free symbols are
@@ -161,21 +161,21 @@ class CompiledDynamics:
         args = (*xs, *us, *ps)
         n, m, p = self.n, self.m, self.p
         F = dyn.F
-        self._F = _MatrixFunction(args, F)
-        self._Fx = _MatrixFunction(args, F.jacobian(xs))
-        self._Fu = _MatrixFunction(args, F.jacobian(us) if m else sp.zeros(n, 0))
-        self._Fp = _MatrixFunction(args, F.jacobian(ps) if p else sp.zeros(n, 0))
+        self._F = MatrixFunction(args, F)
+        self._Fx = MatrixFunction(args, F.jacobian(xs))
+        self._Fu = MatrixFunction(args, F.jacobian(us) if m else sp.zeros(n, 0))
+        self._Fp = MatrixFunction(args, F.jacobian(ps) if p else sp.zeros(n, 0))
         E = dyn.E
         if dyn.identity_mass or E == sp.eye(n):
             self.mass_kind = "identity"
             return
-        self._E = _MatrixFunction(args, E)
+        self._E = MatrixFunction(args, E)
         state_dependent = bool(E.free_symbols & set(xs))
         self.mass_kind = "state" if state_dependent else "constant"
         # dE/dx_k and dE/dxi_l stacked as (n*n, n) and (n*n, p): row a*n+b holds d E[a, b]
         flat = sp.Matrix(E.reshape(n * n, 1))
-        self._Ex = _MatrixFunction(args, flat.jacobian(xs)) if state_dependent else None
-        self._Ep = _MatrixFunction(args, flat.jacobian(ps)) if p else None
+        self._Ex = MatrixFunction(args, flat.jacobian(xs)) if state_dependent else None
+        self._Ep = MatrixFunction(args, flat.jacobian(ps)) if p else None
         if self._Ep is not None and self._Ep.is_zero:
             self._Ep = None
 

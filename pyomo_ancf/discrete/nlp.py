@@ -35,10 +35,12 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.discrete.evaluation import CompiledDynamics, _MatrixFunction
+from pyomo_ancf.discrete.evaluation import CompiledDynamics, MatrixFunction
 from pyomo_ancf.discrete.grid import TimeGrid
 from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, Trapezoidal
 from pyomo_ancf.discrete.modes import gradient_mode
+from pyomo_ancf.discrete.path_rows import PathRows
+from pyomo_ancf.discrete.sweeps import DiscreteSweeps
 from pyomo_ancf.gradients import Auto
 from pyomo_ancf.gradients import time_sweeps as _time_sweeps
 from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
@@ -51,67 +53,9 @@ _SCHEME_TYPES = (ExplicitEuler, ImplicitEuler, Trapezoidal)
 #: The running-cost quadratures :class:`DiscreteShooting` offers.
 QUADRATURES = ("scheme", "left", "right", "trapezoid")
 
-#: Steps per block when the adjoint sweep folds its per-step products into the
-#: spline nodes (bounded memory: block x functions x controls floats).
-_ADJOINT_BLOCK = 512
-
 
 class DesignOutOfBounds(ProblemError):
     """Design parameters outside their bounds (refused before any simulation)."""
-
-
-class _PathRows:
-    """Sympy path constraints followed by numeric :class:`~pyomo_ancf.outputs.PathOutput` rows.
-
-    Exposes ``g, gx, gu, gp`` with the ``batch(K, *x, *u, *xi)`` interface of
-    :class:`_MatrixFunction` (shapes ``(K, r, 1)``, ``(K, r, n)``, ``(K, r, m)``,
-    ``(K, r, p)``), so the value, forward and adjoint code paths stay unchanged.
-    The output Jacobians are computed once per point set and shared by the three
-    derivative views.
-    """
-
-    def __init__(self, g, gx, gu, gp, outputs, n, m):
-        self.sym = (g, gx, gu, gp)
-        self.outputs = tuple(outputs)
-        self.n, self.m = n, m
-        self.r_numeric = sum(o.n_outputs for o in self.outputs)
-        self._memo_key, self._memo = None, None
-        self.g = _PathView(self, 0)
-        self.gx = _PathView(self, 1)
-        self.gu = _PathView(self, 2)
-        self.gp = _PathView(self, 3)
-
-    def _split(self, K, args):
-        n, m = self.n, self.m
-        X = np.broadcast_to(np.column_stack([np.broadcast_to(a, (K,)) for a in args[:n]]), (K, n))
-        U = np.column_stack([np.broadcast_to(a, (K,)) for a in args[n : n + m]]) if m else np.zeros((K, 0))
-        xi = np.asarray([float(a) for a in args[n + m :]])
-        return np.ascontiguousarray(X), U, xi
-
-    def evaluate(self, which, K, args):
-        X, U, xi = self._split(K, args)
-        sym = self.sym[which].batch(K, *args)
-        if which == 0:
-            num = np.concatenate([o.values(X, U, xi)[:, :, None] for o in self.outputs], axis=1)
-        else:
-            key = (X.tobytes(), U.tobytes(), xi.tobytes())
-            if key != self._memo_key:
-                self._memo = [o.jacobians(X, U, xi) for o in self.outputs]
-                self._memo_key = key
-            num = np.concatenate([jac[which] for jac in self._memo], axis=1)
-        return np.concatenate([sym, num.reshape(K, -1, sym.shape[2])], axis=1)
-
-
-class _PathView:
-    """One of ``g, g_x, g_u, g_xi`` of a :class:`_PathRows` (``batch`` only)."""
-
-    def __init__(self, rows, which):
-        self.rows, self.which = rows, which
-        self.is_zero = False
-        self.is_constant = False
-
-    def batch(self, K, *args):
-        return self.rows.evaluate(self.which, K, args)
 
 
 @dataclass(frozen=True)
@@ -187,7 +131,7 @@ class Trajectory:
     nodes: np.ndarray
 
 
-class DiscreteShootingNLP(CallbackNLP):
+class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
     """The NLP of a problem under :class:`DiscreteShooting` (functions of ``z``).
 
     It is the :class:`~pyomo_ancf.gradients.DifferentiableNLP` its gradient methods
@@ -259,28 +203,28 @@ class DiscreteShootingNLP(CallbackNLP):
             return M.jacobian(syms)
 
         L = [pb.lagrange]
-        self._L = _MatrixFunction(axu, sp.Matrix(L))
-        self._Lx = _MatrixFunction(axu, jac(L, xs))
-        self._Lu = _MatrixFunction(axu, jac(L, us))
-        self._Lp = _MatrixFunction(axu, jac(L, ps))
+        self._L = MatrixFunction(axu, sp.Matrix(L))
+        self._Lx = MatrixFunction(axu, jac(L, xs))
+        self._Lu = MatrixFunction(axu, jac(L, us))
+        self._Lp = MatrixFunction(axu, jac(L, ps))
         E = [pb.mayer]
-        self._E = _MatrixFunction(ae, sp.Matrix(E))
-        self._Ex = _MatrixFunction(ae, jac(E, xs))
-        self._Ep = _MatrixFunction(ae, jac(E, ps))
+        self._E = MatrixFunction(ae, sp.Matrix(E))
+        self._Ex = MatrixFunction(ae, jac(E, xs))
+        self._Ep = MatrixFunction(ae, jac(E, ps))
         phi = list(pb.final_constraints)
         self.q = len(phi)
-        self._phi = _MatrixFunction(ax, sp.Matrix(phi) if phi else sp.zeros(0, 1))
-        self._phix = _MatrixFunction(ax, jac(phi, xs))
-        self._phip = _MatrixFunction(ax, jac(phi, ps))
+        self._phi = MatrixFunction(ax, sp.Matrix(phi) if phi else sp.zeros(0, 1))
+        self._phix = MatrixFunction(ax, jac(phi, xs))
+        self._phip = MatrixFunction(ax, jac(phi, ps))
         g = list(pb.path_constraints)
         self.r = len(g)
-        self._g = _MatrixFunction(axu, sp.Matrix(g) if g else sp.zeros(0, 1))
-        self._gx = _MatrixFunction(axu, jac(g, xs))
-        self._gu = _MatrixFunction(axu, jac(g, us))
-        self._gp = _MatrixFunction(axu, jac(g, ps))
+        self._g = MatrixFunction(axu, sp.Matrix(g) if g else sp.zeros(0, 1))
+        self._gx = MatrixFunction(axu, jac(g, xs))
+        self._gu = MatrixFunction(axu, jac(g, us))
+        self._gp = MatrixFunction(axu, jac(g, ps))
         if pb.path_outputs:
             # numeric outputs (e.g. marker stresses) ride behind the sympy rows of every h_j
-            rows = _PathRows(self._g, self._gx, self._gu, self._gp, pb.path_outputs, len(xs), len(us))
+            rows = PathRows(self._g, self._gx, self._gu, self._gp, pb.path_outputs, len(xs), len(us))
             self._g, self._gx, self._gu, self._gp = rows.g, rows.gx, rows.gu, rows.gp
             self.r += rows.r_numeric
         # the objective needs a sensitivity row only if it depends on the states
@@ -339,18 +283,23 @@ class DiscreteShootingNLP(CallbackNLP):
             raise DesignOutOfBounds(f"design parameters outside their bounds (nothing simulated): {detail}")
 
     # -- simulation and values -----------------------------------------------
-    def _tick(self, key, t0):
+    def record_time(self, key, t0):
+        """Count one call of ``key`` (``'simulate'``, ``'adjoint'``, ...) that started at ``perf_counter() = t0``."""
         rec = self.timers[key]
         rec[0] += 1
         rec[1] += time.perf_counter() - t0
 
-    def _point(self, z):
+    def point_cache(self, z) -> dict:
         """Cache of everything computed at one ``z`` (Ipopt asks f, c, grad, jac at the same point)."""
         key = np.asarray(z, dtype=float).tobytes()
         if key != self._cache_key:
             self._cache_key = key
             self._cache = {}
         return self._cache
+
+    # the old private names (kept for scripts that time the sweeps)
+    _tick = record_time
+    _point = point_cache
 
     def clear_cache(self):
         """Forget the cached simulation and derivatives (to time an evaluation from a cold start)."""
@@ -361,7 +310,7 @@ class DiscreteShootingNLP(CallbackNLP):
         """Simulate at ``z`` (cached).  ``check``: refuse design parameters outside their bounds first."""
         if check:
             self.check_design(z)
-        cache = self._point(z)
+        cache = self.point_cache(z)
         if "traj" not in cache:
             cache["traj"] = self._simulate(z)
         return cache["traj"]
@@ -371,7 +320,7 @@ class DiscreteShootingNLP(CallbackNLP):
         xi, nodes = self.split(z)
         U = self.C @ nodes.T
         X = self.scheme.simulate(self.cd, self.problem.x0, U, xi, self.grid.dt)
-        self._tick("simulate", t0)
+        self.record_time("simulate", t0)
         return Trajectory(X, U, xi, nodes)
 
     def _values_of(self, tr: Trajectory) -> tuple[float, np.ndarray]:
@@ -389,7 +338,7 @@ class DiscreteShootingNLP(CallbackNLP):
 
     def values(self, z, check: bool = True) -> tuple[float, np.ndarray]:
         """``(J, c)`` at ``z``; ``c`` has shape ``(nc,)`` ordered ``(g_N, h_0, ..., h_M)``."""
-        cache = self._point(z)
+        cache = self.point_cache(z)
         if "values" not in cache:
             cache["values"] = self._values_of(self.simulate(z, check))
         return cache["values"]
@@ -410,7 +359,7 @@ class DiscreteShootingNLP(CallbackNLP):
     def derivatives(self, z, mode=None, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """``(dJ/dz (nz,), dc/dz (nc, nz))`` at ``z`` by ``mode`` (default: the settings' mode)."""
         method = gradient_mode(self.settings.gradient if mode is None else mode).resolve(self, z)
-        cache = self._point(z)
+        cache = self.point_cache(z)
         key = ("derivs", method)
         if key not in cache:
             self.simulate(z, check)
@@ -426,14 +375,14 @@ class DiscreteShootingNLP(CallbackNLP):
         """``(J, c)`` at a perturbed point, simulated without touching the cache."""
         t0 = time.perf_counter()
         out = self._values_of(self._simulate(z))
-        self._tick("fd", t0)
+        self.record_time("fd", t0)
         return out
 
     def adjoint_sweep(self, z):
-        return self._adjoint(z, self.simulate(z, check=False))[:2]
+        return self.adjoint_derivatives(z, self.simulate(z, check=False))[:2]
 
     def forward_sweep(self, z):
-        return self._forward(z, self.simulate(z, check=False))
+        return self.forward_derivatives(z, self.simulate(z, check=False))
 
     def work_estimate(self) -> dict:
         return Auto.work(self.nz, self.adjoint_rows())
@@ -441,7 +390,7 @@ class DiscreteShootingNLP(CallbackNLP):
     def time_sweeps(self, z, repeat: int = 1) -> dict:
         """Wall time [s] of one adjoint and one forward sweep at ``z`` (simulation excluded)."""
         tr = self.simulate(z)
-        self._sensitivities(tr, self._point(z))
+        self.step_sensitivities(tr, self.point_cache(z))
         return _time_sweeps(self, z, repeat)
 
     def adjoint_rows(self) -> float:
@@ -455,200 +404,6 @@ class DiscreteShootingNLP(CallbackNLP):
     def time_modes(self, z, repeat: int = 1) -> dict:
         """Wall time [s] of one adjoint and one forward sweep at ``z`` (simulation excluded)."""
         return self.time_sweeps(z, repeat)
-
-    def _sensitivities(self, tr, cache):
-        if "sens" not in cache:
-            t0 = time.perf_counter()
-            cache["sens"] = self.scheme.sensitivities(
-                self.cd, tr.X, tr.U, tr.xi, self.grid.dt, need_xi=self.problem.design
-            )
-            self._tick("sensitivity", t0)
-        return cache["sens"]
-
-    def _explicit_partials(self, tr):
-        """Terms of ``dJ/dz`` and ``dc/dz`` that do not go through the states."""
-        X, U, xi = tr.X, tr.U, tr.xi
-        K, nxi, m, k = X.shape[0], self.n_xi, self.m, self.k
-        a = (*X.T, *U.T, *xi)
-        dJ = np.zeros(self.nz)
-        Lu = self._Lu.batch(K, *a)[:, 0, :] + self.problem.penalty_gradient(U)
-        dJ[nxi:] = np.einsum("im,ik->mk", self.w[:, None] * Lu, self.C).reshape(-1)
-        if nxi:
-            dJ[:nxi] = self.w @ self._Lp.batch(K, *a)[:, 0, :] + self._Ep.point(*X[-1], self.grid.tf, *xi)[0]
-        dc = np.zeros((self.nc, self.nz))
-        q, r = self.q, self.r
-        idx = self.grid.macro_indices
-        Xm, Um = X[idx], U[idx]
-        am = (*Xm.T, *Um.T, *xi)
-        if r and not self._gu.is_zero:
-            gu = self._gu.batch(idx.size, *am)  # (M+1, r, m)
-            dc[q:, nxi:] = np.einsum("jrm,jk->jrmk", gu, self.C[idx]).reshape(-1, m * k)
-        if nxi:
-            dc[:q, :nxi] = self._phip.point(*X[-1], *xi)
-            if r:
-                dc[q:, :nxi] = self._gp.batch(idx.size, *am).reshape(-1, self.p)
-        return dJ, dc
-
-    def _state_sources(self, tr):
-        """``dc/dx`` at the points where functions touch the states."""
-        X, U, xi = tr.X, tr.U, tr.xi
-        idx = self.grid.macro_indices
-        Xm, Um = X[idx], U[idx]
-        hx = self._gx.batch(idx.size, *Xm.T, *Um.T, *xi)  # (M+1, r, n)
-        gx = self._phix.point(*X[-1], *xi)  # (q, n)
-        wLx = None
-        Ex = None
-        if self.objective_depends_on_state:
-            K = X.shape[0]
-            wLx = self.w[:, None] * self._Lx.batch(K, *X.T, *U.T, *xi)[:, 0, :]
-            Ex = self._Ex.point(*X[-1], self.grid.tf, *xi)[0]
-        return hx, gx, wLx, Ex
-
-    def _forward(self, z, tr):
-        """Direct differentiation: ``S_{i+1} = Phi_i S_i + G_i`` with ``S_i = dx_i/dz``."""
-        sens = self._sensitivities(tr, self._point(z))
-        t0 = time.perf_counter()
-        N, n, nz, nxi, m, k = self.grid.steps, self.n, self.nz, self.n_xi, self.m, self.k
-        C = self.C
-        G = np.zeros((N, n, nz))
-        if sens.G0 is not None:
-            G[:, :, nxi:] += (sens.G0[:, :, :, None] * C[:-1, None, None, :]).reshape(N, n, m * k)
-        if sens.G1 is not None:
-            G[:, :, nxi:] += (sens.G1[:, :, :, None] * C[1:, None, None, :]).reshape(N, n, m * k)
-        if nxi:
-            G[:, :, :nxi] = sens.Gxi
-        hx, gx, wLx, Ex = self._state_sources(tr)
-        e, M = self.grid.steps_per_macro, self.grid.macro_intervals
-        Sm = np.zeros((M + 1, n, nz))
-        S = np.zeros((n, nz))
-        dJx = np.zeros(nz)
-        Phi = sens.Phi
-        track = wLx is not None
-        for i in range(N):
-            S = Phi[i] @ S
-            S += G[i]
-            if track:
-                dJx += wLx[i + 1] @ S
-            if (i + 1) % e == 0:
-                Sm[(i + 1) // e] = S
-        dJ, dc = self._explicit_partials(tr)
-        if track:
-            dJ += dJx + Ex @ S
-        dc[: self.q] += gx @ S
-        if self.r:
-            dc[self.q :] += np.einsum("jrn,jnz->jrz", hx, Sm).reshape(-1, nz)
-        self._tick("forward", t0)
-        return dJ, dc
-
-    def _adjoint(self, z, tr, record: bool = False):
-        """Discrete adjoint sweep; returns ``(dJ, dc, mu)`` with ``mu (N+1, rows, n)`` if ``record``.
-
-        Rows are kept internally as ``[J | g_N | h_M | h_{M-1} | ... | h_0]``: the rows of
-        ``h_j`` enter at step ``e j`` and are zero before (later in time), so the
-        active rows are always a leading block and never-touched rows cost nothing.
-        """
-        sens = self._sensitivities(tr, self._point(z))
-        t0 = time.perf_counter()
-        N, n, nxi, m, k, p = self.grid.steps, self.n, self.n_xi, self.m, self.k, self.p
-        e, M, q, r = self.grid.steps_per_macro, self.grid.macro_intervals, self.q, self.r
-        hx, gx, wLx, Ex = self._state_sources(tr)
-        nJ = 1 if wLx is not None else 0
-        nr = nJ + q + r * (M + 1)
-        blocks = [sens.Phi]
-        has0, has1 = sens.G0 is not None, sens.G1 is not None
-        if has0:
-            blocks.append(sens.G0)
-        if has1:
-            blocks.append(sens.G1)
-        if nxi:
-            blocks.append(sens.Gxi)
-        T = np.concatenate(blocks, axis=2) if len(blocks) > 1 else blocks[0]
-        ncol = T.shape[2] - n
-        mu = np.zeros((nr, n))
-        if nJ:
-            mu[0] = wLx[N] + Ex
-        mu[nJ : nJ + q] = gx
-        mu[nJ + q : nJ + q + r] = hx[M]
-        act = nJ + q + r
-        MU = np.zeros((N + 1, nr, n)) if record else None
-        if record:
-            MU[N] = mu
-        gU = np.zeros((nr, m, k))
-        gXi = np.zeros((nr, p if nxi else 0))
-        B = min(_ADJOINT_BLOCK, N)
-        W = np.zeros((B, nr, ncol))
-        C = self.C
-        hi = N - 1  # first (latest) step of the current block
-        for i in range(N - 1, -1, -1):
-            b = hi - i
-            prod = mu[:act] @ T[i]
-            W[b, :act] = prod[:, n:]
-            mu[:act] = prod[:, :n]
-            if nJ:
-                mu[0] += wLx[i]
-            if i % e == 0 and r:
-                j = i // e
-                mu[act : act + r] = hx[j]
-                act += r
-            if record:
-                MU[i] = mu
-            if b == B - 1 or i == 0:
-                # fold the block's products into the spline nodes (u_i = C_i u_bar) with one
-                # GEMM on a contiguous view.  Rows above `act` may hold values of an earlier
-                # block only where that block was active too, i.e. below its (smaller) act,
-                # and those entries were overwritten here: no zeroing is needed.
-                steps = np.arange(hi, i - 1, -1)
-                Wb = W[: b + 1].reshape(b + 1, nr * ncol)
-                col = 0
-                if has0:
-                    G = (C[steps].T @ Wb).reshape(k, nr, ncol)
-                    gU += G[:, :, col : col + m].transpose(1, 2, 0)
-                    col += m
-                if has1:
-                    G = (C[steps + 1].T @ Wb).reshape(k, nr, ncol)
-                    gU += G[:, :, col : col + m].transpose(1, 2, 0)
-                    col += m
-                if nxi:
-                    gXi += Wb.sum(axis=0).reshape(nr, ncol)[:, col : col + p]
-                hi = i - 1
-        # internal row order -> c = (g_N, h_0, ..., h_M)
-        order = np.concatenate(
-            [np.arange(nJ, nJ + q)]
-            + [nJ + q + r * (M - j) + np.arange(r) for j in range(M + 1)]
-        ).astype(int)
-        dJ, dc = self._explicit_partials(tr)
-        grad = np.concatenate([gXi, gU.reshape(nr, m * k)], axis=1)
-        dc += grad[order]
-        if nJ:
-            dJ += grad[0]
-        self._tick("adjoint", t0)
-        if record:
-            MU = MU[:, np.concatenate([np.arange(nJ), order]).astype(int)]
-        return dJ, dc, MU
-
-    def adjoint_variables(self, z, convention: str = "paper") -> np.ndarray:
-        """The adjoint variables along the grid, shape ``(N+1, nc, n)``, rows as in ``c``.
-
-        ``convention='paper'``: Publication III's ``R_i`` (``R_{i+1} = -mu_{i+1} D_i^{-1}``, so
-        ``R = -mu`` for explicit Euler; ``R_0 = -mu_0``).  ``convention='mu'``: ``mu_i = dc/dx_i``.
-        The rows of ``h_j`` are exactly zero after ``t_j``.  (An objective row, when the
-        objective depends on the states, is left out.)
-        """
-        if convention not in ("paper", "mu"):
-            raise ValueError(f"convention must be 'paper' or 'mu', got {convention!r}")
-        tr = self.simulate(z)
-        _, _, MU = self._adjoint(z, tr, record=True)
-        MU = MU[:, 1:] if self.objective_depends_on_state else MU
-        if convention == "mu":
-            return MU
-        sens = self._sensitivities(tr, self._point(z))
-        R = -MU
-        if sens.D is not None:
-            # R_{i+1} D_i = -mu_{i+1}  ->  solve D_i^T R_{i+1}^T = -mu_{i+1}^T
-            R[1:] = np.linalg.solve(np.transpose(sens.D, (0, 2, 1)), np.transpose(-MU[1:], (0, 2, 1))).transpose(
-                0, 2, 1
-            )
-        return R
 
     # -- solving ----------------------------------------------------------------
     def initial_z(self, initial_guess=None) -> np.ndarray:

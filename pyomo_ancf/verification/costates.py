@@ -15,7 +15,7 @@ from typing import Optional
 
 import numpy as np
 
-from pyomo_ancf.adjoint.continuous import DecisionLayout, _assemble
+from pyomo_ancf.adjoint.continuous import DecisionLayout, assemble_gradients
 
 __all__ = ["GridPieces", "Multipliers", "trapezoid_weights", "sample_pieces", "fit_multipliers"]
 
@@ -208,7 +208,7 @@ def fit_multipliers(problem, pieces: GridPieces, signal, grads, num, xf, tf, xi,
     kkt = None
     if use_kkt:
         layout = DecisionLayout(pb, intervals=getattr(signal, "N", None))
-        gJ, jphi = _assemble(layout, grads, num, xf, tf, xi)
+        gJ, jphi = assemble_gradients(layout, grads, num, xf, tf, xi)
         keep = np.ones(layout.size, dtype=bool)
         held_up = np.zeros(layout.size, dtype=bool)
         held_lo = np.zeros(layout.size, dtype=bool)
