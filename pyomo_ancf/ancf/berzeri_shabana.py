@@ -24,14 +24,14 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.ancf.element import (
-    PlanarElement,
+from pyomo_ancf.ancf.building_blocks import (
     check_placement,
     gravity_matrix,
     kron_identity2,
     quadrature_forces,
     shape_integrals,
 )
+from pyomo_ancf.ancf.element import PlanarElement
 
 
 def gauss_legendre_01(n: int):

@@ -31,6 +31,14 @@ import sympy as sp
 
 from pyomo_ancf.ancf import _cache, _ccompile, _codegen
 
+# the symbolic building blocks lived here: their names stay importable from this module
+from pyomo_ancf.ancf.building_blocks import check_placement as check_placement
+from pyomo_ancf.ancf.building_blocks import float_array
+from pyomo_ancf.ancf.building_blocks import gravity_matrix as gravity_matrix
+from pyomo_ancf.ancf.building_blocks import kron_identity2 as kron_identity2
+from pyomo_ancf.ancf.building_blocks import quadrature_forces as quadrature_forces
+from pyomo_ancf.ancf.building_blocks import shape_integrals as shape_integrals
+
 
 class NotDerivedError(RuntimeError):
     """Raised when symbolic expressions are requested before the element was derived."""
@@ -57,113 +65,6 @@ def _stored_size(shape):
     if shape and shape[0] == "sym":
         return shape[1] * (shape[1] + 1) // 2
     return int(np.prod(shape))
-
-
-def _float_array(what, value):
-    """``value`` as a float array, with an error naming ``what`` and the value."""
-    if isinstance(value, (str, bytes)):
-        raise ValueError(f"{what}: expected numbers, got the string {value!r}")
-    try:
-        return np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what}: expected numbers, got {value!r}") from None
-
-
-def check_placement(length, start=(0.0, 0.0), angle=0.0, what="reference_coordinates"):
-    """Validated ``(length, start, angle)`` of a straight element or body in the plane.
-
-    Raises
-    ------
-    ValueError
-        naming the argument and its value: ``length`` must be positive and finite,
-        ``start`` two finite numbers [m], ``angle`` finite [rad].
-    """
-    ln = _float_array(f"{what}: length", length)
-    if ln.ndim != 0 or not (np.isfinite(ln) and ln > 0):
-        raise ValueError(f"{what}: length must be a positive finite number [m], got {length!r}")
-    st = _float_array(f"{what}: start", start)
-    if st.shape != (2,) or not np.all(np.isfinite(st)):
-        raise ValueError(f"{what}: start must be two finite numbers (x, y) [m], got {start!r}")
-    an = _float_array(f"{what}: angle", angle)
-    if an.ndim != 0 or not np.isfinite(an):
-        raise ValueError(f"{what}: angle must be a finite number [rad], got {angle!r}")
-    return float(ln), st, float(an)
-
-
-def kron_identity2(Mbar):
-    """``Mbar (x) I_2``: scalar shape-function integrals to the 2-D coordinate layout."""
-    n = Mbar.shape[0]
-    M = sp.zeros(2 * n, 2 * n)
-    for i in range(n):
-        for j in range(n):
-            M[2 * i, 2 * j] = Mbar[i, j]
-            M[2 * i + 1, 2 * j + 1] = Mbar[i, j]
-    return M
-
-
-def shape_integrals(s, integrate):
-    """Mass-type integrals ``int s_i s_j`` (matrix) and ``int s_i`` (vector) of shape functions ``s``."""
-    n = len(s)
-    Mbar = sp.zeros(n, n)
-    for i in range(n):
-        for j in range(i, n):
-            Mbar[i, j] = Mbar[j, i] = sp.factor(integrate(sp.expand(s[i] * s[j])))
-    vbar = sp.Matrix([sp.factor(integrate(sp.expand(si))) for si in s])
-    return Mbar, vbar
-
-
-def gravity_matrix(vbar):
-    """``Ng`` (2n, 2) from ``int s_i``: ``Qg = Ng g`` for a gravity vector ``g``."""
-    n = vbar.shape[0]
-    Ng = sp.zeros(2 * n, 2)
-    for i in range(n):
-        Ng[2 * i, 0] = vbar[i]
-        Ng[2 * i + 1, 1] = vbar[i]
-    return Ng
-
-
-def quadrature_forces(points, q, p):
-    """Energy, forces, tangent stiffness and design sensitivity from quadrature points.
-
-    Each point is ``(c, J, W, X)``: weight ``c(p)``, the linear map ``J(p)`` (nX, nd)
-    from element coordinates to the point's kinematic quantities ``X = J q``
-    (slopes, curvature vectors), the energy density ``W(X, p)`` and the symbols ``X``.
-    With ``U = sum c W(J q)`` the chain rule gives, without differentiating large
-    expressions::
-
-        Qe   = sum c J^T W_X
-        K    = sum c J^T W_XX J
-        Qe_p = sum [c_p J^T W_X + c J_p^T W_X + c J^T (W_XX J_p q + W_Xp)]
-
-    The ``X`` symbols are replaced by ``J q`` at the end; the code generator's
-    common-subexpression pass recovers them as temporaries.
-
-    Returns
-    -------
-    dict with ``U`` (1, 1), ``Qe`` (nd, 1), ``K`` (nd, nd), ``Qe_p`` (nd, np).
-    """
-    nd, npar = len(q), len(p)
-    qv = sp.Matrix(q)
-    U = sp.S(0)
-    Qe = sp.zeros(nd, 1)
-    K = sp.zeros(nd, nd)
-    Qp = sp.zeros(nd, npar)
-    for c, J, W, X in points:
-        WX = sp.Matrix([W.diff(x) for x in X])
-        WXX = WX.jacobian(X)
-        sub = dict(zip(X, list(J * qv)))
-        WXs = WX.xreplace(sub)
-        WXXs = WXX.xreplace(sub)
-        U += c * W.xreplace(sub)
-        JT = J.T
-        Qe += c * (JT * WXs)
-        K += c * (JT * WXXs * J)
-        for k, pk in enumerate(p):
-            Jp = J.diff(pk)
-            term = c.diff(pk) * (JT * WXs) + c * (Jp.T * WXs)
-            term += c * (JT * (WXXs * (Jp * qv) + WX.diff(pk).xreplace(sub)))
-            Qp[:, k] += term
-    return {"U": sp.Matrix([U]), "Qe": Qe, "K": K, "Qe_p": Qp}
 
 
 class PlanarElement:
@@ -550,7 +451,7 @@ class PlanarElement:
             naming the parameter and its value when it is not finite or outside
             :attr:`parameter_ranges` (e.g. ``l <= 0``).
         """
-        arr = _float_array(what, p)
+        arr = float_array(what, p)
         if arr.ndim == 0 or arr.shape[0] != self.n_parameters:
             raise ValueError(
                 f"{what}: expected {self.n_parameters} parameters {list(self.parameter_names)}, "
@@ -580,7 +481,7 @@ class PlanarElement:
             when a slope vector (:attr:`slope_coordinates`) vanishes: the angle and
             the bending strain divide by its length.
         """
-        arr = _float_array(what, q)
+        arr = float_array(what, q)
         if arr.ndim == 0 or arr.shape[0] != self.n_dofs:
             raise ValueError(f"{what}: expected {self.n_dofs} element coordinates, got shape {arr.shape}")
         finite = np.isfinite(arr)
@@ -615,7 +516,7 @@ class PlanarElement:
             )
         out = np.empty(self.n_parameters)
         for k, n in enumerate(self.parameter_names):
-            v = _float_array(f"parameter_vector: {n}", values[n])
+            v = float_array(f"parameter_vector: {n}", values[n])
             if v.ndim != 0:
                 raise ValueError(f"parameter_vector: {n} must be one number, got {values[n]!r}")
             out[k] = v

@@ -41,14 +41,14 @@ import numpy as np
 import sympy as sp
 
 from pyomo_ancf.ancf.berzeri_shabana import gauss_legendre_01
-from pyomo_ancf.ancf.element import (
-    PlanarElement,
+from pyomo_ancf.ancf.building_blocks import (
     check_placement,
     gravity_matrix,
     kron_identity2,
     quadrature_forces,
     shape_integrals,
 )
+from pyomo_ancf.ancf.element import PlanarElement
 
 POISSON_VARIANTS = ("plane_stress", "centerline")
 

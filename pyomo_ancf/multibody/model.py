@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pyomo_ancf.ancf.berzeri_shabana import BerzeriShabanaBeam
-from pyomo_ancf.ancf.element import PlanarElement, check_placement
+from pyomo_ancf.ancf.building_blocks import check_placement
+from pyomo_ancf.ancf.element import PlanarElement
 from pyomo_ancf.ancf.omar_shabana import OmarShabanaBeam
 
 
