@@ -46,14 +46,18 @@ def check_placement(length, start=(0.0, 0.0), angle=0.0, what="reference_coordin
 
 
 def kron_identity2(Mbar):
-    """``Mbar (x) I_2``: scalar shape-function integrals to the 2-D coordinate layout."""
-    n = Mbar.shape[0]
-    M = sp.zeros(2 * n, 2 * n)
-    for i in range(n):
-        for j in range(n):
-            M[2 * i, 2 * j] = Mbar[i, j]
-            M[2 * i + 1, 2 * j + 1] = Mbar[i, j]
-    return M
+    """``Mbar (x) I_2``: scalar shape-function integrals to the 2-D coordinate layout.
+
+    Parameters
+    ----------
+    Mbar : sympy Matrix, shape (n, n)
+
+    Returns
+    -------
+    sympy Matrix, shape (2n, 2n)
+        Mutable; ``M[2i, 2j] = M[2i+1, 2j+1] = Mbar[i, j]``, zero elsewhere.
+    """
+    return sp.Matrix(sp.kronecker_product(Mbar, sp.eye(2)))
 
 
 def shape_integrals(s, integrate):
