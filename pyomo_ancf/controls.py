@@ -18,21 +18,20 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from pyomo_ancf.bounds import BoundHandling, HardBounds, PenaltyBounds
+# the bound types and the spline maths lived here: their names stay importable from this module
+from pyomo_ancf.bounds import BoundHandling as BoundHandling
+from pyomo_ancf.bounds import HardBounds as HardBounds
+from pyomo_ancf.bounds import PenaltyBounds as PenaltyBounds
 from pyomo_ancf.signals import PiecewiseConstantSignal, SampledSignal, Signal, SplineSignal
-from pyomo_ancf.spline import spline_local_form, spline_matrix
+from pyomo_ancf.spline import spline_local_form as spline_local_form
+from pyomo_ancf.spline import spline_matrix
 
 __all__ = [
-    "BoundHandling",
     "CollocationMesh",
     "ControlParameterization",
-    "CubicSpline",
     "FreeControl",
-    "HardBounds",
-    "PenaltyBounds",
     "PiecewiseConstant",
-    "spline_local_form",
-    "spline_matrix",
+    "CubicSpline",
 ]
 
 

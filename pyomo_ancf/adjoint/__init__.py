@@ -6,7 +6,7 @@ The gradient methods are those of :mod:`pyomo_ancf.gradients`; ``AdjointGradient
 See :mod:`pyomo_ancf.adjoint.continuous` for the equations.  Modules: ``continuous``
 (the shooting functions and :func:`evaluate`), ``sweeps`` (adjoint and forward
 sensitivity sweeps), ``batched`` (the batched adjoint sweep on the forward steps),
-``layout`` (the decision vector), ``running_cost`` (``L + P`` and its derivatives),
+``decision`` (the decision vector), ``running_cost`` (``L + P`` and its derivatives),
 ``methods`` (the old method names).
 """
 

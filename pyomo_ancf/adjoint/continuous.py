@@ -50,6 +50,8 @@ aliases for one release.
 
 from __future__ import annotations
 
+# The strategies, the decision layout, the running cost and the sweeps lived here:
+# their names stay importable from this module (__all__ lists what is defined here).
 import time
 from dataclasses import dataclass
 from typing import Optional
@@ -62,15 +64,13 @@ from pyomo_ancf.adjoint.batched import (
     batched_adjoint_gradients,
     compiled_dynamics,
 )
-from pyomo_ancf.adjoint.layout import DecisionLayout
-from pyomo_ancf.adjoint.methods import (
-    NAMES,
-    AdjointGradient,
-    FiniteDifferenceGradient,
-    ForwardGradient,
-    GradientMethod,
-    choose_gradient,
-)
+from pyomo_ancf.adjoint.decision import DecisionLayout
+from pyomo_ancf.adjoint.methods import NAMES
+from pyomo_ancf.adjoint.methods import AdjointGradient as AdjointGradient
+from pyomo_ancf.adjoint.methods import FiniteDifferenceGradient as FiniteDifferenceGradient
+from pyomo_ancf.adjoint.methods import ForwardGradient as ForwardGradient
+from pyomo_ancf.adjoint.methods import GradientMethod as GradientMethod
+from pyomo_ancf.adjoint.methods import choose_gradient as choose_gradient
 from pyomo_ancf.adjoint.running_cost import RunningCost
 from pyomo_ancf.adjoint.sweeps import AdjointSolution, assemble_gradients, forward_sensitivities, solve_adjoints
 from pyomo_ancf.gradients import Auto, as_method, time_sweeps
@@ -78,22 +78,8 @@ from pyomo_ancf.simulation import Adaptive, Trajectory, simulate
 
 __all__ = [
     "ShootingFunctions",
-    "NAMES",
-    "AdjointGradient",
-    "ForwardGradient",
-    "FiniteDifferenceGradient",
-    "GradientMethod",
-    "DecisionLayout",
     "Evaluation",
-    "AdjointSolution",
-    "RunningCost",
-    "assemble_gradients",
-    "batched_adjoint_gradients",
-    "choose_gradient",
-    "compiled_dynamics",
     "evaluate",
-    "forward_sensitivities",
-    "solve_adjoints",
 ]
 
 
