@@ -15,8 +15,7 @@ from typing import Optional
 
 import numpy as np
 
-from pyomo_ancf.adjoint.continuous import DecisionLayout, _assemble
-from pyomo_ancf.controls import CubicSpline, HardBounds
+from pyomo_ancf.adjoint.continuous import DecisionLayout, assemble_gradients
 
 __all__ = ["GridPieces", "Multipliers", "trapezoid_weights", "sample_pieces", "fit_multipliers"]
 
@@ -204,16 +203,16 @@ def fit_multipliers(problem, pieces: GridPieces, signal, grads, num, xf, tf, xi,
     # Node gradients are the NLP's stationarity rows only when no hard bound along
     # the motion adds multipliers of its own (a spline under HardBounds('points')).
     use_kkt = parameterized and not (
-        isinstance(pb.bounds, HardBounds) and pb.bounds.where == "points" and isinstance(pb.control, CubicSpline)
+        pb.bounds.bounds_along_motion(pb.control)
     )
     kkt = None
     if use_kkt:
         layout = DecisionLayout(pb, intervals=getattr(signal, "N", None))
-        gJ, jphi = _assemble(layout, grads, num, xf, tf, xi)
+        gJ, jphi = assemble_gradients(layout, grads, num, xf, tf, xi)
         keep = np.ones(layout.size, dtype=bool)
         held_up = np.zeros(layout.size, dtype=bool)
         held_lo = np.zeros(layout.size, dtype=bool)
-        if isinstance(pb.bounds, HardBounds):
+        if pb.bounds.bounds_parameters(pb.control):
             # nodes held at a bound have a bound multiplier: no stationarity row
             nodes = signal.nodes
             tol = 1e-6 * np.where(finite, span, 1.0)[:, None]
