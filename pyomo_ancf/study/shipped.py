@@ -382,7 +382,8 @@ def flexible_scara_mesh_step(nfe: int, guess: str = "elbow-right", elements_per_
     return Outcome(solution=sol, record={"branch": branch_of(scara, sol.states[-1])})
 
 
-def flexible_scara_mesh(quick: bool = False, meshes=(12, 24, 48, 96, 192, 384, 768), guesses=("elbow-right", "elbow-up"),
+def flexible_scara_mesh(quick: bool = False, meshes=(12, 24, 48, 96, 192, 384, 768),
+                        guesses=("elbow-right", "elbow-up"),
                         elements_per_arm: int = 1, rtol: float = 1e-4, min_nfe: int = 96, **options) -> Study:
     """Time-mesh chains (one per guess): nfe doubling from 12, each from the last, until tf changes < ``rtol``.
 
