@@ -57,7 +57,8 @@ from pyomo_ancf.case_study import (
     say,
     write_summary,
 )
-from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
+from pyomo_ancf.discrete import DiscreteShooting, ImplicitEuler
+from pyomo_ancf.discrete.timing import time_gradients
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import (
     GRAVITY,
@@ -66,9 +67,11 @@ from pyomo_ancf.models.sizing import (
     TARGET,
     beam_mass,
     control_stage,
+    held_ends_nlp,
     sizing_problem,
     verify_design,
 )
+from pyomo_ancf.plots import plot_sizing, plot_sizing_stress
 from pyomo_ancf.solver import IpoptOptions
 
 PAPER = {
@@ -108,184 +111,8 @@ def ipopt(max_iter, tol):
     )
 
 
-def time_gradients(nlp, z, repeat: int = 1) -> dict:
-    """Wall time [s] of one constraint-gradient evaluation at ``z`` per mode, from a cold cache.
-
-    Each exact mode includes its simulation and the batched step Jacobians; FD
-    (forward differences, one simulation per variable plus the base point) too.
-    """
-    out = {}
-    t0 = time.perf_counter()
-    nlp.clear_cache()
-    nlp.values(z)
-    out["simulation"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    nlp._sensitivities(nlp.simulate(z), nlp._point(z))
-    out["step_jacobians"] = time.perf_counter() - t0
-    results = {}
-    for name, mode in (("adjoint", Adjoint()), ("forward", Forward()), ("fd", FiniteDifference())):
-        best = np.inf
-        for _ in range(repeat if name != "fd" else 1):
-            nlp.clear_cache()
-            t0 = time.perf_counter()
-            results[name] = nlp.derivatives(z, mode)[1]
-            best = min(best, time.perf_counter() - t0)
-        out[name] = best
-    # sweeps alone (simulation and step Jacobians cached)
-    sweeps = nlp.time_modes(z)
-    out["adjoint_sweep"], out["forward_sweep"] = sweeps["adjoint"], sweeps["forward"]
-    ref = np.max(np.abs(results["forward"]))
-    out["adjoint_vs_forward"] = float(np.max(np.abs(results["adjoint"] - results["forward"])) / ref)
-    out["fd_vs_forward"] = float(np.max(np.abs(results["fd"] - results["forward"])) / ref)
-    return out
-
-
 def stress_ratio(scara, X, xi):
     return np.asarray(scara.system.marker_stress(X, xi)) / SIGMA_MAX
-
-
-def figures(out: Path, scara, sol1, sol2, nlp2):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pyomo_ancf.plots import plot_controls, plot_snapshots
-
-    files = {}
-    files["controls"] = str(
-        plot_controls(
-            [sol1, sol2],
-            out / "controls.png",
-            u_lower=[-5, -5],
-            u_upper=[5, 5],
-            units=["N m"] * 2,
-            labels=["stage 1 (h = 0.02 m)", "stage 2 (sized)"],
-            title="Optimal controls (cf. Fig. 8)",
-        )
-    )
-    t = sol2.t
-    X, xi = sol2.states, sol2.xi
-    P, V = scara.tcp(X), scara.tcp_dot(X)
-    fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
-    ax[0].plot(t, P[:, 0], label="x")
-    ax[0].plot(t, P[:, 1], label="y")
-    ax[0].axhline(TARGET[0], color="k", lw=0.6, ls=":")
-    ax[0].set_ylabel("TCP position [m]")
-    ax[0].legend()
-    ax[1].plot(t, V[:, 0], label="vx")
-    ax[1].plot(t, V[:, 1], label="vy")
-    ax[1].axhline(0, color="k", lw=0.6, ls=":")
-    ax[1].set_ylabel("TCP velocity [m/s]")
-    ax[1].legend()
-    S = stress_ratio(scara, X, xi)
-    for k in range(S.shape[1]):
-        ax[2].plot(t, S[:, k], label=f"marker {k + 1}")
-    ax[2].axhline(1.0, color="r", lw=0.8, ls="--")
-    ax[2].set_ylabel("sigma_V / sigma_max")
-    ax[2].set_xlabel("t [s]")
-    ax[2].legend(fontsize=7)
-    ax[0].set_title("TCP and marker stress, sized robot (cf. Fig. 9)")
-    fig.savefig(out / "tcp.png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    files["tcp"] = str(out / "tcp.png")
-
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    h0, h = sol1.xi, sol2.xi
-    idx = np.arange(h.size)
-    ax[0].bar(idx - 0.2, 1e3 * h0, 0.4, label="initial")
-    ax[0].bar(idx + 0.2, 1e3 * h, 0.4, label="optimal")
-    ax[0].set_xticks(idx, [f"h{i + 1}" for i in idx])
-    ax[0].set_ylabel("height [mm]")
-    ax[0].legend()
-    # drawn beams, straight reference configuration, thickness proportional to h
-    for e in range(h.size):
-        a, b = 0.5 * e, 0.5 * (e + 1)
-        ax[1].fill_between([a, b], -0.5e3 * h[e], 0.5e3 * h[e], color="C0", alpha=0.7)
-        ax[1].fill_between([a, b], -0.5e3 * h0[e], 0.5e3 * h0[e], color="C1", alpha=0.2)
-    ax[1].plot(2.0, 0.0, "ko", ms=8)
-    ax[1].set_xlabel("arc length from the shoulder [m]")
-    ax[1].set_ylabel("height [mm]")
-    ax[1].set_title("final sizing (blue) vs initial (orange) (cf. Fig. 10)")
-    fig.savefig(out / "sizing.png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    files["sizing"] = str(out / "sizing.png")
-
-    picks = np.linspace(0, X.shape[0] - 1, 9).astype(int)
-    frames = [scara.system.centerlines(X[i], 11) for i in picks]
-    files["snapshots"] = str(plot_snapshots(frames, out / "snapshots.png", target=TARGET,
-                                            title="Motion of the sized robot (cf. Fig. 11)", times=list(t[picks])))
-    return files
-
-
-def stress_figures(out: Path, entries) -> dict:
-    """Resolved stress ratio over time and along the arms, both fibres, and the final heights.
-
-    ``entries``: dicts with ``label``, ``scara`` (the robot the states belong to), ``t``, ``X``,
-    ``heights`` (4 segment heights [m]).  The stress is :class:`~pyomo_ancf.outputs.ResolvedStress`
-    (model ``S_xx`` recovered from the element middles, 11 points per element, fibres ``b = +-1/2``)
-    divided by ``sigma_max``, as the verifier judges it.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pyomo_ancf.outputs import ResolvedStress
-
-    files = {}
-    fig, ax = plt.subplots(len(entries), 2, figsize=(12, 3.6 * len(entries)), squeeze=False)
-    for r, e in enumerate(entries):
-        sysm = e["scara"].system
-        rs = ResolvedStress(sysm, points=11, fibres=(-0.5, 0.5))
-        R = rs.ratio(e["X"], e["heights"], SIGMA_MAX)  # (N, E, P, F)
-        bodies = [b for b, _ in rs.labels]
-        n_per = {b: bodies.count(b) for b in dict.fromkeys(bodies)}
-        for b_i, body in enumerate(n_per):
-            sel = [i for i, bb in enumerate(bodies) if bb == body]
-            for f, (fib, ls) in enumerate(((0.5, "-"), (-0.5, "--"))):
-                ax[r, 0].plot(e["t"], R[:, sel][..., f].max(axis=(1, 2)), ls=ls, color=f"C{b_i}",
-                              label=f"{body}, {'upper' if fib > 0 else 'lower'} fibre")
-        ax[r, 0].axhline(1.0, color="r", lw=0.8, ls=":")
-        ax[r, 0].set_ylabel("max |sigma| / sigma_max")
-        ax[r, 0].set_xlabel("t [s]")
-        ax[r, 0].set_title(f"{e['label']}: over time", fontsize=9)
-        ax[r, 0].legend(fontsize=7)
-        # along the arms: arc length from the shoulder, the largest value over time
-        Rt = R.max(axis=0)  # (E, P, F)
-        for f, (fib, ls) in enumerate(((0.5, "-"), (-0.5, "--"))):
-            for i, (body, idx) in enumerate(rs.labels):
-                n = n_per[body]
-                s0 = (0.0 if body == "arm1" else 1.0) + idx / n
-                ax[r, 1].plot(s0 + rs.points / n, Rt[i, :, f], ls=ls, color="C0" if fib > 0 else "C1",
-                              label=(f"{'upper' if fib > 0 else 'lower'} fibre" if i == 0 else None))
-        ax[r, 1].axhline(1.0, color="r", lw=0.8, ls=":")
-        ax[r, 1].axvline(1.0, color="k", lw=0.5)
-        ax[r, 1].set_xlabel("arc length from the shoulder [m] (elbow at 1)")
-        ax[r, 1].set_ylabel("max over t of |sigma| / sigma_max")
-        ax[r, 1].set_title(f"{e['label']}: along the arms", fontsize=9)
-        ax[r, 1].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "stress_resolved.png", dpi=110)
-    plt.close(fig)
-    files["stress_resolved"] = str(out / "stress_resolved.png")
-
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    for c, e in enumerate(entries):
-        h = 1e3 * np.asarray(e["heights"], dtype=float)
-        edges = np.linspace(0.0, 2.0, h.size + 1)
-        ax.stairs(h, edges, label=e["label"], color=f"C{c}", lw=2)
-    ax.axhline(1e3 * 0.02, color="k", lw=0.6, ls=":", label="initial 20 mm (the paper's upper bound)")
-    ax.axhline(1e3 * 0.002, color="k", lw=0.6, ls="--", label="lower bound 2 mm")
-    ax.axvline(1.0, color="k", lw=0.5)
-    ax.set_xlabel("arc length from the shoulder [m] (elbow at 1)")
-    ax.set_ylabel("height [mm]")
-    ax.set_title("final heights")
-    ax.legend(fontsize=7)
-    fig.savefig(out / "heights.png", dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    files["heights"] = str(out / "heights.png")
-    return files
 
 
 def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements", elements_per_arm=None, coarse_system=None,
@@ -345,7 +172,8 @@ def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements", elements_p
 
 
 #: The resolved problem (issue 14, 3b): what differs from the paper's discretization.
-RESOLVED = dict(elements_per_arm=4, dt=1e-3, macro=400, rho=100.0, points=5, scheme="trapezoidal", h_max=0.02)
+RESOLVED = dict(elements_per_arm=4, dt=1e-3, macro=400, rho=100.0, points=5, scheme="trapezoidal", h_max=0.02,
+                margin=0.05, hold_ends=True, control_stage_iter=100)
 
 
 def resolved_scheme(name: str):
@@ -373,14 +201,24 @@ def run_resolved(
     points=None,
     scheme=None,
     h_max=None,
+    margin=None,
+    hold_ends=None,
+    control_stage_iter=None,
 ):
     """The resolved sizing problem by discrete shooting: the same design space (2 height segments per arm)
     on ``elements_per_arm`` elements per arm, the stress as a KS aggregate per element of the axial stress
-    (midpoint recovery) at ``points`` points along every element and both outer fibres, on a macro mesh of
-    ``macro`` intervals, integrated by ``scheme`` at ``dt``.  Returns ``(case, nlp, sol, build_seconds)``."""
+    (midpoint recovery) at ``points`` points along every element and both outer fibres, limited to
+    ``sigma_max / (1 + margin)``, on a macro mesh of ``macro`` intervals, integrated by ``scheme`` at ``dt``.
+
+    ``hold_ends``: the first and last spline nodes fixed at the holding torques
+    (:func:`~pyomo_ancf.models.sizing.held_ends_nlp`), so the torque starts and ends with no step.
+    ``control_stage_iter > 0``: first re-solve the control stage (heights fixed at ``start_heights``) on the
+    resolved robot and scheme from ``start_nodes``, and start the sizing there.
+    Returns ``(case, nlp, sol, build_seconds)``; ``sol.info["control_stage"]`` describes the first solve."""
     cfg = dict(RESOLVED)
     for key, v in dict(
-        elements_per_arm=elements_per_arm, dt=dt, macro=macro, rho=rho, points=points, scheme=scheme, h_max=h_max
+        elements_per_arm=elements_per_arm, dt=dt, macro=macro, rho=rho, points=points, scheme=scheme, h_max=h_max,
+        margin=margin, hold_ends=hold_ends, control_stage_iter=control_stage_iter,
     ).items():
         if v is not None:
             cfg[key] = v
@@ -393,13 +231,33 @@ def run_resolved(
         stress="aggregate",
         stress_options=dict(rho=cfg["rho"], points=cfg["points"], group="element"),
         h_bounds=(H_BOUNDS[0], cfg["h_max"]),
+        sigma_max=SIGMA_MAX / (1.0 + cfg["margin"]),
     )
     shooting = DiscreteShooting(
         resolved_scheme(cfg["scheme"]), dt=cfg["dt"], macro_intervals=cfg["macro"], gradient="auto"
     )
-    nlp = shooting.transcribe(case.problem)
+
+    def transcribe(problem):
+        if cfg["hold_ends"]:
+            return held_ends_nlp(shooting, problem, gravity=gravity)
+        return shooting.transcribe(problem)
+
+    nlp = transcribe(case.problem)
     build = time.perf_counter() - t0
-    z0 = nlp.join(np.asarray(start_nodes, dtype=float), np.asarray(start_heights, dtype=float))
+    nodes0 = np.asarray(start_nodes, dtype=float)
+    stage = None
+    if cfg["control_stage_iter"]:
+        scara_c = sizing_scara(heights=np.asarray(start_heights, dtype=float), elements_per_arm=cfg["elements_per_arm"],
+                               segments_per_arm=2, **dict(scara_kwargs or {}, gravity=gravity))
+        nlp_c = transcribe(control_stage(scara_c, k=k).problem)
+        say(f"resolved: control stage on the resolved robot ({nlp_c.nz} variables, {nlp_c.nc} constraints)")
+        sol_c = nlp_c.solve(nodes0, ipopt(cfg["control_stage_iter"], tol))
+        stage = {"status": sol_c.status, "iterations": sol_c.iterations, "solve_seconds": sol_c.solve_seconds,
+                 "final_defect": sol_c.info["final_defect"], "node_values": sol_c.node_values.tolist()}
+        say(f"resolved: control stage {sol_c.status} after {sol_c.iterations} iterations, "
+            f"{sol_c.solve_seconds:.0f} s, final defect {sol_c.info['final_defect']:.2e}")
+        nodes0 = sol_c.node_values
+    z0 = nlp.join(nodes0, np.asarray(start_heights, dtype=float))
     say(
         f"resolved: {cfg['elements_per_arm']} elements per arm, {cfg['scheme']} dt = {cfg['dt']:g} s, M = "
         f"{cfg['macro']}, "
@@ -408,6 +266,7 @@ def run_resolved(
     )
     sol = nlp.solve(z0, ipopt(max_iter, tol))
     sol.info["resolved_settings"] = cfg
+    sol.info["control_stage"] = stage
     return case, nlp, sol, build
 
 
@@ -727,8 +586,8 @@ def main(argv=None) -> int:
         )
 
     if not args.no_figures:
-        summary["figures"] = figures(out, case.scara, sol1, sol2, nlp2)
-        summary["figures"].update(stress_figures(out, entries))
+        summary["figures"] = plot_sizing(out, case.scara, sol1, sol2, SIGMA_MAX, target=TARGET)
+        summary["figures"].update(plot_sizing_stress(out, entries, SIGMA_MAX, h_min=H_BOUNDS[0]))
     summary["total_seconds"] = clock()
     write_summary(out, summary)
 

@@ -109,12 +109,9 @@ def test_case_study_refuses_coarser_collocation_elements(capsys):
     assert "--collocation-elements needs --collocation NFE" in capsys.readouterr().err
 
 
-def test_verifier_returns_its_trajectory_and_the_case_study_draws_both_results(tmp_path):
-    sys.path.insert(0, str(ROOT / "case_studies"))
-    try:
-        import flexible_scara_sizing as fss
-    finally:
-        sys.path.pop(0)
+def test_verifier_returns_its_trajectory_and_the_library_draws_both_results(tmp_path):
+    from pyomo_ancf.plots import plot_sizing_stress
+
     h = np.array([0.012, 0.008, 0.01, 0.006])
     nodes = np.array([[1.0, 0.5, -0.5, 0.0], [-1.0, 0.5, 0.5, 0.0]])
     rep, (sc, t, X) = verify_design(h, nodes, dt=0.01, verify_dt=0.005, tf=0.02, return_trajectory=True, gravity=0.0)
@@ -127,6 +124,6 @@ def test_verifier_returns_its_trajectory_and_the_case_study_draws_both_results(t
         ResolvedStress(sc.system, points=11).ratio(X, h, 1.1e7).max(), rel=1e-12
     )
     e = dict(label="a", scara=sc, t=t, X=X, heights=h)
-    files = fss.stress_figures(tmp_path, [e, dict(e, label="b")])
+    files = plot_sizing_stress(tmp_path, [e, dict(e, label="b")], 1.1e7)
     assert set(files) == {"stress_resolved", "heights"}
     assert all(Path(f).stat().st_size > 10_000 for f in files.values())

@@ -1,0 +1,81 @@
+"""Library pieces of the sizing case study (issues 11 and 14): controls that start and end at the holding
+torque, the public gradient timing, the sizing figures."""
+
+import numpy as np
+import pytest
+
+from pyomo_ancf.discrete import DiscreteShooting, ImplicitEuler
+from pyomo_ancf.discrete.timing import time_gradients
+from pyomo_ancf.models.flexible_scara import sizing_scara
+from pyomo_ancf.models.sizing import control_stage, held_ends_nlp, holding_torques, sizing_problem
+from pyomo_ancf.solver import IpoptOptions
+
+SCHEME = ImplicitEuler(tol=1e-12, max_newton=40, newton="modified")
+
+
+def _shooting(macro=4):
+    return DiscreteShooting(SCHEME, dt=0.01, macro_intervals=macro)
+
+
+def test_held_ends_pin_the_end_nodes_and_project_the_start():
+    case = sizing_problem(k=4, tf=0.2, heights=[0.02, 0.016, 0.012, 0.01])
+    nlp = held_ends_nlp(_shooting(), case.problem)
+    plain = _shooting().transcribe(case.problem)
+    lo, hi = nlp.variable_bounds()
+    lo0, hi0 = plain.variable_bounds()
+    pinned = [4, 7, 8, 11]  # heights first, then 2 x 4 nodes: first and last node of each control
+    assert np.all(lo[pinned] == 0.0) and np.all(hi[pinned] == 0.0)
+    free = [i for i in range(nlp.nz) if i not in pinned]
+    assert np.array_equal(lo[free], lo0[free]) and np.array_equal(hi[free], hi0[free])
+    z = nlp.initial_z(np.array([[4.0, 3.0, -2.0, 1.0], [-3.0, 2.0, 4.0, -1.0]]))
+    assert np.all(z[pinned] == 0.0) and z[5] == 3.0 and z[10] == 4.0
+    # the clamped spline then starts at zero torque with zero rate: no step at t = 0
+    tr = nlp.simulate(z)
+    assert np.all(np.abs(tr.U[[0, -1]]) < 1e-12)  # the spline matrix interpolates to round-off
+    assert np.max(np.abs(tr.U[1])) < 0.1 * np.max(np.abs(tr.U))
+
+
+def test_held_ends_bad_input_names_the_value():
+    case = sizing_problem(k=4, tf=0.2)
+    with pytest.raises(ValueError, match=r"u_start = \[6.0, 0.0\] outside the control bounds"):
+        held_ends_nlp(_shooting(), case.problem, u_start=[6.0, 0.0], u_end=[0.0, 0.0])
+    with pytest.raises(ValueError, match=r"u_end must be 2 finite torques, got \[0.0\]"):
+        held_ends_nlp(_shooting(), case.problem, u_start=[0.0, 0.0], u_end=[0.0])
+    with pytest.raises(ValueError, match=r"gravity = 9.81 m/s\^2 in the plane needs design-dependent"):
+        holding_torques(9.81)
+    s, e = holding_torques(0.0)
+    assert np.all(s == 0) and np.all(e == 0)
+
+
+def test_held_ends_control_stage_solves_with_the_ends_at_zero(require_ipopt):
+    # a reachable target: where a held-end control takes the TCP in 0.2 s
+    scara = sizing_scara(heights=0.02, gravity=0.0)
+    nodes = np.array([[0.0, 3.0, -1.0, 0.0], [0.0, -2.0, 2.0, 0.0]])
+    probe = held_ends_nlp(_shooting(), control_stage(scara, k=4, tf=0.2).problem)
+    xf = probe.simulate(probe.initial_z(nodes)).X[-1]
+    target = scara.tcp(xf)
+    case = control_stage(scara, k=4, tf=0.2, target=target)
+    # the rest condition is dropped: keep only the position rows (the velocity at tf is not zero here)
+    case.problem = case.problem.replace(final_constraints=case.problem.final_constraints[:2])
+    nlp = held_ends_nlp(_shooting(), case.problem)
+    sol = nlp.solve(np.zeros((2, 4)), IpoptOptions(tol=1e-8, max_iter=100, hessian_approximation="limited-memory"))
+    assert sol.status == "optimal"
+    assert np.all(sol.node_values[:, [0, -1]] == 0.0)
+    assert np.linalg.norm(scara.tcp(sol.states[-1]) - target) < 1e-6
+
+
+def test_time_gradients_uses_public_methods_and_agrees():
+    case = sizing_problem(k=4, tf=0.2, heights=[0.02, 0.016, 0.012, 0.01])
+    nlp = _shooting().transcribe(case.problem)
+    z = nlp.join(np.array([[4.0, 3.0, -2.0, 1.0], [-3.0, 2.0, 4.0, -1.0]]), [0.02, 0.016, 0.012, 0.01])
+    out = time_gradients(nlp, z)
+    for key in ("simulation", "step_jacobians", "adjoint", "forward", "fd", "adjoint_sweep", "forward_sweep"):
+        assert out[key] > 0.0, key
+    assert out["step_jacobians"] < out["adjoint"]
+    assert out["adjoint_vs_forward"] < 1e-10 and out["fd_vs_forward"] < 1e-4
+    only = time_gradients(nlp, z, modes=("forward",))
+    assert "adjoint" not in only and "fd" not in only and only["forward"] > 0
+    with pytest.raises(ValueError, match=r"unknown modes \['central'\]"):
+        time_gradients(nlp, z, modes=("central",))
+    with pytest.raises(ValueError, match=r"repeat must be an integer >= 1, got 0"):
+        time_gradients(nlp, z, repeat=0)
