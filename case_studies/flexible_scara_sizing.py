@@ -67,6 +67,7 @@ from pyomo_ancf.models.sizing import (
     TARGET,
     beam_mass,
     control_stage,
+    fully_stressed_heights,
     held_ends_nlp,
     sizing_problem,
     verify_design,
@@ -173,7 +174,7 @@ def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements", elements_p
 
 #: The resolved problem (issue 14, 3b): what differs from the paper's discretization.
 RESOLVED = dict(elements_per_arm=4, dt=1e-3, macro=400, rho=100.0, points=5, scheme="trapezoidal", h_max=0.02,
-                margin=0.05, hold_ends=True, control_stage_iter=100)
+                margin=0.05, hold_ends=True, control_stage_iter=100, fully_stressed_passes=2)
 
 
 def resolved_scheme(name: str):
@@ -204,6 +205,7 @@ def run_resolved(
     margin=None,
     hold_ends=None,
     control_stage_iter=None,
+    fully_stressed_passes=None,
 ):
     """The resolved sizing problem by discrete shooting: the same design space (2 height segments per arm)
     on ``elements_per_arm`` elements per arm, the stress as a KS aggregate per element of the axial stress
@@ -212,13 +214,16 @@ def run_resolved(
 
     ``hold_ends``: the first and last spline nodes fixed at the holding torques
     (:func:`~pyomo_ancf.models.sizing.held_ends_nlp`), so the torque starts and ends with no step.
-    ``control_stage_iter > 0``: first re-solve the control stage (heights fixed at ``start_heights``) on the
-    resolved robot and scheme from ``start_nodes``, and start the sizing there.
+    ``fully_stressed_passes > 0``: first scale the start heights segment by segment to the stress limit
+    (:func:`~pyomo_ancf.models.sizing.fully_stressed_heights`, one simulation per pass).
+    ``control_stage_iter > 0``: then re-solve the control stage (heights fixed there) on the
+    resolved robot and scheme from ``start_nodes``, and start the sizing at both.
     Returns ``(case, nlp, sol, build_seconds)``; ``sol.info["control_stage"]`` describes the first solve."""
     cfg = dict(RESOLVED)
     for key, v in dict(
         elements_per_arm=elements_per_arm, dt=dt, macro=macro, rho=rho, points=points, scheme=scheme, h_max=h_max,
         margin=margin, hold_ends=hold_ends, control_stage_iter=control_stage_iter,
+        fully_stressed_passes=fully_stressed_passes,
     ).items():
         if v is not None:
             cfg[key] = v
@@ -245,9 +250,15 @@ def run_resolved(
     nlp = transcribe(case.problem)
     build = time.perf_counter() - t0
     nodes0 = np.asarray(start_nodes, dtype=float)
+    h0 = np.asarray(start_heights, dtype=float)
+    if cfg["fully_stressed_passes"]:
+        # a start about at the stress limit: at 20 mm the resolved stress is twice the limit
+        h0 = fully_stressed_heights(nlp, case.stress, nodes0, h0, (H_BOUNDS[0], cfg["h_max"]),
+                                    passes=cfg["fully_stressed_passes"])
+        say(f"resolved: fully-stressed start heights {np.round(1e3 * h0, 2).tolist()} mm")
     stage = None
     if cfg["control_stage_iter"]:
-        scara_c = sizing_scara(heights=np.asarray(start_heights, dtype=float), elements_per_arm=cfg["elements_per_arm"],
+        scara_c = sizing_scara(heights=h0, elements_per_arm=cfg["elements_per_arm"],
                                segments_per_arm=2, **dict(scara_kwargs or {}, gravity=gravity))
         nlp_c = transcribe(control_stage(scara_c, k=k).problem)
         say(f"resolved: control stage on the resolved robot ({nlp_c.nz} variables, {nlp_c.nc} constraints)")
@@ -257,7 +268,7 @@ def run_resolved(
         say(f"resolved: control stage {sol_c.status} after {sol_c.iterations} iterations, "
             f"{sol_c.solve_seconds:.0f} s, final defect {sol_c.info['final_defect']:.2e}")
         nodes0 = sol_c.node_values
-    z0 = nlp.join(nodes0, np.asarray(start_heights, dtype=float))
+    z0 = nlp.join(nodes0, h0)
     say(
         f"resolved: {cfg['elements_per_arm']} elements per arm, {cfg['scheme']} dt = {cfg['dt']:g} s, M = "
         f"{cfg['macro']}, "
@@ -267,6 +278,7 @@ def run_resolved(
     sol = nlp.solve(z0, ipopt(max_iter, tol))
     sol.info["resolved_settings"] = cfg
     sol.info["control_stage"] = stage
+    sol.info["start_heights"] = h0.tolist()
     return case, nlp, sol, build
 
 
@@ -355,6 +367,12 @@ def main(argv=None) -> int:
     ap.add_argument("--resolved-iter", type=int_at_least(0), default=300, help="resolved: Ipopt iterations")
     ap.add_argument("--resolved-hmax", type=positive_float, default=None, metavar="H",
                     help="resolved: upper bound of the heights [m] (default the paper's 0.02)")
+    ap.add_argument("--resolved-margin", type=float_in(0.0), default=None, metavar="MARGIN",
+                    help="resolved: stress limit sigma_max / (1 + MARGIN) (default 0.05)")
+    ap.add_argument("--resolved-free-ends", action="store_true",
+                    help="resolved: leave the first and last spline nodes free (default: held at the holding torque)")
+    ap.add_argument("--resolved-control-iter", type=int_at_least(0), default=None,
+                    help="resolved: iterations of the control stage on the resolved robot (0: skip; default 100)")
     ap.add_argument("--no-figures", action="store_true")
     args = ap.parse_args(argv)
     cfg = settings(args.quick, args)
@@ -533,6 +551,9 @@ def main(argv=None) -> int:
             macro=args.resolved_macro,
             scheme=args.resolved_scheme,
             h_max=args.resolved_hmax,
+            margin=args.resolved_margin,
+            hold_ends=False if args.resolved_free_ends else None,
+            control_stage_iter=args.resolved_control_iter,
         )
         hr = np.asarray(solr.xi, dtype=float)
         rcfg = solr.info["resolved_settings"]
@@ -550,6 +571,8 @@ def main(argv=None) -> int:
             "heights": hr.tolist(),
             "mass_final": beam_mass(rcase.scara, hr),
             "max_ks": 1.0 + float(cr[4:].max()),
+            "max_ks_vs_sigma_max": (1.0 + float(cr[4:].max())) / (1.0 + rcfg["margin"]),
+            "control_stage": solr.info.get("control_stage"),
             "final_defect": solr.info.get("final_defect"),
             "gradient_mode": solr.info.get("gradient"),
             "timers": solr.info.get("timers"),
@@ -565,7 +588,7 @@ def main(argv=None) -> int:
                                     scara_kwargs={k: v for k, v in scara_kwargs.items() if k != "gravity"})
         summary["resolved"]["verification"] = ver_r
         summary["resolved"]["verified_vs_constrained_stress"] = (
-            ver_r["max_stress_ratio"] / summary["resolved"]["max_ks"]
+            ver_r["max_stress_ratio"] / summary["resolved"]["max_ks_vs_sigma_max"]
         )
         write_summary(out, summary)
         say(

@@ -79,3 +79,28 @@ def test_time_gradients_uses_public_methods_and_agrees():
         time_gradients(nlp, z, modes=("central",))
     with pytest.raises(ValueError, match=r"repeat must be an integer >= 1, got 0"):
         time_gradients(nlp, z, repeat=0)
+
+
+def test_fully_stressed_heights_bring_each_segment_to_the_limit():
+    from pyomo_ancf.models.sizing import fully_stressed_heights
+
+    scara = sizing_scara(heights=0.01, elements_per_arm=4, segments_per_arm=2, gravity=0.0)
+    case = sizing_problem(scara, k=4, tf=0.2, stress="aggregate", sigma_max=2e6, h_bounds=(0.002, 0.05))
+    nlp = _shooting().transcribe(case.problem)
+    nodes = np.array([[0.0, 3.0, -1.0, 0.0], [0.0, -2.0, 2.0, 0.0]])
+    h0 = np.full(4, 0.01)
+
+    def worst(h):
+        _, c = nlp.values(nlp.join(nodes, h))
+        per_element = 1.0 + c[4:].reshape(-1, 8).max(axis=0)
+        return per_element.reshape(4, 2).max(axis=1)  # arm1 (root, tip), arm2 (root, tip): 2 elements each
+
+    before = worst(h0)
+    h = fully_stressed_heights(nlp, case.stress, nodes, h0, (0.002, 0.05), passes=3)
+    after = worst(h)
+    assert np.all(np.sign(h - h0) == np.sign(before - 1.0))
+    assert np.max(np.abs(after - 1.0)) < 0.1 * np.max(np.abs(before - 1.0))
+    with pytest.raises(ValueError, match=r"passes must be an integer >= 1, got 0"):
+        fully_stressed_heights(nlp, case.stress, nodes, h0, passes=0)
+    with pytest.raises(ValueError, match=r"needs a stress output with group='element'"):
+        fully_stressed_heights(nlp, object(), nodes, h0)

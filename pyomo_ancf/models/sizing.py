@@ -464,3 +464,55 @@ def held_ends_nlp(shooting, problem, u_start=None, u_end=None, gravity: float = 
         u_start = s if u_start is None else u_start
         u_end = e if u_end is None else u_end
     return _held_class()(problem, shooting, u_start, u_end)
+
+
+def fully_stressed_heights(nlp, stress, nodes, heights, h_bounds=H_BOUNDS, passes: int = 2, target: float = 1.0):
+    """Heights that bring each segment's largest stress row near ``target``, for a start point.
+
+    The classical fully-stressed-design update ``h_s <- h_s sqrt(max_t,e in s (1 + c) / target)``:
+    the bending stress of a section scales as ``M / h^2``, and the moments are set mostly by the
+    1 kg TCP mass, so one or two passes (one simulation each) give a start that is about
+    stress-feasible instead of two times over the limit.
+
+    Parameters
+    ----------
+    nlp : DiscreteShootingNLP
+        A sizing NLP (design variables first) whose path rows are ``stress``'s, one per element.
+    stress : AggregatedStressRatio
+        The stress output with ``group="element"`` (rows ``KS - 1``, one per element).
+    nodes : (m, k)
+        Spline nodes [N m] kept fixed.
+    heights : (2 s,)
+        Start heights [m], ``s`` segments per arm.
+    h_bounds : (lower, upper)
+        Heights are clipped to these [m].
+    passes : int
+        Updates (simulations).
+    target : float
+        The aimed-at ratio ``1 + c`` (below 1 leaves room).
+
+    Returns
+    -------
+    ndarray, shape (2 s,)
+    """
+    if getattr(stress, "group", None) != "element":
+        raise ValueError(f"fully_stressed_heights: needs a stress output with group='element', got {stress!r}")
+    if not (isinstance(passes, (int, np.integer)) and passes >= 1):
+        raise ValueError(f"fully_stressed_heights: passes must be an integer >= 1, got {passes!r}")
+    if not (np.isfinite(target) and target > 0):
+        raise ValueError(f"fully_stressed_heights: target must be a positive number, got {target!r}")
+    h = np.asarray(heights, dtype=float).reshape(-1).copy()
+    labels = stress.stress.labels  # (body, element index within the body)
+    bodies = list(dict.fromkeys(b for b, _ in labels))
+    per_body = len(labels) // len(bodies)
+    segs = h.size // len(bodies)
+    segment = [bodies.index(b) * segs + e // (per_body // segs) for b, e in labels]
+    q = nlp.n_equality
+    for _ in range(passes):
+        _, c = nlp.values(nlp.join(nodes, h))
+        worst = 1.0 + c[q:].reshape(-1, len(labels)).max(axis=0)
+        for s in range(h.size):
+            ratio = max(worst[i] for i in range(len(labels)) if segment[i] == s)
+            h[s] *= np.sqrt(max(ratio, 1e-6) / target)
+        h = np.clip(h, h_bounds[0], h_bounds[1])
+    return h
