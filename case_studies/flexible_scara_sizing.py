@@ -18,10 +18,14 @@ on N elements per arm, from the shooting optimum carried onto the finer arms).
 
 ``--verify`` re-simulates the design on a finer model; ``--resolved`` also solves the
 resolved problem of issue 14 (4 elements per arm, trapezoidal rule at 1 ms, a KS aggregate
-per element of the axial stress at 5 points and both fibres on M = 400, from the stage-1
-controls), verifies it on 8 elements per arm at 0.5 ms and draws both results'
-stresses over time and along the arms and their heights (``stress_resolved.png``,
-``heights.png``).
+per element of the axial stress at 5 points and both fibres on M = 400, limited to
+``sigma_max / 1.05``, torques that start and end at the holding torque (no step at ``t = 0``),
+started from fully-stressed heights and the control stage re-solved on the resolved robot),
+verifies it on 8 elements per arm at 0.5 ms and draws both results' stresses over time and
+along the arms and their heights (``stress_resolved.png``, ``heights.png``; drawn by
+:func:`pyomo_ancf.plots.plot_sizing_stress`, the other figures by
+:func:`pyomo_ancf.plots.plot_sizing`; gradient timings by
+:func:`pyomo_ancf.discrete.timing.time_gradients`).
 
 Gravity acts normal to the plane of motion by default (``--gravity 0``): with
 9.81 m/s^2 in the plane already stage 1 has no solution (see
