@@ -70,16 +70,10 @@ def element_chains(counts, args, out):
     ``--workers 0`` or without dask.distributed) and keeps every finished step in
     ``OUT/study``, so a rerun after a crash continues where it stopped.
     """
-    from pyomo_ancf.study import run_study
+    from pyomo_ancf.study import run_study, serial_without_dask
     from pyomo_ancf.study.shipped import flexible_scara_elements
 
-    workers = args.workers
-    if workers != 0 and not args.scheduler:
-        try:
-            import distributed  # noqa: F401
-        except ImportError:
-            say("  (dask.distributed is not installed: the chains run serially in this process)")
-            workers = 0
+    workers = serial_without_dask(args.workers, args.scheduler, say)
     for name in args.guesses:
         say(f"  start {name!r}: {GUESSES[name]}")
     study = flexible_scara_elements(counts=counts, guesses=args.guesses, nfe=args.nfe, max_nfe=args.max_nfe,

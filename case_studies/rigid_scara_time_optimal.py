@@ -71,16 +71,10 @@ def table_chain(ks, args, out):
     without dask); results are kept in ``OUT/study`` and a rerun reuses the finished ones.
     Each k starts from the last optimal solution before it, as :func:`spline_continuation`.
     """
-    from pyomo_ancf.study import run_study
+    from pyomo_ancf.study import run_study, serial_without_dask
     from pyomo_ancf.study.shipped import rigid_scara_k_table
 
-    workers = args.workers
-    if workers != 0 and not args.scheduler:
-        try:
-            import distributed  # noqa: F401
-        except ImportError:
-            say("  (dask.distributed is not installed: the chain runs serially in this process)")
-            workers = 0
+    workers = serial_without_dask(args.workers, args.scheduler, say)
     study = rigid_scara_k_table(methods=("collocation",), ks=ks, nfe=args.nfe, ncp=args.ncp, scheme=args.scheme)
     results = run_study(study, out / "study", workers=workers, scheduler=args.scheduler)
     sols = []

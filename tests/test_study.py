@@ -397,3 +397,15 @@ def test_rigid_table_script_runs_the_study_with_the_numbers_of_a_serial_chain(tm
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert json.loads((tmp_path / "t" / "study" / "summary.json").read_text())["ran_now"] == 0
+
+
+def test_scripts_fall_back_to_serial_without_dask(monkeypatch):
+    from pyomo_ancf.study import serial_without_dask
+
+    said = []
+    assert serial_without_dask(2, None, said.append) == 2 and not said
+    assert serial_without_dask(0, None, said.append) == 0
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed now raises ImportError
+    assert serial_without_dask(None, None, said.append) == 0
+    assert said == ["  (dask.distributed is not installed: the study runs serially in this process)"]
+    assert serial_without_dask(None, "tcp://host:8786", said.append) is None  # a scheduler is the user's choice

@@ -22,7 +22,14 @@ from pyomo_ancf.study.api import (
     StudyError,
     settled,
 )
-from pyomo_ancf.study.runner import SCHEDULER_ENV, StudyResults, connect, report_study, run_study
+from pyomo_ancf.study.runner import (
+    SCHEDULER_ENV,
+    StudyResults,
+    connect,
+    report_study,
+    run_study,
+    serial_without_dask,
+)
 
 __all__ = ["Chain", "Grid", "ListOf", "Outcome", "ParameterSet", "RandomStarts", "Study", "StudyError", "settled",
-           "SCHEDULER_ENV", "StudyResults", "connect", "report_study", "run_study"]
+           "SCHEDULER_ENV", "StudyResults", "connect", "report_study", "run_study", "serial_without_dask"]

@@ -646,3 +646,19 @@ def collect(study: Study, units, store: StudyStore) -> StudyResults:
             rec["unit"], rec["step"] = u, s
             records.append(rec)
     return StudyResults(study=study, folder=store.root, records=records, units=units)
+
+
+def serial_without_dask(workers, scheduler=None, log=print):
+    """``workers``, or 0 (serial in this process) when dask.distributed is missing and no scheduler is given.
+
+    For scripts that should still run where the ``study`` extra is not installed; says so
+    through ``log``.
+    """
+    if workers == 0 or scheduler:
+        return workers
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        log("  (dask.distributed is not installed: the study runs serially in this process)")
+        return 0
+    return workers
