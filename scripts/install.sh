@@ -8,9 +8,11 @@ VENV=${VENV:-.venv}
 PY=${PYTHON:-python3}
 
 need=()
-# libopenblas0-serial: Debian's MUMPS otherwise runs on the reference BLAS (its dense fronts
-# are dgemm calls); single-threaded, so parallel studies do not oversubscribe the cores
-for pkg in coinor-libipopt-dev libamplsolver-dev libmumps-seq-dev liblapack-dev libblas-dev libopenblas0-serial pkg-config cmake g++; do
+# Debian's MUMPS runs on the reference BLAS here.  OpenBLAS (libopenblas0-serial) factors
+# 1.5-1.8x faster, but its different rounding sends the flexible SCARA's first solve from a
+# rigid motion (nfe 12) astray (103 iterations to optimal with the reference BLAS, diverging
+# with OpenBLAS): that start is too fragile to switch BLAS under it yet.
+for pkg in coinor-libipopt-dev libamplsolver-dev libmumps-seq-dev liblapack-dev libblas-dev pkg-config cmake g++; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 if ! "$PY" -c 'import venv, ensurepip' >/dev/null 2>&1; then need+=(python3-venv); fi
