@@ -364,7 +364,7 @@ def test_shipped_studies_expand_and_check():
 
     sizes = {name: sum(len(u) for u in build().units()) for name, build in SHIPPED.items()}
     assert sizes == {"rigid_scara_k_table": 12, "flexible_scara_multistart": 20, "sizing_open_choices": 4,
-                     "flexible_scara_elements": 8, "flexible_scara_mesh": 12}
+                     "flexible_scara_elements": 8, "flexible_scara_mesh": 14}
     ms = SHIPPED["flexible_scara_multistart"]().units()
     params = [u[0] for u in ms]
     assert {p["elbow"] for p in params} == {"elbow-right", "elbow-up"} and len({p["tf_guess"] for p in params}) > 4
