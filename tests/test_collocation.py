@@ -331,6 +331,14 @@ def test_a_long_time_mesh_hands_the_iterative_scaling_to_ipopt():
     assert got["mumps_scaling"] == 8 and got["mumps_pivot_order"] == 4 and got["mumps_pivtol"] == 0.01
 
 
+def _same_discrete_optimum(reference, other):
+    """Two transcriptions of one problem reach the same discrete optimum (status, tf, nodes, costates)."""
+    assert reference.status == other.status == "optimal"
+    assert other.tf == pytest.approx(reference.tf, rel=1e-9)
+    np.testing.assert_allclose(other.node_values, reference.node_values, atol=1e-7)
+    np.testing.assert_allclose(other.costates, reference.costates, atol=1e-5)
+
+
 @pytest.mark.parametrize("form", ["classic", "compact"])
 def test_lifted_tf_and_spline_nodes_give_the_same_optimum(require_ipopt, form):
     """One copy of tf and of the spline nodes per element, linked: the same discrete optimum."""
@@ -339,10 +347,7 @@ def test_lifted_tf_and_spline_nodes_give_the_same_optimum(require_ipopt, form):
     plain = Collocation(nfe=12, ncp=3, form=form).solve(pb, LinearGuess(), tight)
     cm = Collocation(nfe=12, ncp=3, form=form, lifted=True).transcribe(pb, LinearGuess())
     lifted = cm.solve(tight)
-    assert plain.status == lifted.status == "optimal"
-    assert lifted.tf == pytest.approx(plain.tf, rel=1e-9)
-    np.testing.assert_allclose(lifted.node_values, plain.node_values, atol=1e-7)
-    np.testing.assert_allclose(lifted.costates, plain.costates, atol=1e-5)
+    _same_discrete_optimum(plain, lifted)
     # every element's copy equals the problem's unknowns
     import pyomo.environ as pyo
 
@@ -365,10 +370,7 @@ def test_local_spline_form_gives_the_same_optimum(require_ipopt, form):
     dense = Collocation(nfe=12, ncp=3, form=form).solve(pb, LinearGuess(), tight)
     cm = Collocation(nfe=12, ncp=3, form=form, spline_form="local").transcribe(pb, LinearGuess())
     local = cm.solve(tight)
-    assert dense.status == local.status == "optimal"
-    assert local.tf == pytest.approx(dense.tf, rel=1e-9)
-    np.testing.assert_allclose(local.node_values, dense.node_values, atol=1e-7)
-    np.testing.assert_allclose(local.costates, dense.costates, atol=1e-5)
+    _same_discrete_optimum(dense, local)
     # the moments are the clamped spline's: (h^2/6) u'' at the nodes
     m = cm.model
     h = 1.0 / 5
@@ -395,10 +397,7 @@ def test_spline_at_the_points_gives_the_same_optimum(require_ipopt):
     dense = Collocation(nfe=12, ncp=3).solve(pb, LinearGuess(), tight)
     cm = Collocation(nfe=12, ncp=3, spline_form="points").transcribe(pb, LinearGuess())
     points = cm.solve(tight)
-    assert dense.status == points.status == "optimal"
-    assert points.tf == pytest.approx(dense.tf, rel=1e-9)
-    np.testing.assert_allclose(points.node_values, dense.node_values, atol=1e-7)
-    np.testing.assert_allclose(points.costates, dense.costates, atol=1e-5)
+    _same_discrete_optimum(dense, points)
     # one unknown and one row per point and control (the 36 collocation points and t = 0)
     assert points.info["nl_variables"] - dense.info["nl_variables"] == 37
     assert points.info["nl_constraints"] - dense.info["nl_constraints"] == 37

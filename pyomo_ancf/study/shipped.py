@@ -332,8 +332,7 @@ def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-righ
     chain = refine_mesh(problem, first, coarsest=min(12, int(nfe)), min_nfe=int(nfe), max_nfe=int(max_nfe),
                         rtol=float(rtol), ncp=int(ncp), options=_flexible_options(max_iter))
     sol = chain.solution
-    meshes = [{k: (None if isinstance(v, float) and v != v else v) for k, v in st.as_dict().items()}
-              for st in chain.steps]  # NaN (no previous mesh) as null in JSON
+    meshes = [st.as_dict() for st in chain.steps]  # the store's JSON keeps the first mesh's NaN change
     return Outcome(solution=sol, carry=chain.solutions[0], record={
         "states": scara.system.n_states, "branch": branch_of(scara, sol.states[-1]), "nfe": chain.nfe,
         "mesh_converged": chain.converged, "iterations_per_mesh": "/".join(str(s.iterations) for s in chain.steps),
