@@ -19,7 +19,6 @@ import tempfile
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any
 
 from pyomo.common.dependencies import attempt_import
@@ -131,50 +130,17 @@ def check_pynumero():
 
 _ALLOWED_LINEAR_SOLVERS = ("mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso")
 
-#: Ipopt options for collocations of flexible (ANCF) multibody systems, chosen by the
-#: library for every such model (``FlexibleMultibodySystem.ipopt_settings``; the user's
-#: ``IpoptOptions.extra`` override them).  Why (measured, docs/flexible_arm.md):
-#:
-#: * ``mumps_pivtol = 0.1``: the collocated equations of an ANCF arm mix entries of very
-#:   different size in one row (``tf * EI / l_e^3`` stiffness against ``rhoA l_e^3``
-#:   slope inertia, a ratio that grows like the 6th power of the elements per body);
-#:   with MUMPS' default threshold (1e-6) the factorization accepts tiny pivots, the
-#:   inertia comes out wrong and Ipopt regularizes the Hessian up to 1e14 and stalls.
-#: * ``mumps_pivot_order = 4`` (PORD, built into every MUMPS): with the stricter pivoting
-#:   MUMPS' automatic ordering gives catastrophic fill-in on these KKT matrices.  Measured
-#:   per Ipopt iteration, single link with 8 elements, nfe 30: automatic 35 s, AMD 2.7 s,
-#:   PORD 0.93 s, METIS 0.77 s.  METIS is faster per iteration but was measured to send the
-#:   flexible SCARA's first solve from a rigid motion astray (750 iterations, diverging,
-#:   against 103 with PORD): the ordering changes the pivot sequence and so the path.
-FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5, "mumps_pivot_order": 4})
+_MOVED_TO_MULTIBODY = ("FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS",
+                       "FLEXIBLE_WARM_START")
 
-#: Kept for callers of an earlier rule (a switch by the number of unknowns, withdrawn).
-FLEXIBLE_LARGE_NLP = 20000
 
-#: Added to :data:`FLEXIBLE_MULTIBODY` on long time meshes (at least
-#: :data:`FLEXIBLE_LONG_MESH_POINTS` time points; ``FlexibleMultibodySystem.ipopt_settings``
-#: applies it): ``mumps_scaling = 8``, MUMPS' iterative row and column scaling, instead of
-#: its automatic choice (77, here the scaling of the maximum-matching permutation).  On long
-#: meshes the automatic scaling gives a factorization whose inertia is wrong (flexible SCARA,
-#: 1 element per arm, nfe 192: 8 negative pivots too many in Ipopt's first matrix, and the
-#: pivots it delays swell the fronts; benchmarks/mumps_factorization.py), so Ipopt keeps
-#: regularizing and stalls; at nfe 384 the delayed pivots outgrow MUMPS' workspace (INFO -9)
-#: in the first factorization.  With scaling 8 the inertia is right and the same solves
-#: converge: nfe 192 from the nfe-96 solution in 23 iterations, nfe 384 in 16, nfe 768
-#: (125,000 unknowns) in 16.  With this scaling the pivot tolerance can be 0.01 instead of
-#: 0.1 (less fill): 2 elements per arm at nfe 192, 156 s instead of 705 s (the first
-#: factorization 101 s instead of 647 s), the same 17 iterations and tf; 1 element, 52 s
-#: instead of 60 s.  On short meshes the automatic scaling is kept: it is cheaper per
-#: factorization and those solves converge with it (nfe 48, 1 to 8 elements; with scaling
-#: 8 the 8-element solve at nfe 48 ran longer than 15 minutes against about 3).
-FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.01})
+def __getattr__(name):
+    # the flexible-model settings live with the flexible models; the old names stay importable
+    if name in _MOVED_TO_MULTIBODY:
+        from pyomo_ancf.multibody import ipopt_settings
 
-#: Time points from which a collocation counts as a long mesh (nfe 96 with Radau ncp = 3
-#: has 289 points and converges with MUMPS' automatic scaling; nfe 192, 577 points, did not).
-FLEXIBLE_LONG_MESH_POINTS = 400
-
-#: Kept for callers of the earlier name: the flexible settings plus an adaptive barrier.
-FLEXIBLE_WARM_START = MappingProxyType({**FLEXIBLE_MULTIBODY, "mu_strategy": "adaptive"})
+        return getattr(ipopt_settings, name)
+    raise AttributeError(f"module 'pyomo_ancf.solver' has no attribute {name!r}")
 
 
 def _is_number(value) -> bool:

@@ -276,19 +276,17 @@ def test_compact_form_keeps_a_users_constraint_on_dx_meaningful(require_ipopt):
 
 def test_flexible_settings_are_pord_at_every_size_and_reach_solve_pyomo():
     from pyomo_ancf.models.flexible_scara import flexible_scara
-    from pyomo_ancf.solver import (
-        FLEXIBLE_LARGE_NLP,
+    from pyomo_ancf.multibody.ipopt_settings import (
         FLEXIBLE_LONG_MESH_POINTS,
         FLEXIBLE_MULTIBODY,
         FLEXIBLE_MULTIBODY_LARGE,
-        model_ipopt_settings,
     )
+    from pyomo_ancf.solver import model_ipopt_settings
 
     system = flexible_scara(elements_per_arm=1).system
     assert system.ipopt_settings() == dict(FLEXIBLE_MULTIBODY)
-    for n in (10, FLEXIBLE_LARGE_NLP + 1, 10 ** 6):
-        for design in (False, True):
-            assert system.ipopt_settings(n, design=design)["mumps_pivot_order"] == 4  # PORD
+    for n in (10, 20001, 10 ** 6):
+        assert system.ipopt_settings(n)["mumps_pivot_order"] == 4  # PORD
     # long time meshes add MUMPS' iterative scaling, short ones keep the automatic one
     assert "mumps_scaling" not in system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS - 1)
     long = system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS)
@@ -306,24 +304,32 @@ def test_flexible_settings_are_pord_at_every_size_and_reach_solve_pyomo():
     assert got["mumps_pivot_order"] == 4 and got["mumps_pivtol"] == 0.1 and got["mu_strategy"] == "adaptive"
 
 
-def test_the_system_tells_solve_pyomo_whether_its_parameters_are_free():
-    """add_to_pyomo records the settings with the design flag of the xi it was given."""
+def test_the_old_settings_names_still_import_from_solver():
+    import pyomo_ancf.solver as solver
+    from pyomo_ancf.multibody import ipopt_settings
+
+    for name in ("FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS", "FLEXIBLE_WARM_START"):
+        assert getattr(solver, name) is getattr(ipopt_settings, name)
+    with pytest.raises(AttributeError, match="FLEXIBLE_LARGE_NLP"):
+        solver.FLEXIBLE_LARGE_NLP  # noqa: B018  (the withdrawn size rule is gone)
+
+
+def test_the_system_records_its_settings_with_the_mesh_length():
+    """add_to_pyomo records the settings with the collocation's number of time points."""
 
     from pyomo_ancf.models.sizing import sizing_problem
 
     case = sizing_problem(k=4, tf=0.2)
-    for design in (True, False):
-        pb = case.problem if design else __import__("dataclasses").replace(case.problem, design=False)
-        cm = Collocation(nfe=2, ncp=2).transcribe(pb)
-        assert cm.model.ode.pyomo_ancf_ipopt_settings.keywords == {"design": design, "n_points": 5}
-        assert any(not v.fixed for v in cm.model.xi.values()) == design
+    cm = Collocation(nfe=2, ncp=2).transcribe(case.problem)
+    assert cm.model.ode.pyomo_ancf_ipopt_settings.keywords == {"n_points": 5}
 
 
 @pytest.mark.slow
 def test_a_long_time_mesh_hands_the_iterative_scaling_to_ipopt():
     """The settings recorded by add_to_pyomo follow the collocation's number of time points."""
     from pyomo_ancf.models.flexible_scara import flexible_scara, time_optimal_problem
-    from pyomo_ancf.solver import FLEXIBLE_LONG_MESH_POINTS, model_ipopt_settings
+    from pyomo_ancf.multibody.ipopt_settings import FLEXIBLE_LONG_MESH_POINTS
+    from pyomo_ancf.solver import model_ipopt_settings
 
     pb = time_optimal_problem(flexible_scara(elements_per_arm=1))
     cm = Collocation(nfe=FLEXIBLE_LONG_MESH_POINTS, ncp=1).transcribe(pb)  # 401 time points

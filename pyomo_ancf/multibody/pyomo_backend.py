@@ -70,8 +70,7 @@ def add_to_pyomo(system, block, time, x, dxdt, u, xi, scale):
     nq, n = system.n_coordinates, system.n_states
     # solve_pyomo finds these on the block (a user's own model gets the flexible settings too)
     # and calls them with the NLP's size; the mesh length decides MUMPS' scaling
-    design = any(not getattr(xi[l], "fixed", True) for l in range(system.n_parameters)) if len(xi) else False
-    block.pyomo_ancf_ipopt_settings = functools.partial(system.ipopt_settings, design=design, n_points=len(time))
+    block.pyomo_ancf_ipopt_settings = functools.partial(system.ipopt_settings, n_points=len(time))
     wrap, params = pyomo_context(block, xi, system.n_parameters)
     # Mass matrix and gravity: time independent (functions of xi only).
     M, Qg = {}, {}

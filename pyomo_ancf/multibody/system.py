@@ -27,10 +27,10 @@ import sympy as sp
 
 from pyomo_ancf.dynamics import Dynamics
 from pyomo_ancf.multibody import forces, pyomo_backend
+from pyomo_ancf.multibody.ipopt_settings import FLEXIBLE_MULTIBODY, flexible_ipopt_settings
 from pyomo_ancf.multibody.layout import MIN_SLOPE_NORM, CoordinateLayout
 from pyomo_ancf.multibody.pointwise import PointFunctions
 from pyomo_ancf.multibody.quantities import SystemQuantities
-from pyomo_ancf.solver import FLEXIBLE_LONG_MESH_POINTS, FLEXIBLE_MULTIBODY, FLEXIBLE_MULTIBODY_LARGE
 
 __all__ = ["FlexibleMultibodySystem", "MIN_SLOPE_NORM"]
 
@@ -56,32 +56,26 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
         Which generalized coordinate is which (:class:`~.layout.CoordinateLayout`).
     """
 
-    #: the library's Ipopt settings for ANCF collocations (see pyomo_ancf.solver.FLEXIBLE_MULTIBODY)
+    #: the library's Ipopt settings for ANCF collocations (:mod:`pyomo_ancf.multibody.ipopt_settings`)
     IPOPT_SETTINGS = dict(FLEXIBLE_MULTIBODY)
     #: the flexible SCARA at nfe 192 converged in the classic form only (the compact one
     #: stalled with PORD and with QAMD); see Collocation's ``form``
     COLLOCATION_FORM = "classic"
 
-    def ipopt_settings(self, n_variables=None, design: bool = False, n_points: int | None = None) -> dict:
-        """:data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY`, plus
-        :data:`~pyomo_ancf.solver.FLEXIBLE_MULTIBODY_LARGE` on long time meshes.
+    def ipopt_settings(self, n_variables=None, n_points: int | None = None) -> dict:
+        """The library's Ipopt options for a collocation of this system
+        (:func:`~pyomo_ancf.multibody.ipopt_settings.flexible_ipopt_settings`).
 
         Parameters
         ----------
         n_variables : int, optional
-            Unknowns of the NLP (accepted for size rules; none applies: the mesh length,
-            not the number of unknowns, is what the measurements single out).
-        design : bool
-            Whether design parameters are free (accepted; no rule depends on it).
+            Unknowns of the NLP (the :class:`~pyomo_ancf.dynamics.Dynamics` signature; no
+            rule here depends on it: the mesh length is what the measurements single out).
         n_points : int, optional
-            Time points of the collocation (``add_to_pyomo`` records them); from
-            :data:`~pyomo_ancf.solver.FLEXIBLE_LONG_MESH_POINTS` on, MUMPS' iterative
-            scaling is added (see that constant).
+            Time points of the collocation (``add_to_pyomo`` records them); long meshes get
+            MUMPS' iterative scaling.
         """
-        settings = dict(self.IPOPT_SETTINGS)
-        if n_points is not None and n_points >= FLEXIBLE_LONG_MESH_POINTS:
-            settings.update(FLEXIBLE_MULTIBODY_LARGE)
-        return settings
+        return flexible_ipopt_settings(n_points)
 
     def __init__(self, model):
         self.model = model

@@ -1,0 +1,43 @@
+"""The Ipopt options the library chooses for collocations of flexible (ANCF) multibody systems.
+
+:meth:`FlexibleMultibodySystem.ipopt_settings` applies them to every such model, under
+the user's own ``IpoptOptions.extra`` (which win); ``add_to_pyomo`` records them on the
+block it writes to, so a user's own Pyomo model gets them from ``solve_pyomo`` too.
+Why each one, with the measurements: ``docs/flexible_arm.md``, "How to start a flexible
+solve".
+"""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+
+__all__ = ["FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS", "FLEXIBLE_WARM_START",
+           "flexible_ipopt_settings"]
+
+#: Every ANCF collocation.  ``mumps_pivtol = 0.1``: one collocated row mixes bending
+#: stiffness ``EI / l_e^3`` with slope inertia ``rhoA l_e^3`` (a ratio growing like the
+#: sixth power of the elements per body), and MUMPS' default threshold accepts pivots
+#: tiny enough to get the inertia wrong.  ``mumps_pivot_order = 4`` (PORD): with the
+#: stricter pivoting MUMPS' automatic ordering fills in catastrophically.
+FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0.5, "mumps_pivot_order": 4})
+
+#: Added on long time meshes (at least :data:`FLEXIBLE_LONG_MESH_POINTS` points): MUMPS'
+#: iterative row and column scaling instead of its automatic one, which on long meshes
+#: gives a factorization with the wrong inertia and, longer still, runs out of workspace;
+#: the better scaling allows the lower pivot tolerance, which cuts the fill.
+FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.01})
+
+#: Time points from which a collocation counts as a long mesh (Radau ncp = 3: nfe 96 has
+#: 289 points and factors well with the automatic scaling, nfe 192 with 577 does not).
+FLEXIBLE_LONG_MESH_POINTS = 400
+
+#: The flexible settings plus an adaptive barrier (kept for callers of the earlier name).
+FLEXIBLE_WARM_START = MappingProxyType({**FLEXIBLE_MULTIBODY, "mu_strategy": "adaptive"})
+
+
+def flexible_ipopt_settings(n_points: int | None = None) -> dict:
+    """The options for an ANCF collocation with ``n_points`` time points (``None``: unknown, short)."""
+    settings = dict(FLEXIBLE_MULTIBODY)
+    if n_points is not None and n_points >= FLEXIBLE_LONG_MESH_POINTS:
+        settings.update(FLEXIBLE_MULTIBODY_LARGE)
+    return settings
