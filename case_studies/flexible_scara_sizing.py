@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -69,15 +68,16 @@ from pyomo_ancf.models.sizing import (
     H_BOUNDS,
     SIGMA_MAX,
     TARGET,
+    ResolvedSizing,
     beam_mass,
     control_stage,
-    fully_stressed_heights,
-    held_ends_nlp,
+    sizing_ipopt_options,
     sizing_problem,
+    solve_resolved,
+    solve_sizing_collocation,
     verify_design,
 )
 from pyomo_ancf.plots import plot_sizing, plot_sizing_stress
-from pyomo_ancf.solver import IpoptOptions
 
 PAPER = {
     "mass_initial": 0.1040,
@@ -104,186 +104,8 @@ def settings(quick: bool, args) -> dict:
     return base
 
 
-def ipopt(max_iter, tol):
-    return IpoptOptions(
-        tol=tol,
-        acceptable_tol=1e-4,
-        max_iter=max_iter,
-        hessian_approximation="limited-memory",
-        progress=True,
-        progress_every=10,
-        extra={"limited_memory_max_history": 30, "nlp_scaling_method": "gradient-based"},
-    )
-
-
 def stress_ratio(scara, X, xi):
     return np.asarray(scara.system.marker_stress(X, xi)) / SIGMA_MAX
-
-
-def run_collocation(case, sol2, nfe, ncp, max_iter, where="elements", elements_per_arm=None, coarse_system=None,
-                    scara_kwargs=None, print_level=0, progress_every=20, ipopt_extra=None):
-    """The combined problem by Pyomo.DAE collocation, warm-started from the shooting optimum.
-
-    ``where="elements"`` constrains the stress on the element boundaries (with
-    ``nfe = M`` the shooting's macro mesh), ``"points"`` on every collocation point.
-
-    ``elements_per_arm`` (default: the shooting's robot): the same robot with that many
-    elements per arm and the same design segments (``segments_per_arm`` of the shooting's
-    robot), started from the shooting optimum carried onto the finer arms
-    (:class:`~pyomo_ancf.multibody.starts.RefinedStart`: the coarse displacement field
-    evaluated at the new nodes; ``coarse_system`` is the system ``sol2`` belongs to,
-    ``scara_kwargs`` the options of :func:`sizing_scara` it was built with: gravity, marker, ...).
-
-    Ipopt: the flexible settings the library chooses for the model and its size
-    (``FlexibleMultibodySystem.ipopt_settings``: MUMPS pivot tolerance 0.1, PORD, QAMD above
-    20,000 unknowns) plus an adaptive barrier, and ``ipopt_extra`` on top (e.g.
-    ``{"mumps_pivot_order": 4}``: PORD whatever the size); returns ``(cm, sol, build_seconds, case)``.
-    """
-    from pyomo_ancf.outputs import add_path_outputs
-    from pyomo_ancf.transcription.collocation import Collocation
-
-    t0 = time.perf_counter()
-    guess = sol2
-    if elements_per_arm is not None:
-        from pyomo_ancf.multibody.starts import RefinedStart
-
-        coarse = coarse_system if coarse_system is not None else case.scara.system
-        segs = coarse.n_parameters // 2  # design heights (the guess carries their values)
-        fine = sizing_scara(
-            heights=np.asarray(coarse.parameter_values, dtype=float),
-            elements_per_arm=int(elements_per_arm),
-            segments_per_arm=segs,
-            **(scara_kwargs or {}),
-        )
-        case = sizing_problem(fine, k=case.problem.control.k)
-        guess = RefinedStart(sol2, coarse)
-    cm = Collocation(nfe=nfe, ncp=ncp).transcribe(case.problem, guess)
-    add_path_outputs(cm, where=where)
-    build = time.perf_counter() - t0
-    # with Ipopt's defaults this warm start never converged (dual infeasibility 1e9 and more); the
-    # MUMPS pivot tolerance and ordering come from the model (FlexibleMultibodySystem.ipopt_settings):
-    # passing them here would override the model's choice
-    sol = cm.solve(
-        IpoptOptions(
-            tol=1e-6,
-            max_iter=max_iter,
-            progress=True,
-            progress_every=progress_every,
-            print_level=print_level,
-            extra={"mu_strategy": "adaptive", **(ipopt_extra or {})},
-        )
-    )
-    return cm, sol, build, case
-
-
-#: The resolved problem (issue 14, 3b): what differs from the paper's discretization.
-RESOLVED = dict(elements_per_arm=4, dt=1e-3, macro=400, rho=100.0, points=5, scheme="trapezoidal", h_max=0.02,
-                margin=0.05, hold_ends=True, control_stage_iter=100, fully_stressed_passes=2)
-
-
-def resolved_scheme(name: str):
-    """The one-step scheme of the resolved problem: trapezoidal (second order, no numerical damping) by default."""
-    from pyomo_ancf.discrete import Trapezoidal
-
-    if name == "trapezoidal":
-        return Trapezoidal(tol=1e-10, max_newton=30, newton="modified")
-    return ImplicitEuler(tol=1e-10, max_newton=30, newton="modified")
-
-
-def run_resolved(
-    start_nodes,
-    start_heights,
-    *,
-    k,
-    max_iter,
-    tol,
-    gravity,
-    scara_kwargs=None,
-    elements_per_arm=None,
-    dt=None,
-    macro=None,
-    rho=None,
-    points=None,
-    scheme=None,
-    h_max=None,
-    margin=None,
-    hold_ends=None,
-    control_stage_iter=None,
-    fully_stressed_passes=None,
-):
-    """The resolved sizing problem by discrete shooting: the same design space (2 height segments per arm)
-    on ``elements_per_arm`` elements per arm, the stress as a KS aggregate per element of the axial stress
-    (midpoint recovery) at ``points`` points along every element and both outer fibres, limited to
-    ``sigma_max / (1 + margin)``, on a macro mesh of ``macro`` intervals, integrated by ``scheme`` at ``dt``.
-
-    ``hold_ends``: the first and last spline nodes fixed at the holding torques
-    (:func:`~pyomo_ancf.models.sizing.held_ends_nlp`), so the torque starts and ends with no step.
-    ``fully_stressed_passes > 0``: first scale the start heights segment by segment to the stress limit
-    (:func:`~pyomo_ancf.models.sizing.fully_stressed_heights`, one simulation per pass).
-    ``control_stage_iter > 0``: then re-solve the control stage (heights fixed there) on the
-    resolved robot and scheme from ``start_nodes``, and start the sizing at both.
-    Returns ``(case, nlp, sol, build_seconds)``; ``sol.info["control_stage"]`` describes the first solve."""
-    cfg = dict(RESOLVED)
-    for key, v in dict(
-        elements_per_arm=elements_per_arm, dt=dt, macro=macro, rho=rho, points=points, scheme=scheme, h_max=h_max,
-        margin=margin, hold_ends=hold_ends, control_stage_iter=control_stage_iter,
-        fully_stressed_passes=fully_stressed_passes,
-    ).items():
-        if v is not None:
-            cfg[key] = v
-    t0 = time.perf_counter()
-    scara = sizing_scara(heights=0.02, elements_per_arm=cfg["elements_per_arm"], segments_per_arm=2,
-                         **dict(scara_kwargs or {}, gravity=gravity))
-    case = sizing_problem(
-        scara,
-        k=k,
-        stress="aggregate",
-        stress_options=dict(rho=cfg["rho"], points=cfg["points"], group="element"),
-        h_bounds=(H_BOUNDS[0], cfg["h_max"]),
-        sigma_max=SIGMA_MAX / (1.0 + cfg["margin"]),
-    )
-    shooting = DiscreteShooting(
-        resolved_scheme(cfg["scheme"]), dt=cfg["dt"], macro_intervals=cfg["macro"], gradient="auto"
-    )
-
-    def transcribe(problem):
-        if cfg["hold_ends"]:
-            return held_ends_nlp(shooting, problem, gravity=gravity)
-        return shooting.transcribe(problem)
-
-    nlp = transcribe(case.problem)
-    build = time.perf_counter() - t0
-    nodes0 = np.asarray(start_nodes, dtype=float)
-    h0 = np.asarray(start_heights, dtype=float)
-    if cfg["fully_stressed_passes"]:
-        # a start about at the stress limit: at 20 mm the resolved stress is twice the limit
-        h0 = fully_stressed_heights(nlp, case.stress, nodes0, h0, (H_BOUNDS[0], cfg["h_max"]),
-                                    passes=cfg["fully_stressed_passes"])
-        say(f"resolved: fully-stressed start heights {np.round(1e3 * h0, 2).tolist()} mm")
-    stage = None
-    if cfg["control_stage_iter"]:
-        scara_c = sizing_scara(heights=h0, elements_per_arm=cfg["elements_per_arm"],
-                               segments_per_arm=2, **dict(scara_kwargs or {}, gravity=gravity))
-        nlp_c = transcribe(control_stage(scara_c, k=k).problem)
-        say(f"resolved: control stage on the resolved robot ({nlp_c.nz} variables, {nlp_c.nc} constraints)")
-        sol_c = nlp_c.solve(nodes0, ipopt(cfg["control_stage_iter"], tol))
-        stage = {"status": sol_c.status, "iterations": sol_c.iterations, "solve_seconds": sol_c.solve_seconds,
-                 "final_defect": sol_c.info["final_defect"], "node_values": sol_c.node_values.tolist()}
-        say(f"resolved: control stage {sol_c.status} after {sol_c.iterations} iterations, "
-            f"{sol_c.solve_seconds:.0f} s, final defect {sol_c.info['final_defect']:.2e}")
-        nodes0 = sol_c.node_values
-    z0 = nlp.join(nodes0, h0)
-    say(
-        f"resolved: {cfg['elements_per_arm']} elements per arm, {cfg['scheme']} dt = {cfg['dt']:g} s, M = "
-        f"{cfg['macro']}, "
-        f"KS rho = {cfg['rho']:g} over {cfg['points']} points x 2 fibres per element: {nlp.nz} variables, "
-        f"{nlp.nc} constraints"
-    )
-    sol = nlp.solve(z0, ipopt(max_iter, tol))
-    sol.info["resolved_settings"] = cfg
-    sol.info["control_stage"] = stage
-    sol.info["start_heights"] = h0.tolist()
-    return case, nlp, sol, build
 
 
 def main(argv=None) -> int:
@@ -388,6 +210,19 @@ def main(argv=None) -> int:
         ap.error(f"--verify-elements {args.verify_elements} is coarser than the design's 2 elements per arm")
     if args.verify_dt is not None and args.verify_dt > cfg["dt"]:
         ap.error(f"--verify-dt {args.verify_dt} s is coarser than the design's dt = {cfg['dt']} s")
+    try:  # the resolved problem's settings are checked before anything is solved
+        resolved_settings = ResolvedSizing().replace(
+            elements_per_arm=args.resolved_elements,
+            dt=args.resolved_dt,
+            macro=args.resolved_macro,
+            scheme=args.resolved_scheme,
+            h_max=args.resolved_hmax,
+            margin=args.resolved_margin,
+            hold_ends=False if args.resolved_free_ends else None,
+            control_stage_iter=args.resolved_control_iter,
+        )
+    except ValueError as err:
+        ap.error(str(err))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     clock = Stopwatch()
@@ -406,7 +241,7 @@ def main(argv=None) -> int:
     s1 = control_stage(scara, k=cfg["k"])
     nlp1 = shooting.transcribe(s1.problem)
     say(f"stage 1: controls only, {nlp1.nz} variables, {nlp1.nc} constraints, N = {nlp1.grid.steps}")
-    sol1 = nlp1.solve(None, ipopt(cfg["iter1"], cfg["tol"]))
+    sol1 = nlp1.solve(None, sizing_ipopt_options(cfg["iter1"], cfg["tol"]))
     say(f"stage 1: {sol1.status} after {sol1.iterations} iterations, {sol1.solve_seconds:.1f} s, "
         f"final defect {sol1.info['final_defect']:.2e}")
 
@@ -420,7 +255,7 @@ def main(argv=None) -> int:
         f"{beam_mass(case.scara, z0[:4]):.4f} kg, "
         f"max stress ratio {1 + c0[4:].max():.3f}"
     )
-    sol2 = nlp2.solve(z0, ipopt(cfg["iter2"], cfg["tol"]))
+    sol2 = nlp2.solve(z0, sizing_ipopt_options(cfg["iter2"], cfg["tol"]))
     h = np.asarray(sol2.xi, dtype=float)
     _, cf = nlp2.values(nlp2.join(sol2.node_values, h))
     m_init, m_final = beam_mass(case.scara, np.full(4, 0.02)), beam_mass(case.scara, h)
@@ -489,7 +324,7 @@ def main(argv=None) -> int:
         n_col = args.collocation_elements or 2
         say(f"collocation: nfe = {args.collocation}, ncp = {args.ncp}, {n_col} elements per arm")
         try:
-            cm, solc, build, ccase = run_collocation(
+            cm, solc, build, ccase = solve_sizing_collocation(
                 case,
                 sol2,
                 args.collocation,
@@ -542,23 +377,10 @@ def main(argv=None) -> int:
     ]
     resolved_ok = True
     if args.resolved:
-        rcase, rnlp, solr, rbuild = run_resolved(
-            sol1.node_values,
-            np.full(4, 0.02),
-            k=cfg["k"],
-            max_iter=args.resolved_iter,
-            tol=cfg["tol"],
-            gravity=args.gravity,
-            scara_kwargs=scara_kwargs,
-            elements_per_arm=args.resolved_elements,
-            dt=args.resolved_dt,
-            macro=args.resolved_macro,
-            scheme=args.resolved_scheme,
-            h_max=args.resolved_hmax,
-            margin=args.resolved_margin,
-            hold_ends=False if args.resolved_free_ends else None,
-            control_stage_iter=args.resolved_control_iter,
-        )
+        res = solve_resolved(sol1.node_values, np.full(4, 0.02), resolved_settings, k=cfg["k"],
+                             max_iter=args.resolved_iter, tol=cfg["tol"], gravity=args.gravity,
+                             scara_kwargs=scara_kwargs, log=say)
+        rcase, rnlp, solr, rbuild = res.case, res.nlp, res.solution, res.build_seconds
         hr = np.asarray(solr.xi, dtype=float)
         rcfg = solr.info["resolved_settings"]
         _, cr = rnlp.values(rnlp.join(solr.node_values, hr))

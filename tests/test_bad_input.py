@@ -339,6 +339,16 @@ def case_study(name):
             r"argument --nu: must be a finite number in \[0, 0\.5\), got '0\.5'",
         ),
         ("flexible_scara_sizing", ["--dt", "0"], r"argument --dt: must be a finite number in \(0, inf\), got '0'"),
+        (
+            "flexible_scara_sizing",
+            ["--resolved", "--resolved-elements", "3"],
+            r"ResolvedSizing.elements_per_arm must be even \(two height segments per arm\), got 3",
+        ),
+        (
+            "flexible_scara_sizing",
+            ["--resolved", "--resolved-hmax", "0.001"],
+            r"ResolvedSizing.h_max must exceed the lower height bound 0.002 m, got 0.001",
+        ),
     ],
 )
 def test_case_study_options(capsys, script, argv, message):

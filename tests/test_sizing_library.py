@@ -104,3 +104,36 @@ def test_fully_stressed_heights_bring_each_segment_to_the_limit():
         fully_stressed_heights(nlp, case.stress, nodes, h0, passes=0)
     with pytest.raises(ValueError, match=r"needs a stress output with group='element'"):
         fully_stressed_heights(nlp, object(), nodes, h0)
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"elements_per_arm": 0}, r"ResolvedSizing.elements_per_arm must be an integer >= 1, got 0"),
+        ({"elements_per_arm": 5}, r"must be even \(two height segments per arm\), got 5"),
+        ({"macro": 2.5}, r"ResolvedSizing.macro must be an integer >= 1, got 2.5"),
+        ({"points": True}, r"ResolvedSizing.points must be an integer >= 1, got True"),
+        ({"dt": -1e-3}, r"ResolvedSizing.dt must be a positive number, got -0.001"),
+        ({"rho": float("nan")}, r"ResolvedSizing.rho must be a positive number, got nan"),
+        ({"margin": -0.1}, r"ResolvedSizing.margin must be a number >= 0, got -0.1"),
+        ({"scheme": "rk4"}, r"ResolvedSizing.scheme must be 'trapezoidal' or 'implicit_euler', got 'rk4'"),
+        ({"control_stage_iter": -1}, r"ResolvedSizing.control_stage_iter must be an integer >= 0, got -1"),
+    ],
+)
+def test_resolved_settings_refuse_bad_values(changes, message):
+    from pyomo_ancf.models.sizing import ResolvedSizing
+
+    with pytest.raises(ValueError, match=message):
+        ResolvedSizing(**changes)
+
+
+def test_resolved_settings_pick_their_scheme_and_keep_unset_fields():
+    from pyomo_ancf.discrete import ImplicitEuler, Trapezoidal
+    from pyomo_ancf.models.sizing import ResolvedSizing
+
+    base = ResolvedSizing()
+    assert isinstance(base.integrator(), Trapezoidal)
+    assert isinstance(base.replace(scheme="implicit_euler").integrator(), ImplicitEuler)
+    changed = base.replace(elements_per_arm=8, margin=None)
+    assert changed.elements_per_arm == 8 and changed.margin == base.margin
+    assert changed.as_dict()["elements_per_arm"] == 8

@@ -1,0 +1,221 @@
+"""The sizing problem of Publication III, Sect. 5.3: its data, the mass, the two stages (see the package)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sympy as sp
+
+from pyomo_ancf.controls import CubicSpline, HardBounds
+from pyomo_ancf.models.flexible_scara import FlexibleScara, sizing_scara
+from pyomo_ancf.outputs import MarkerStressRatio
+from pyomo_ancf.problem import OptimalControlProblem
+
+#: Publication III, Sect. 5.3.
+TF = 2.0
+TARGET = (1.0, 1.0)
+U_MAX = 5.0
+SIGMA_MAX = 1.1e7
+H_BOUNDS = (0.002, 0.02)
+H_INITIAL = 0.02
+K_NODES = 21
+#: In-plane gravity [m/s^2] along -y used by the builders (see the module docstring).
+GRAVITY = 0.0
+
+
+@dataclass
+class SizingCase:
+    """A built sizing problem with the robot it lives on.
+
+    Attributes
+    ----------
+    scara : FlexibleScara
+    problem : OptimalControlProblem
+    stress : PathOutput or None
+        The stress output (:class:`MarkerStressRatio` or
+        :class:`~pyomo_ancf.outputs.AggregatedStressRatio`; None in stage 1).
+    """
+
+    scara: FlexibleScara
+    problem: OptimalControlProblem
+    stress: object | None
+
+    def mass(self, heights) -> float:
+        """Beam mass ``rho w sum h_e l_e`` [kg] (without the 1 kg TCP mass)."""
+        return beam_mass(self.scara, heights)
+
+
+def beam_mass(scara: FlexibleScara, heights) -> float:
+    """Beam mass ``rho w sum_e h_e l_e`` [kg] at ``heights (4,)`` [m] (the TCP mass excluded)."""
+    slopes = _mass_slopes(scara)
+    return float(slopes @ np.asarray(heights, dtype=float))
+
+
+def _mass_slopes(scara: FlexibleScara) -> np.ndarray:
+    """``dm/dh_e = rho w l_e`` [kg/m] per height, read off the assembled system.
+
+    The beams are prismatic, so the mass is linear in each height; doubling one
+    height measures its slope exactly (a zero height would make ``M`` singular).
+    """
+    sysm = scara.system
+    h = np.asarray(sysm.parameter_values, dtype=float)
+    m0 = sysm.total_mass(h)
+    slopes = np.empty(h.size)
+    for l in range(h.size):
+        e = h.copy()
+        e[l] *= 2.0
+        slopes[l] = (sysm.total_mass(e) - m0) / h[l]
+    return slopes
+
+
+def _mass_expression(scara: FlexibleScara):
+    """The beam mass as a sympy expression in the height symbols [kg]."""
+    return sum(sp.Float(s) * sym for s, sym in zip(_mass_slopes(scara), scara.system.parameter_symbols))
+
+
+def _tcp_constraints(scara: FlexibleScara, target):
+    (px, py), (vx, vy) = scara.tcp_position, scara.tcp_velocity
+    return [px - target[0], py - target[1], vx, vy]
+
+
+def control_stage(
+    scara: FlexibleScara | None = None,
+    k: int = K_NODES,
+    tf: float = TF,
+    target=TARGET,
+    u_max: float = U_MAX,
+    weight: float = 1e-3,
+    heights=H_INITIAL,
+    gravity: float = GRAVITY,
+) -> SizingCase:
+    """Stage 1: controls only (heights fixed), TCP at ``target`` and at rest at ``tf``.
+
+    Parameters
+    ----------
+    scara : FlexibleScara, optional
+        Default ``sizing_scara(heights)``.
+    k : int
+        Spline nodes per control.
+    weight : float
+        Weight of the regularizer ``weight * 1/2 int u^T u dt`` [1/(N m)^2 s].
+    gravity : float
+        In-plane gravity along ``-y`` [m/s^2] (ignored when ``scara`` is given).
+    """
+    scara = scara or sizing_scara(heights=heights, gravity=gravity)
+    sysm = scara.system
+    u1, u2 = sysm.control_symbols
+    pb = OptimalControlProblem(
+        dynamics=sysm,
+        x0=scara.x0,
+        u_lower=-u_max,
+        u_upper=u_max,
+        control=CubicSpline(k),
+        bounds=HardBounds("nodes"),
+        tf=tf,
+        lagrange=sp.Float(0.5 * weight) * (u1**2 + u2**2),
+        final_constraints=_tcp_constraints(scara, target),
+        name="flexible SCARA sizing, stage 1 (control)",
+    )
+    return SizingCase(scara, pb, None)
+
+
+def sizing_problem(
+    scara: FlexibleScara | None = None,
+    k: int = K_NODES,
+    tf: float = TF,
+    target=TARGET,
+    u_max: float = U_MAX,
+    sigma_max: float = SIGMA_MAX,
+    h_bounds=H_BOUNDS,
+    heights=H_INITIAL,
+    mass_scale: float = 10.0,
+    gravity: float = GRAVITY,
+    stress="marker",
+    stress_options: dict | None = None,
+) -> SizingCase:
+    """Stage 2: the combined problem, eqs. 62-67 (design ``h1..h4`` and 2 x ``k`` nodes).
+
+    Parameters
+    ----------
+    heights : float or (4,)
+        Nominal heights [m] (the start of the design variables).
+    mass_scale : float
+        The objective is ``mass_scale * m`` [kg] (Ipopt sees an O(1) objective;
+        the optimum does not change).  Reported masses are unscaled.
+    gravity : float
+        In-plane gravity along ``-y`` [m/s^2] (ignored when ``scara`` is given).
+    stress : {"marker", "aggregate"} or PathOutput
+        The stress constraint.  ``"marker"`` (the paper's eq. 66):
+        :class:`~pyomo_ancf.outputs.MarkerStressRatio`, the model's von Mises value at
+        one marker per element.  ``"aggregate"`` (the resolved problem):
+        :class:`~pyomo_ancf.outputs.AggregatedStressRatio`, a KS aggregate per element of
+        the axial stress recovered from the element middles at ``points`` points along
+        every element and both outer fibres (``stress_options``: ``rho`` (default 100),
+        ``group``, ``points`` (default 5), ``fibres``, ``measure``, ``recovery``); discrete
+        shooting only.  Or any :class:`~pyomo_ancf.outputs.PathOutput` of ``scara.system``.
+    """
+    scara = scara or sizing_scara(heights=heights, gravity=gravity)
+    sysm = scara.system
+    stress = stress_output(sysm, stress, sigma_max, stress_options)
+    p = sysm.n_parameters
+    pb = OptimalControlProblem(
+        dynamics=sysm,
+        x0=scara.x0,
+        u_lower=-u_max,
+        u_upper=u_max,
+        control=CubicSpline(k),
+        bounds=HardBounds("nodes"),
+        tf=tf,
+        mayer=sp.Float(mass_scale) * _mass_expression(scara),
+        final_constraints=_tcp_constraints(scara, target),
+        path_outputs=[stress],
+        design=True,
+        xi_bounds=(np.full(p, h_bounds[0]), np.full(p, h_bounds[1])),
+        name="flexible SCARA sizing, stage 2 (combined)",
+    )
+    return SizingCase(scara, pb, stress)
+
+
+def stress_output(system, stress="marker", sigma_max: float = SIGMA_MAX, options: dict | None = None):
+    """The stress path output of :func:`sizing_problem`: ``"marker"``, ``"aggregate"`` or a given PathOutput."""
+    from pyomo_ancf.outputs import AggregatedStressRatio, PathOutput
+
+    opts = dict(options or {})
+    if isinstance(stress, PathOutput):
+        if opts:
+            raise ValueError(
+                f"sizing_problem: stress_options {sorted(opts)} given with a ready PathOutput {type(stress).__name__}"
+            )
+        return stress
+    if stress == "marker":
+        if opts:
+            raise ValueError(f"sizing_problem: stress='marker' takes no stress_options, got {sorted(opts)}")
+        return MarkerStressRatio(system, sigma_max)
+    if stress == "aggregate":
+        allowed = {"rho", "group", "points", "fibres", "measure", "recovery"}
+        unknown = sorted(set(opts) - allowed)
+        if unknown:
+            raise ValueError(
+                f"sizing_problem: unknown stress_options {unknown} for stress='aggregate' (allowed {sorted(allowed)})"
+            )
+        opts.setdefault("rho", 100.0)
+        opts.setdefault("points", 5)
+        return AggregatedStressRatio(system, sigma_max, **opts)
+    raise ValueError(f"sizing_problem: stress must be 'marker', 'aggregate' or a PathOutput, got {stress!r}")
+
+
+def sizing_ipopt_options(max_iter: int, tol: float = 1e-6, progress: bool = True):
+    """Ipopt settings of the sizing solves by discrete shooting: a limited-memory Hessian
+    (30 pairs), gradient-based NLP scaling, ``acceptable_tol = 1e-4``."""
+    from pyomo_ancf.solver import IpoptOptions
+
+    return IpoptOptions(
+        tol=tol,
+        acceptable_tol=1e-4,
+        max_iter=max_iter,
+        hessian_approximation="limited-memory",
+        progress=progress,
+        progress_every=10,
+        extra={"limited_memory_max_history": 30, "nlp_scaling_method": "gradient-based"},
+    )

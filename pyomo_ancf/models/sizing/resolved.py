@@ -1,0 +1,260 @@
+"""The resolved sizing problem: the stress resolved along the arms, a step that holds when halved.
+
+Publication III poses the sizing on two elements per arm, one stress marker per element
+and implicit Euler at 1 ms; re-simulated finer, that optimum is not feasible
+(``docs/sizing.md``).  The resolved problem keeps the design space (two height segments
+per arm) and changes the discretization (:class:`ResolvedSizing`): more elements per arm,
+the trapezoidal rule (second order, no numerical damping), a KS aggregate per element of
+the axial stress at several points and both outer fibres, limited with a margin, the
+torques held at the holding torque at both ends, and a start at the stress limit
+(:func:`fully_stressed_heights`, then the control stage on the resolved robot).
+:func:`solve_resolved` builds and solves it by discrete shooting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from pyomo_ancf.models.sizing.held_ends import held_ends_nlp
+from pyomo_ancf.models.sizing.problem import (
+    GRAVITY,
+    H_BOUNDS,
+    K_NODES,
+    SIGMA_MAX,
+    control_stage,
+    sizing_ipopt_options,
+    sizing_problem,
+)
+
+__all__ = ["ResolvedSizing", "ResolvedResult", "solve_resolved", "fully_stressed_heights"]
+
+
+def fully_stressed_heights(nlp, stress, nodes, heights, h_bounds=H_BOUNDS, passes: int = 2, target: float = 1.0):
+    """Heights that bring each segment's largest stress row near ``target``, for a start point.
+
+    The classical fully-stressed-design update ``h_s <- h_s sqrt(max_t,e in s (1 + c) / target)``:
+    the bending stress of a section scales as ``M / h^2``, and the moments are set mostly by the
+    1 kg TCP mass, so one or two passes (one simulation each) give a start that is about
+    stress-feasible instead of two times over the limit.
+
+    Parameters
+    ----------
+    nlp : DiscreteShootingNLP
+        A sizing NLP (design variables first) whose path rows are ``stress``'s, one per element.
+    stress : AggregatedStressRatio
+        The stress output with ``group="element"`` (rows ``KS - 1``, one per element).
+    nodes : (m, k)
+        Spline nodes [N m] kept fixed.
+    heights : (2 s,)
+        Start heights [m], ``s`` segments per arm.
+    h_bounds : (lower, upper)
+        Heights are clipped to these [m].
+    passes : int
+        Updates (simulations).
+    target : float
+        The aimed-at ratio ``1 + c`` (below 1 leaves room).
+
+    Returns
+    -------
+    ndarray, shape (2 s,)
+    """
+    if getattr(stress, "group", None) != "element":
+        raise ValueError(f"fully_stressed_heights: needs a stress output with group='element', got {stress!r}")
+    if not (isinstance(passes, (int, np.integer)) and passes >= 1):
+        raise ValueError(f"fully_stressed_heights: passes must be an integer >= 1, got {passes!r}")
+    if not (np.isfinite(target) and target > 0):
+        raise ValueError(f"fully_stressed_heights: target must be a positive number, got {target!r}")
+    h = np.asarray(heights, dtype=float).reshape(-1).copy()
+    labels = stress.stress.labels  # (body, element index within the body)
+    bodies = list(dict.fromkeys(b for b, _ in labels))
+    per_body = len(labels) // len(bodies)
+    segs = h.size // len(bodies)
+    segment = [bodies.index(b) * segs + e // (per_body // segs) for b, e in labels]
+    q = nlp.n_equality
+    for _ in range(passes):
+        _, c = nlp.values(nlp.join(nodes, h))
+        worst = 1.0 + c[q:].reshape(-1, len(labels)).max(axis=0)
+        for s in range(h.size):
+            ratio = max(worst[i] for i in range(len(labels)) if segment[i] == s)
+            h[s] *= np.sqrt(max(ratio, 1e-6) / target)
+        h = np.clip(h, h_bounds[0], h_bounds[1])
+    return h
+
+
+@dataclass(frozen=True)
+class ResolvedSizing:
+    """How the resolved problem is discretized and started (what differs from the paper's).
+
+    Attributes
+    ----------
+    elements_per_arm : int
+        Elements per arm; the design keeps two height segments per arm.
+    dt : float
+        Time step [s] of ``scheme``.
+    macro : int
+        Macro intervals: the stress rows are evaluated at ``macro + 1`` instants.
+    rho : float
+        KS aggregate parameter (its bound above the sampled maximum is ``ln(n) / rho``).
+    points : int
+        Points per element at which the stress is sampled (both outer fibres).
+    scheme : {"trapezoidal", "implicit_euler"}
+    h_max : float
+        Upper bound of the heights [m] (the paper's 0.02).
+    margin : float
+        The stress is limited to ``sigma_max / (1 + margin)``.
+    hold_ends : bool
+        First and last spline nodes fixed at the holding torque (:func:`held_ends_nlp`).
+    control_stage_iter : int
+        Iterations of the control stage on the resolved robot before the sizing (0: skip).
+    fully_stressed_passes : int
+        Passes of :func:`fully_stressed_heights` for the start heights (0: keep them).
+    """
+
+    elements_per_arm: int = 4
+    dt: float = 1e-3
+    macro: int = 400
+    rho: float = 100.0
+    points: int = 5
+    scheme: str = "trapezoidal"
+    h_max: float = 0.02
+    margin: float = 0.05
+    hold_ends: bool = True
+    control_stage_iter: int = 100
+    fully_stressed_passes: int = 2
+
+    def __post_init__(self):
+        for name in ("elements_per_arm", "macro", "points"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
+                raise ValueError(f"ResolvedSizing.{name} must be an integer >= 1, got {v!r}")
+        if self.elements_per_arm % 2:
+            raise ValueError(f"ResolvedSizing.elements_per_arm must be even (two height segments per arm), "
+                             f"got {self.elements_per_arm!r}")
+        for name in ("control_stage_iter", "fully_stressed_passes"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 0):
+                raise ValueError(f"ResolvedSizing.{name} must be an integer >= 0, got {v!r}")
+        for name in ("dt", "rho", "h_max"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"ResolvedSizing.{name} must be a positive number, got {v!r}")
+        if not (np.isfinite(self.margin) and self.margin >= 0):
+            raise ValueError(f"ResolvedSizing.margin must be a number >= 0, got {self.margin!r}")
+        if self.h_max <= H_BOUNDS[0]:
+            raise ValueError(f"ResolvedSizing.h_max must exceed the lower height bound {H_BOUNDS[0]} m, "
+                             f"got {self.h_max!r}")
+        if self.scheme not in ("trapezoidal", "implicit_euler"):
+            raise ValueError(f"ResolvedSizing.scheme must be 'trapezoidal' or 'implicit_euler', got {self.scheme!r}")
+
+    def integrator(self):
+        """The one-step scheme, by modified Newton (the matrix refreshed when a correction contracts poorly)."""
+        from pyomo_ancf.discrete import ImplicitEuler, Trapezoidal
+
+        kind = Trapezoidal if self.scheme == "trapezoidal" else ImplicitEuler
+        return kind(tol=1e-10, max_newton=30, newton="modified")
+
+    def replace(self, **changes) -> "ResolvedSizing":
+        """A copy with ``changes`` (``None`` values keep the current setting)."""
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class ResolvedResult:
+    """What :func:`solve_resolved` built and found.
+
+    Attributes
+    ----------
+    case : SizingCase
+        The resolved robot and problem.
+    nlp : DiscreteShootingNLP
+    solution : DiscreteShootingSolution
+        ``info["resolved_settings"]``, ``info["control_stage"]`` and ``info["start_heights"]`` describe the run.
+    build_seconds : float
+    """
+
+    case: object
+    nlp: object
+    solution: object
+    build_seconds: float
+
+
+def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None = None, *, k: int = K_NODES,
+                   max_iter: int = 300, tol: float = 1e-6, gravity: float = GRAVITY, scara_kwargs: dict | None = None,
+                   log=print) -> ResolvedResult:
+    """Solve the resolved sizing problem by discrete shooting.
+
+    Parameters
+    ----------
+    start_nodes : (2, k) array_like
+        Spline nodes [N m] to start from (e.g. the stage-1 controls of the paper's robot).
+    start_heights : (4,) array_like
+        Heights [m] to start from (scaled to the stress limit first when
+        ``settings.fully_stressed_passes > 0``).
+    settings : ResolvedSizing
+    k, max_iter, tol
+        Spline nodes per control; Ipopt iterations and tolerance of the sizing solve.
+    gravity : float
+        In-plane gravity [m/s^2] along ``-y``.
+    scara_kwargs : dict, optional
+        Further options of :func:`~pyomo_ancf.models.flexible_scara.sizing_scara` (marker, Poisson coupling).
+    log : callable(str)
+        Progress lines.
+    """
+    from pyomo_ancf.discrete import DiscreteShooting
+    from pyomo_ancf.models.flexible_scara import sizing_scara
+
+    cfg = settings if settings is not None else ResolvedSizing()
+    kwargs = {key: v for key, v in dict(scara_kwargs or {}).items() if key != "gravity"}
+    t0 = time.perf_counter()
+
+    def robot(heights):
+        return sizing_scara(heights=heights, elements_per_arm=cfg.elements_per_arm, segments_per_arm=2,
+                            gravity=gravity, **kwargs)
+
+    case = sizing_problem(
+        robot(0.02),
+        k=k,
+        stress="aggregate",
+        stress_options=dict(rho=cfg.rho, points=cfg.points, group="element"),
+        h_bounds=(H_BOUNDS[0], cfg.h_max),
+        sigma_max=SIGMA_MAX / (1.0 + cfg.margin),
+    )
+    shooting = DiscreteShooting(cfg.integrator(), dt=cfg.dt, macro_intervals=cfg.macro, gradient="auto")
+
+    def transcribe(problem):
+        return held_ends_nlp(shooting, problem, gravity=gravity) if cfg.hold_ends else shooting.transcribe(problem)
+
+    nlp = transcribe(case.problem)
+    build = time.perf_counter() - t0
+    nodes0 = np.asarray(start_nodes, dtype=float)
+    h0 = np.asarray(start_heights, dtype=float)
+    if cfg.fully_stressed_passes:
+        # a start about at the stress limit: at 20 mm the resolved stress is about twice the limit
+        h0 = fully_stressed_heights(nlp, case.stress, nodes0, h0, (H_BOUNDS[0], cfg.h_max),
+                                    passes=cfg.fully_stressed_passes)
+        log(f"resolved: fully-stressed start heights {np.round(1e3 * h0, 2).tolist()} mm")
+    stage = None
+    if cfg.control_stage_iter:
+        nlp_c = transcribe(control_stage(robot(h0), k=k).problem)
+        log(f"resolved: control stage on the resolved robot ({nlp_c.nz} variables, {nlp_c.nc} constraints)")
+        sol_c = nlp_c.solve(nodes0, sizing_ipopt_options(cfg.control_stage_iter, tol))
+        stage = {"status": sol_c.status, "iterations": sol_c.iterations, "solve_seconds": sol_c.solve_seconds,
+                 "final_defect": sol_c.info["final_defect"], "node_values": sol_c.node_values.tolist()}
+        log(f"resolved: control stage {sol_c.status} after {sol_c.iterations} iterations, "
+            f"{sol_c.solve_seconds:.0f} s, final defect {sol_c.info['final_defect']:.2e}")
+        nodes0 = sol_c.node_values
+    log(f"resolved: {cfg.elements_per_arm} elements per arm, {cfg.scheme} dt = {cfg.dt:g} s, M = {cfg.macro}, "
+        f"KS rho = {cfg.rho:g} over {cfg.points} points x 2 fibres per element, margin {cfg.margin:g}: "
+        f"{nlp.nz} variables, {nlp.nc} constraints")
+    sol = nlp.solve(nlp.join(nodes0, h0), sizing_ipopt_options(max_iter, tol))
+    sol.info["resolved_settings"] = cfg.as_dict()
+    sol.info["control_stage"] = stage
+    sol.info["start_heights"] = h0.tolist()
+    return ResolvedResult(case=case, nlp=nlp, solution=sol, build_seconds=build)
