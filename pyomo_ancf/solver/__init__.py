@@ -1,0 +1,69 @@
+"""The one place that hands out Ipopt.
+
+Collocation models go to Ipopt through Pyomo's PyNumero (``PyomoNLP``, which
+needs the ASL library built by ``python -m pyomo.contrib.pynumero.build``) and
+cyipopt; shooting problems go to cyipopt directly.  Both are configured here by
+:class:`IpoptOptions`, and a missing piece is reported with the command that
+installs it.
+
+Every name is importable from ``pyomo_ancf.solver``; the modules:
+
+* :mod:`~pyomo_ancf.solver.options`: :class:`IpoptOptions`;
+* :mod:`~pyomo_ancf.solver.availability`: :class:`SolverUnavailable`, :func:`check_cyipopt`,
+  :func:`check_pynumero`, :func:`ipopt_available`, ``INSTALL_HINT``;
+* :mod:`~pyomo_ancf.solver.report`: :class:`SolveReport`, :func:`status_word`;
+* :mod:`~pyomo_ancf.solver.nlp_interface`: :class:`NLPInterface` (the hand-over, reused);
+* :mod:`~pyomo_ancf.solver.pyomo_solve`: :func:`solve_pyomo`, :func:`model_ipopt_settings`;
+* :mod:`~pyomo_ancf.solver.callback`: :class:`CallbackNLP`, :class:`NLPCounts`, :func:`solve_nlp` (shooting);
+* :mod:`~pyomo_ancf.solver.scipy_hook`: Pyomo's scipy hook without scipy.stats, swapped on import.
+"""
+
+from pyomo_ancf.solver.availability import (
+    INSTALL_HINT,
+    SolverUnavailable,
+    check_cyipopt,
+    check_pynumero,
+    cyipopt,
+    cyipopt_available,
+    ipopt_available,
+)
+from pyomo_ancf.solver.callback import CallbackNLP, NLPCounts, solve_nlp
+from pyomo_ancf.solver.nlp_interface import NLPInterface
+from pyomo_ancf.solver.options import IpoptOptions
+from pyomo_ancf.solver.pyomo_solve import model_ipopt_settings, solve_pyomo
+from pyomo_ancf.solver.report import SolveReport, status_word
+from pyomo_ancf.solver.scipy_hook import lighten_pyomo_scipy_hook
+
+# before anything imports scipy (the modules above import neither scipy nor cyipopt yet)
+lighten_pyomo_scipy_hook()
+
+__all__ = [
+    "IpoptOptions",
+    "SolveReport",
+    "status_word",
+    "SolverUnavailable",
+    "check_cyipopt",
+    "check_pynumero",
+    "ipopt_available",
+    "INSTALL_HINT",
+    "cyipopt",
+    "cyipopt_available",
+    "NLPInterface",
+    "model_ipopt_settings",
+    "solve_pyomo",
+    "NLPCounts",
+    "CallbackNLP",
+    "solve_nlp",
+]
+
+_MOVED_TO_MULTIBODY = ("FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS",
+                       "FLEXIBLE_WARM_START")
+
+
+def __getattr__(name):
+    # the flexible-model settings live with the flexible models; the old names stay importable
+    if name in _MOVED_TO_MULTIBODY:
+        from pyomo_ancf.multibody import ipopt_settings
+
+        return getattr(ipopt_settings, name)
+    raise AttributeError(f"module 'pyomo_ancf.solver' has no attribute {name!r}")

@@ -1,0 +1,132 @@
+"""A Pyomo model to Ipopt through PyNumero and cyipopt (:func:`solve_pyomo`), with the settings its parts ask for."""
+
+from __future__ import annotations
+
+import time
+
+from pyomo_ancf.solver.availability import check_pynumero
+from pyomo_ancf.solver.nlp_interface import NLPInterface
+from pyomo_ancf.solver.options import IpoptOptions
+from pyomo_ancf.solver.report import IterationProgress, SolveReport, status_word
+
+
+def model_ipopt_settings(model, n_variables: int | None = None) -> dict:
+    """Ipopt options that the package's model parts ask for, collected from ``model``.
+
+    A system's ``add_to_pyomo`` records its :meth:`~pyomo_ancf.dynamics.Dynamics.ipopt_settings`
+    on the block it writes to (attribute ``pyomo_ancf_ipopt_settings``: a dict, or a
+    callable of the NLP's number of unknowns ``n_variables``), so that a user's own Pyomo
+    model with a flexible arm in it is solved with the settings it needs.
+    """
+    import pyomo.environ as pyo
+
+    def settings(owner):
+        entry = getattr(owner, "pyomo_ancf_ipopt_settings", None)
+        if callable(entry):
+            entry = entry(n_variables)
+        return dict(entry or {})
+
+    found = settings(model)
+    for blk in model.component_data_objects(pyo.Block, descend_into=True):
+        found.update(settings(blk))
+    return found
+
+
+def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterface | None = None) -> SolveReport:
+    """Solve a Pyomo model with Ipopt through PyNumero and cyipopt.
+
+    Ipopt options asked for by the model's parts (:func:`model_ipopt_settings`) are
+    applied first, ``options`` (including its ``extra``) on top.
+
+    Primal values, constraint duals (into ``model.dual`` if that import Suffix exists)
+    and bound multipliers are loaded back into the model whatever the outcome, so
+    the caller can inspect a failed point; the report's ``status`` says what happened.
+
+    Parameters
+    ----------
+    model : pyomo ConcreteModel
+    options : IpoptOptions, optional
+    interface : NLPInterface, optional
+        The interface of an earlier solve (``report.interface``): reused, without
+        writing the NL file again, when it :meth:`~NLPInterface.matches` ``model``;
+        otherwise a new one is written.  The start is the model's current values
+        either way.
+    """
+    options = options or IpoptOptions()
+    if interface is not None and not isinstance(interface, NLPInterface):
+        raise ValueError(
+            f"solve_pyomo: interface must be an NLPInterface (a report's .interface) or None, got {interface!r}"
+        )
+    check_pynumero()
+    import pyomo.environ as pyo
+    from pyomo.contrib.pynumero.interfaces.cyipopt_interface import CyIpoptNLP
+
+    t0 = time.perf_counter()
+    reused = interface is not None and interface.matches(model)
+    if not reused:
+        interface = NLPInterface(model)
+    nlp = interface.current()
+    n_fixed = interface.n_fixed()
+    handover = time.perf_counter() - t0
+
+    progress = IterationProgress(options.progress, options.progress_every)
+
+    # Pyomo picks the callback signature by counting positional parameters: spell all 13 out.
+    def callback(nlp_, problem_, alg_mod, iter_count, obj_value, inf_pr, inf_du, mu, d_norm, reg, a_du, a_pr, ls):
+        return progress(iter_count, obj_value, inf_pr, inf_du, mu)
+
+    problem = CyIpoptNLP(nlp, intermediate_callback=callback)
+    ipopt_options = {**model_ipopt_settings(model, nlp.n_primals() - n_fixed), **options.as_ipopt()}
+    # A `scaling_factor` Suffix on the model (e.g. written by an ANCF system's add_to_pyomo)
+    # is Ipopt's user scaling; CyIpoptNLP reads it but leaves passing it on to the caller.
+    # (looking the factors up walks every Var and row: skip it when there is no such Suffix)
+    has_scaling = any(
+        sfx.local_name == "scaling_factor" for sfx in model.component_objects(pyo.Suffix, descend_into=True)
+    )
+    obj_s, x_s, g_s = problem.scaling_factors() if has_scaling else (None, None, None)
+    if any(s is not None for s in (obj_s, x_s, g_s)) and "nlp_scaling_method" not in options.extra:
+        import numpy as np
+
+        problem.set_problem_scaling(
+            1.0 if obj_s is None else obj_s,
+            np.ones(nlp.n_primals()) if x_s is None else x_s,
+            np.ones(nlp.n_constraints()) if g_s is None else g_s,
+        )
+        ipopt_options["nlp_scaling_method"] = "user-scaling"
+    for key, value in ipopt_options.items():
+        problem.add_option(key, value)
+    t1 = time.perf_counter()
+    x, info = problem.solve(problem.x_init())
+    solve_seconds = time.perf_counter() - t1
+    nlp.set_primals(x)
+    nlp.set_duals(info["mult_g"])
+    nlp.load_state_into_pyomo(bound_multipliers=(info["mult_x_L"], info["mult_x_U"]))
+    msg = info["status_msg"]
+    if isinstance(msg, bytes):
+        msg = msg.decode(errors="replace")
+    viol = float("nan")
+    try:
+        import numpy as np
+
+        g = nlp.evaluate_constraints()
+        lo, hi = nlp.constraints_lb(), nlp.constraints_ub()
+        viol = float(np.max(np.concatenate([[0.0], lo - g, g - hi]))) if g.size else 0.0
+    except Exception:  # an evaluation error at the last point: leave nan
+        pass
+    problem.close()
+    return SolveReport(
+        status=status_word(info["status"]),
+        message=msg,
+        return_code=int(info["status"]),
+        iterations=progress.iterations,
+        objective=float(info["obj_val"]),
+        handover_seconds=handover,
+        solve_seconds=solve_seconds,
+        constraint_violation=viol,
+        n_variables=int(nlp.n_primals()) - n_fixed,
+        n_constraints=int(nlp.n_constraints()),
+        ipopt_options={k: v for k, v in ipopt_options.items() if k not in ("sb",)},
+        interface=interface,
+        reused_interface=reused,
+    )
+
