@@ -281,12 +281,12 @@ def nlp_sizes(nfe_rigid, nfe_flex=48, flex_elements=(1, 4)) -> list:
     from pyomo_ancf.models.rigid_scara import time_optimal_problem
     from pyomo_ancf.multibody import RigidMotion
     from pyomo_ancf.transcription import Collocation, LinearGuess
-    from pyomo_ancf.transcription.collocation import _keep_rows_of_used_derivatives
+    from pyomo_ancf.transcription.compact_form import keep_rows_of_used_derivatives
 
     def size(problem, nfe, form, guess):
         cm = Collocation(nfe=nfe, ncp=3, form=form).transcribe(problem, guess)
         if cm.form == "compact":
-            _keep_rows_of_used_derivatives(cm.model)
+            keep_rows_of_used_derivatives(cm.model)
         nlp = PyomoNLP(cm.model)
         return nlp.n_primals(), nlp.n_constraints()
 

@@ -44,7 +44,9 @@ from pyomo_ancf.dynamics import PointScale, scale_at
 from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import IpoptOptions, solve_pyomo
+from pyomo_ancf.transcription.compact_form import compact_derivative, keep_rows_of_used_derivatives
 from pyomo_ancf.transcription.initial_guess import as_guess
+from pyomo_ancf.transcription.linear_rows import assign_from_equations, solve_linear_rows
 
 _SCHEMES = {"radau": "LAGRANGE-RADAU", "legendre": "LAGRANGE-LEGENDRE"}
 _FORMS = ("auto", "compact", "classic")
@@ -246,7 +248,7 @@ class CollocationModel:
 
         # dynamics, written by the system itself; rows at inactive points are switched off
         compact = form == "compact"
-        dxdt = _compact_derivative(m, "dx", "dx_disc_eq", "dx_expr") if compact else m.dx
+        dxdt = compact_derivative(m, "dx", "dx_disc_eq", "dx_expr") if compact else m.dx
         m.ode = pyo.Block()
         ode = dyn.add_to_pyomo(m.ode, m.tau, m.x, dxdt, m.u, m.xi, scale)
         self.ode = ode
@@ -268,7 +270,7 @@ class CollocationModel:
 
         if has_cost:
             m.cost[0.0].fix(0.0)
-            dcost = _compact_derivative(m, "dcost", "dcost_disc_eq", "dcost_expr") if compact else m.dcost
+            dcost = compact_derivative(m, "dcost", "dcost_disc_eq", "dcost_expr") if compact else m.dcost
             m.cost_ode = pyo.Constraint(
                 active_pts, rule=lambda _m, t: dcost[t] == scale_at(scale, t) * (L(*vals(_m, t)) + penalty(_m, t))
             )
@@ -314,8 +316,8 @@ class CollocationModel:
         # derivative (a spline's, a finite difference) leaves every collocation equation
         # violated, and Ipopt's first steps then throw a good warm start away.  (Derivative
         # Vars outside these equations, e.g. Radau's at tau = 0, are in no active row.)
-        _assign_from_equations(getattr(m, "x_tau_cont_eq", None))
-        _assign_from_equations(m.dx_disc_eq)
+        assign_from_equations(getattr(m, "x_tau_cont_eq", None))
+        assign_from_equations(m.dx_disc_eq)
         # consistent cost state and slacks
         u_now = (
             np.array([[pyo.value(m.u[float(t), j]) for j in range(mc)] for t in tau]) if mc else np.zeros((tau.size, 0))
@@ -329,7 +331,7 @@ class CollocationModel:
             for r, t in enumerate(tau):
                 m.dcost[float(t)].set_value(float(tf * integrand[r]))
             # the cost state is linear in its derivative: solve its collocation equations exactly
-            _solve_linear(
+            solve_linear_rows(
                 [m.dcost_disc_eq, getattr(m, "cost_tau_cont_eq", None)],
                 [m.cost[t] for t in m.tau if not m.cost[t].fixed],
             )
@@ -370,14 +372,14 @@ class CollocationModel:
 
             add_path_outputs(self)
         if self.form == "compact":
-            _keep_rows_of_used_derivatives(self.model)
+            keep_rows_of_used_derivatives(self.model)
         # a model solved before keeps its NLP interface: unchanged structure, no new NL file
         report = solve_pyomo(self.model, options or IpoptOptions(), interface=getattr(self, "_interface", None))
         self._interface = report.interface
         if self.form == "compact":
             # dx is no unknown of the compact NLP: give it the values the scheme defines
-            _assign_from_equations(self.model.dx_disc_eq)
-            _assign_from_equations(getattr(self.model, "dcost_disc_eq", None))
+            assign_from_equations(self.model.dx_disc_eq)
+            assign_from_equations(getattr(self.model, "dcost_disc_eq", None))
         sol = self.to_solution()
         sol.status = report.status
         sol.message = report.message
@@ -451,83 +453,6 @@ class CollocationModel:
         return lam
 
 
-class _DerivativeMap:
-    """``d[t, i]``: the scheme's expression where it defines one, else the DerivativeVar.
-
-    The DerivativeVar remains only at points with no collocation row (Radau's
-    ``tau = 0``), where the dynamics' rows are inactive anyway.
-    """
-
-    def __init__(self, expr, var):
-        self._expr, self._var = expr, var
-
-    def __getitem__(self, key):
-        return self._expr[key] if key in self._expr else self._var[key]
-
-
-def _compact_derivative(m, var_name, rows_name, expr_name):
-    """Derivatives as Expressions of the states (the right-hand sides of Pyomo.DAE's rows).
-
-    ``dae.collocation`` writes ``dx[t] == sum_j a_j x[t_j] / h`` for every collocation
-    point; the right-hand side becomes ``model.<expr_name>[t]`` and the row is
-    deactivated, so the NLP carries neither the derivative unknowns nor their rows.
-    """
-    import pyomo.environ as pyo
-
-    rows = getattr(m, rows_name)
-    keys = list(rows.keys())
-    m.add_component(expr_name, pyo.Expression(keys, initialize={k: rows[k].expr.args[1] for k in keys}))
-    rows.deactivate()
-    return _DerivativeMap(getattr(m, expr_name), getattr(m, var_name))
-
-
-def _keep_rows_of_used_derivatives(m) -> None:
-    """Re-activate the collocation row of every ``dx`` a user's own constraint refers to.
-
-    In the compact form ``dx`` is not tied to the states; a constraint a user added on
-    ``dx`` would otherwise constrain a free variable.  Only constraints outside the
-    model's own components are searched.
-    """
-    import pyomo.environ as pyo
-    from pyomo.core.expr.visitor import identify_variables
-
-    own = {
-        "ode",
-        "cost_ode",
-        "final",
-        "path",
-        "u_bound",
-        "slack_up_def",
-        "slack_lo_def",
-        "dx_disc_eq",
-        "tf_link",
-        "u_nodes_link",
-        "u_moment_eq",
-        "u_spline_eq",
-        "dcost_disc_eq",
-        "x_tau_cont_eq",
-        "cost_tau_cont_eq",
-    }
-    derivs = [(m.dx, m.dx_disc_eq)]
-    if hasattr(m, "dcost"):
-        derivs.append((m.dcost, m.dcost_disc_eq))
-    index = {}
-    for var, rows in derivs:
-        for k in rows:
-            index[id(var[k])] = rows[k]
-    for comp in m.component_objects(pyo.Constraint, active=True, descend_into=True):
-        block = comp.parent_block()
-        if (block is m and comp.local_name in own) or (block is not m and block.local_name == "ode"):
-            continue
-        for con in comp.values():
-            if not con.active:
-                continue
-            for v in identify_variables(con.body, include_fixed=False):
-                row = index.get(id(v))
-                if row is not None and not row.active:
-                    row.activate()
-
-
 def _values(comp, tau, width) -> np.ndarray:
     """``comp[t, i]`` at every point ``t`` of ``tau`` and ``i < width`` as an array ``(len(tau), width)``.
 
@@ -542,143 +467,6 @@ def _values(comp, tau, width) -> np.ndarray:
             v = c.value if c.is_variable_type() else None
             out[r, i] = pyo.value(c) if v is None else v
     return out
-
-
-def _assign_from_equations(con) -> None:
-    """Set the left-hand Var of each ``var == expression`` row of ``con`` to the expression's value.
-
-    Rows are taken in the order of their index, so that a row may use a Var set by an
-    earlier one (Legendre's element-end states chain along the mesh).  Rows whose
-    right-hand sides are linear in Vars that no row sets (the derivative rows of
-    ``dae.collocation``) are evaluated at once, as one sparse product (:class:`_LinearRows`).
-    """
-    import pyomo.environ as pyo
-
-    if con is None:
-        return
-    keys = sorted(con.keys())
-    fast = _LinearRows.of(con, keys)
-    if fast is not None and fast.assign():
-        return
-    for k in keys:
-        lhs, rhs = con[k].expr.args
-        if not lhs.fixed:
-            lhs.set_value(float(pyo.value(rhs)))
-
-
-class _LinearRows:
-    """Rows ``lhs_r == sum_c a_rc v_c + b_r`` of one Constraint, read once into index arrays.
-
-    The structure is kept on the Constraint (``_pyomo_ancf_linear_rows``) and reused
-    while every row still holds the expression it was read from; a row that is not a
-    plain linear sum of Vars, or a Var that is both set and read, means no fast path.
-    """
-
-    __slots__ = ("exprs", "lhs", "vars", "rows", "cols", "coefs", "const")
-
-    @classmethod
-    def of(cls, con, keys):
-        from pyomo.core.expr.numeric_expr import LinearExpression, MonomialTermExpression
-
-        cached = getattr(con, "_pyomo_ancf_linear_rows", None)
-        rows = [con[k] for k in keys]
-        if cached is not None and len(cached.exprs) == len(rows) and all(
-            r.expr is e for r, e in zip(rows, cached.exprs)
-        ):
-            return cached
-        self = cls()
-        self.exprs = [r.expr for r in rows]
-        self.lhs, self.vars = [], []
-        col_of = {}
-        r_idx, c_idx, coefs, const = [], [], [], np.zeros(len(rows))
-        for r, expr in enumerate(self.exprs):
-            lhs, rhs = expr.args
-            if not getattr(lhs, "is_variable_type", lambda: False)():
-                return None
-            self.lhs.append(lhs)
-            if type(rhs) is LinearExpression:
-                terms = rhs.args
-            elif type(rhs) is MonomialTermExpression:
-                terms = (rhs,)
-            else:
-                return None
-            for term in terms:
-                if type(term) is MonomialTermExpression:
-                    a, v = term.args
-                elif getattr(term, "is_variable_type", lambda: False)():
-                    a, v = 1.0, term
-                elif type(term) in (int, float):
-                    const[r] += term
-                    continue
-                else:
-                    return None
-                if type(a) not in (int, float):
-                    return None
-                c = col_of.get(id(v))
-                if c is None:
-                    c = col_of[id(v)] = len(self.vars)
-                    self.vars.append(v)
-                r_idx.append(r)
-                c_idx.append(c)
-                coefs.append(float(a))
-        if any(id(v) in col_of for v in self.lhs):
-            return None  # chained rows: evaluate in order instead
-        self.rows = np.asarray(r_idx, dtype=np.intp)
-        self.cols = np.asarray(c_idx, dtype=np.intp)
-        self.coefs = np.asarray(coefs, dtype=float)
-        self.const = const
-        con._pyomo_ancf_linear_rows = self
-        return self
-
-    def assign(self) -> bool:
-        """Set the (unfixed) left-hand Vars; ``False`` (nothing set) if a right-hand Var has no value."""
-        values = [v.value for v in self.vars]
-        if any(x is None for x in values):
-            return False
-        x = np.asarray(values, dtype=float)
-        out = self.const + np.bincount(self.rows, weights=self.coefs * x[self.cols], minlength=len(self.lhs))
-        for v, val in zip(self.lhs, out.tolist()):
-            if not v.fixed:
-                v.set_value(val)
-        return True
-
-
-def _solve_linear(constraints, unknowns) -> None:
-    """Set ``unknowns`` so that the linear equality rows in ``constraints`` hold (sparse solve).
-
-    Every other Var in the rows keeps its current value; the rows must determine the
-    unknowns uniquely (square and nonsingular), as the collocation equations of one
-    state with its derivative given do.
-    """
-    import pyomo.environ as pyo
-    from pyomo.repn import generate_standard_repn
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.linalg import spsolve
-
-    col = {id(v): c for c, v in enumerate(unknowns)}
-    rows, cols, vals, rhs = [], [], [], []
-    r = 0
-    for con in constraints:
-        if con is None:
-            continue
-        for k in con:
-            repn = generate_standard_repn(con[k].body, compute_values=True)
-            b = float(pyo.value(con[k].upper)) - float(repn.constant)
-            for v, a in zip(repn.linear_vars, repn.linear_coefs):
-                if id(v) in col:
-                    rows.append(r)
-                    cols.append(col[id(v)])
-                    vals.append(float(a))
-                else:
-                    b -= float(a) * float(pyo.value(v))
-            rhs.append(b)
-            r += 1
-    if r != len(unknowns):
-        raise RuntimeError(f"_solve_linear: {r} equations for {len(unknowns)} unknowns")
-    A = coo_matrix((vals, (rows, cols)), shape=(r, r)).tocsc()
-    sol = np.atleast_1d(spsolve(A, np.array(rhs)))
-    for v, value in zip(unknowns, sol):
-        v.set_value(float(value))
 
 
 def sp_nonzero(expr) -> bool:
