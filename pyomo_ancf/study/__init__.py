@@ -22,14 +22,9 @@ from pyomo_ancf.study.api import (
     StudyError,
     settled,
 )
-from pyomo_ancf.study.runner import (
-    SCHEDULER_ENV,
-    StudyResults,
-    connect,
-    report_study,
-    run_study,
-    serial_without_dask,
-)
+from pyomo_ancf.study.cluster import SCHEDULER_ENV, connect, serial_without_dask
+from pyomo_ancf.study.results import StudyResults
+from pyomo_ancf.study.runner import report_study, run_study
 
 __all__ = ["Chain", "Grid", "ListOf", "Outcome", "ParameterSet", "RandomStarts", "Study", "StudyError", "settled",
            "SCHEDULER_ENV", "StudyResults", "connect", "report_study", "run_study", "serial_without_dask"]
