@@ -16,15 +16,9 @@ direct differentiation of the same map.
 
 from pyomo_ancf.discrete.evaluation import CompiledDynamics
 from pyomo_ancf.discrete.grid import MeshError, TimeGrid
-from pyomo_ancf.discrete.integrators import (
-    SCHEMES,
-    ExplicitEuler,
-    ImplicitEuler,
-    NewtonConvergenceError,
-    StepSensitivities,
-    Trapezoidal,
-)
+from pyomo_ancf.discrete.integrators import SCHEMES, ExplicitEuler, ImplicitEuler, StepSensitivities, Trapezoidal
 from pyomo_ancf.discrete.modes import Adjoint, Auto, FiniteDifference, Forward, gradient_mode
+from pyomo_ancf.discrete.newton import NewtonConvergenceError
 from pyomo_ancf.discrete.nlp import DesignOutOfBounds, DiscreteShooting, DiscreteShootingNLP, Trajectory
 
 __all__ = [

@@ -19,7 +19,7 @@ The quadrature of a running cost that is consistent with a scheme is given by
 implicit Euler, trapezoid for the trapezoidal rule).
 
 Schemes are small frozen dataclasses; implicit ones solve each step by Newton's
-method with the analytic Jacobian and raise :class:`NewtonConvergenceError`
+method with the analytic Jacobian and raise :class:`~pyomo_ancf.discrete.newton.NewtonConvergenceError`
 (naming the step and the residual norm) when a step does not converge.
 """
 
@@ -31,50 +31,18 @@ from typing import Optional
 import numpy as np
 
 from pyomo_ancf.discrete.evaluation import CompiledDynamics
-from pyomo_ancf.simulation import SimulationError
 
-
-class NewtonConvergenceError(SimulationError):
-    """Newton's method did not solve an implicit step.
-
-    A :class:`~pyomo_ancf.simulation.SimulationError`: the engines treat it like any
-    other failed simulation (an evaluation error at a trial point of Ipopt).
-
-    Attributes
-    ----------
-    step : int
-        Index ``i`` of the step ``x_i -> x_{i+1}``.
-    time : float
-        ``t_i`` [s].
-    residual_norm : float
-        Max-norm of the step residual at the last iterate.
-    iterations : int
-    reason : str or None
-        Why the model could not be evaluated at an iterate (e.g. a degenerate
-        ANCF slope), if that ended the iteration.
-    t_reached : float
-        ``t_i`` [s], as for any SimulationError.
-    tau_reached : float
-        ``t_i / tf`` when the final time ``tf`` was passed, else nan.
-    """
-
-    def __init__(self, scheme: str, step: int, time: float, residual_norm: float, iterations: int, tol: float,
-                 reason: str | None = None, scale: str = "state", tf: float | None = None):
-        self.step = step
-        self.time = time
-        self.t_reached = float(time)
-        self.tau_reached = float(time) / float(tf) if tf else float("nan")
-        self.residual_norm = residual_norm
-        self.iterations = iterations
-        self.reason = reason
-        why = f"; the model failed at an iterate: {reason}" if reason else ""
-        # SimulationError's own message says "integration failed at tau = ..."; this one names the step
-        RuntimeError.__init__(
-            self,
-            f"{scheme}: Newton's method did not converge in step {step} (from t = {time:.6g} s) "
-            f"after {iterations} iterations: residual norm {residual_norm:.3e} > tolerance {tol:.1e} "
-            f"({_SCALE_TEXT.get(scale, scale)}){why}; reduce dt or raise max_newton"
-        )
+# Newton's method of the implicit schemes lived here: its names stay importable from this module
+from pyomo_ancf.discrete.newton import MODIFIED_NEWTON_THETA as MODIFIED_NEWTON_THETA
+from pyomo_ancf.discrete.newton import (
+    MODIFIED_NEWTON_THETA_TRAPEZOIDAL,
+    check_newton_settings,
+    newton_step,
+    simulate_by_modified_newton,
+)
+from pyomo_ancf.discrete.newton import RESIDUAL_TESTS as RESIDUAL_TESTS
+from pyomo_ancf.discrete.newton import NewtonConvergenceError as NewtonConvergenceError
+from pyomo_ancf.discrete.newton import residual_scale as residual_scale
 
 
 @dataclass
@@ -99,42 +67,6 @@ class StepSensitivities:
     D: Optional[np.ndarray] = None
 
 
-_SCALE_TEXT = {
-    "state": "scaled by 1 + |x|",
-    "terms": "per component, scaled by the size of the residual's terms 1 + |y| + |x_base| + h (|f| + |f_x| |y|)",
-    "correction": "on the Newton correction, scaled by 1 + |x|",
-}
-
-#: Residual tests of the implicit schemes' Newton iteration (see :func:`residual_scale`).
-RESIDUAL_TESTS = ("terms", "state")
-
-
-def residual_scale(y, base_abs, f, J, h) -> np.ndarray:
-    """Size of the terms of the step residual ``r = y - base - h f(y)``, per component.
-
-    ``s = 1 + |y| + |base| + h (|f(y)| + |f_x(y)| |y|)``.  The computed residual carries
-    round-off of order ``eps s``: ``f`` of a stiff model is a small difference of large
-    terms (ANCF elastic forces of ``EA ~ 1e4 N`` acting on masses of grams: ``|f_x| |y|``
-    of ``1e9`` and more), which ``|f_x| |y|`` estimates from the linearization.  A test
-    ``|r_i| <= tol s_i`` is therefore reachable whatever the stiffness, and it still
-    bounds the state error: where ``h |f_x|`` dominates ``s_i``, the Newton matrix
-    ``I - h f_x`` divides that residual by the same large factor.
-    """
-    return 1.0 + np.abs(y) + base_abs + h * (np.abs(f) + np.abs(J) @ np.abs(y))
-
-
-def _check_residual(residual, name):
-    if residual not in RESIDUAL_TESTS:
-        raise ValueError(f"{name}.residual must be one of {RESIDUAL_TESTS}, got {residual!r}")
-
-
-def _check_newton(tol, max_newton, name):
-    if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
-        raise ValueError(f"{name}.tol must be a positive number, got {tol!r}")
-    if not isinstance(max_newton, (int, np.integer)) or max_newton < 1:
-        raise ValueError(f"{name}.max_newton must be an integer >= 1, got {max_newton!r}")
-
-
 class _OneStep:
     """Shared pieces of the schemes (not a public base class)."""
 
@@ -149,47 +81,6 @@ class _OneStep:
     def quadrature_weights(self, N: int, dt: float) -> np.ndarray:
         """Weights ``w`` of shape ``(N+1,)``: ``int L dt ~ sum_i w_i L(x_i, u_i)``."""
         raise NotImplementedError
-
-    def _newton(self, rhs, jac, residual_base, guess, u_next, h, step, t):
-        """Solve ``y - residual_base - h f(y, u_next) = 0`` (``h = dt`` or ``dt/2``).
-
-        ``rhs(y, u)`` and ``jac(y, u)`` are the compiled ``f`` and ``f_x`` at fixed ``xi``.
-        Returns ``(y, f(y))``.  The residual is checked at every iterate against
-        ``tol`` times the scale of :func:`residual_scale` (``residual="terms"``, the
-        default: the size of the terms the residual is computed from) or ``1 + |y|``
-        (``residual="state"``).
-        """
-        y = guess
-        eye = np.eye(y.size)
-        norm = np.inf
-        reason = None
-        terms = getattr(self, "residual", "state") == "terms"
-        base_abs = np.abs(residual_base)
-        J = None
-        for it in range(self.max_newton + 1):
-            try:
-                f = rhs(y, u_next)
-                r = y - residual_base - h * f
-                norm = float(np.max(np.abs(r)))
-                if not np.isfinite(norm):
-                    break
-                if terms and J is None:
-                    J = jac(y, u_next)
-                if terms:
-                    scale = residual_scale(y, base_abs, f, J, h)
-                    if np.all(np.abs(r) <= self.tol * scale):
-                        return y, f
-                elif norm <= self.tol * (1.0 + float(np.max(np.abs(y)))):
-                    return y, f
-                if it == self.max_newton:
-                    break
-                J = jac(y, u_next)
-                y = y - np.linalg.solve(eye - h * J, r)
-            except ValueError as err:  # an iterate outside the model's domain
-                reason = str(err)
-                break
-        raise NewtonConvergenceError(self.name, step, t, norm, min(it, self.max_newton), self.tol, reason,
-                                     scale=getattr(self, "residual", "state"))
 
     # single-step interface (tests and the tutorial use it; the transcription uses the batched one)
     def discrete_map(self, cd, x_i, x_next, u_i, u_next, xi, dt) -> np.ndarray:
@@ -270,11 +161,11 @@ class ImplicitEuler(_OneStep):
         Newton (``newton='full'``) stops when every component of the residual is at most
         ``tol`` times its scale (``residual``).
     max_newton : int
-        Newton iterations per step before :class:`NewtonConvergenceError`.
+        Newton iterations per step before :class:`~pyomo_ancf.discrete.newton.NewtonConvergenceError`.
     residual : {'terms', 'state'}
         Scale of the residual test of full Newton.  ``'terms'`` (default): per component
         the size of the terms the residual is made of, ``1 + |y| + |x_i| + dt (|f| +
-        |f_x| |y|)`` (:func:`residual_scale`), reachable on stiff models whose residual
+        |f_x| |y|)`` (:func:`~pyomo_ancf.discrete.newton.residual_scale`), reachable on stiff models whose residual
         has a round-off floor far above ``tol``.  ``'state'``: ``max|r| <= tol (1 + max|y|)``,
         an absolute test on the residual.
 
@@ -301,14 +192,11 @@ class ImplicitEuler(_OneStep):
     implicit = True
 
     def __post_init__(self):
-        _check_newton(self.tol, self.max_newton, "ImplicitEuler")
-        _check_residual(self.residual, "ImplicitEuler")
-        if self.newton not in ("full", "modified"):
-            raise ValueError(f"ImplicitEuler.newton must be 'full' or 'modified', got {self.newton!r}")
+        check_newton_settings(self, "ImplicitEuler")
 
     def simulate(self, cd, x0, U, xi, dt):
         if self.newton == "modified":
-            return _modified_newton_euler(self, cd, x0, U, xi, dt)
+            return simulate_by_modified_newton(self, cd, x0, U, xi, dt)
         N = U.shape[0] - 1
         X = np.empty((N + 1, cd.n))
         X[0] = x0
@@ -317,7 +205,7 @@ class ImplicitEuler(_OneStep):
         for i in range(N):
             # linear extrapolation of the last two states: a free, good Newton start
             guess = 2.0 * X[i] - X[i - 1] if i > 0 else X[0].copy()
-            X[i + 1], _ = self._newton(rhs, jac, X[i], guess, rows[i + 1], dt, i, i * dt)
+            X[i + 1], _ = newton_step(self, rhs, jac, X[i], guess, rows[i + 1], dt, i, i * dt)
         return X
 
     def quadrature_weights(self, N, dt):
@@ -353,107 +241,6 @@ class ImplicitEuler(_OneStep):
         )
 
 
-#: Modified Newton refreshes its matrix when one correction shrinks by less than this factor.
-MODIFIED_NEWTON_THETA = 0.8
-#: The same for the trapezoidal rule, whose undamped stiff modes make a stale matrix contract
-#: slowly: sizing robot, 4 elements per arm, 2000 steps of 1 ms: 16.5 iterations per step with
-#: 0.8, 8.2 with 0.3 (about the same number of factorizations).
-MODIFIED_NEWTON_THETA_TRAPEZOIDAL = 0.3
-
-
-def _predict(X, i):
-    """Newton start for ``x_{i+1}``: quadratic extrapolation of the last three states (free, and
-    one order closer than the linear one, which saves about one iteration per step)."""
-    if i >= 2:
-        return 3.0 * (X[i] - X[i - 1]) + X[i - 2]
-    if i == 1:
-        return 2.0 * X[1] - X[0]
-    return X[0].copy()
-
-
-def _modified_newton_euler(scheme, cd, x0, U, xi, dt, trapezoidal: bool = False, theta: float = None):
-    """Implicit Euler (or, with ``trapezoidal``, the trapezoidal rule) by modified Newton
-    (see :class:`ImplicitEuler`, ``newton='modified'``).
-
-    A step solves ``y - b_i - h f(y, u_{i+1}) = 0`` with ``b_i = x_i``, ``h = dt`` (implicit
-    Euler) or ``b_i = x_i + dt/2 f(x_i, u_i)``, ``h = dt/2`` (trapezoidal; ``f`` at the new
-    state is evaluated once more after convergence and carried to the next step).
-
-    Per iteration one ``f`` evaluation and one pair of triangular solves; the
-    Jacobian ``f_x`` and an LU factorization only when convergence slows down.
-    A step that does not converge this way is redone by full Newton from the same
-    start before :class:`NewtonConvergenceError` is raised.
-    The counts are recorded in ``cd.stats`` (``newton_iterations``,
-    ``newton_factorizations``).
-    """
-    import scipy.linalg as sla
-
-    N = U.shape[0] - 1
-    n = cd.n
-    X = np.empty((N + 1, n))
-    X[0] = x0
-    rhs, jac = cd.rhs_function(xi), cd.jacobian_x_function(xi)
-    rows = U.tolist()
-    eye = np.eye(n)
-    tol, max_newton = scheme.tol, scheme.max_newton
-    lu = None
-    iters = facts = 0
-    h = 0.5 * dt if trapezoidal else dt
-    theta = MODIFIED_NEWTON_THETA if theta is None else theta
-    f_i = rhs(X[0], rows[0]) if trapezoidal else None
-    for i in range(N):
-        reason = None
-        u = rows[i + 1]
-        x_i = X[i] + h * f_i if trapezoidal else X[i]
-        # first the modified iteration; if it fails, the step again by full Newton
-        # (a fresh matrix every iteration) from the same predictor
-        for full in (False, True):
-            y = _predict(X, i)
-            fresh = False
-            prev = np.inf
-            dn = rn = np.inf
-            it = 0
-            while it < max_newton:
-                try:
-                    if lu is None or full:
-                        lu = sla.lu_factor(eye - h * jac(y, u), check_finite=False)
-                        facts += 1
-                        fresh = True
-                    r = y - x_i - h * rhs(y, u)
-                except ValueError as err:  # an iterate outside the model's domain
-                    reason = str(err)
-                    dn = np.nan
-                    break
-                rn = float(np.max(np.abs(r)))
-                d = sla.lu_solve(lu, r, check_finite=False)
-                dn = float(np.max(np.abs(d)))
-                it += 1
-                if not np.isfinite(dn):
-                    break
-                y = y - d
-                if dn <= tol * (1.0 + float(np.max(np.abs(y)))):
-                    break
-                if not fresh and dn > theta * prev:
-                    lu = None  # slow contraction: the stored matrix is stale, refresh it at this iterate
-                fresh = False
-                prev = dn
-            iters += it
-            converged = np.isfinite(dn) and dn <= tol * (1.0 + float(np.max(np.abs(y))))
-            if converged:
-                break
-            lu = None
-        if not converged:
-            cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
-            cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
-            raise NewtonConvergenceError(scheme.name, i, i * dt, rn, it, tol, reason, scale="correction", tf=N * dt)
-        X[i + 1] = y
-        if trapezoidal:
-            f_i = rhs(y, u)
-    cd.stats["newton_iterations"] = cd.stats.get("newton_iterations", 0) + iters
-    cd.stats["newton_factorizations"] = cd.stats.get("newton_factorizations", 0) + facts
-    return X
-
-
 @dataclass(frozen=True)
 class Trapezoidal(_OneStep):
     """``x_{i+1} = x_i + dt/2 [f(x_i, u_i, xi) + f(x_{i+1}, u_{i+1}, xi)]``; order 2.
@@ -476,7 +263,7 @@ class Trapezoidal(_OneStep):
         As for :class:`ImplicitEuler`: ``'modified'`` keeps the LU factors of
         ``I - dt/2 f_x`` across iterations and steps and stops on the correction
         ``|dy| <= tol (1 + |y|)``, refreshing them when a correction contracts by less
-        than :data:`MODIFIED_NEWTON_THETA_TRAPEZOIDAL` (sizing robot, 4 elements per arm,
+        than :data:`~pyomo_ancf.discrete.newton.MODIFIED_NEWTON_THETA_TRAPEZOIDAL` (sizing robot, 4 elements per arm,
         2000 steps of 1 ms: 8.3 s against 20.9 s by full Newton on a loaded machine).
 
     Running costs are summed by the trapezoidal rule (the same weights).
@@ -491,14 +278,11 @@ class Trapezoidal(_OneStep):
     implicit = True
 
     def __post_init__(self):
-        _check_newton(self.tol, self.max_newton, "Trapezoidal")
-        _check_residual(self.residual, "Trapezoidal")
-        if self.newton not in ("full", "modified"):
-            raise ValueError(f"Trapezoidal.newton must be 'full' or 'modified', got {self.newton!r}")
+        check_newton_settings(self, "Trapezoidal")
 
     def simulate(self, cd, x0, U, xi, dt):
         if self.newton == "modified":
-            return _modified_newton_euler(
+            return simulate_by_modified_newton(
                 self, cd, x0, U, xi, dt, trapezoidal=True, theta=MODIFIED_NEWTON_THETA_TRAPEZOIDAL
             )
         N = U.shape[0] - 1
@@ -511,7 +295,7 @@ class Trapezoidal(_OneStep):
         for i in range(N):
             guess = X[i] + dt * f_i
             # the end-point derivative of this step is the start-point one of the next
-            X[i + 1], f_i = self._newton(rhs, jac, X[i] + h * f_i, guess, rows[i + 1], h, i, i * dt)
+            X[i + 1], f_i = newton_step(self, rhs, jac, X[i] + h * f_i, guess, rows[i + 1], h, i, i * dt)
         return X
 
     def quadrature_weights(self, N, dt):
