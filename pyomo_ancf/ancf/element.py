@@ -19,17 +19,18 @@ Generated functions (all plain arithmetic, see :mod:`._codegen`):
 
 ``nd`` is the number of element coordinates, ``np`` the number of parameters.
 ``Ng`` maps a gravity vector ``g`` (m/s^2) to generalized forces ``Qg = Ng g``.
+How these functions are laid out, checked when loaded and evaluated on arrays is
+:mod:`pyomo_ancf.ancf.generated_code`.
 """
 
 from __future__ import annotations
 
-import functools
 import time as _time
 
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.ancf import _cache, _ccompile, _codegen
+from pyomo_ancf.ancf import _cache, _ccompile
 
 # the symbolic building blocks lived here: their names stay importable from this module
 from pyomo_ancf.ancf.building_blocks import check_placement as check_placement
@@ -39,32 +40,14 @@ from pyomo_ancf.ancf.building_blocks import kron_identity2 as kron_identity2
 from pyomo_ancf.ancf.building_blocks import quadrature_forces as quadrature_forces
 from pyomo_ancf.ancf.building_blocks import shape_integrals as shape_integrals
 
+# and so did the generated functions' layout and evaluation
+from pyomo_ancf.ancf.generated_code import SMALL_BATCH as SMALL_BATCH
+from pyomo_ancf.ancf.generated_code import SYMMETRIC_OUTPUTS as SYMMETRIC_OUTPUTS
+from pyomo_ancf.ancf.generated_code import code_problem, compile_code, evaluate_function, generate_code, output_sizes
+
 
 class NotDerivedError(RuntimeError):
     """Raised when symbolic expressions are requested before the element was derived."""
-
-
-def _identity(e):
-    return e
-
-
-#: Batches up to this size are evaluated with Python floats, element by element.
-SMALL_BATCH = 8
-
-#: Outputs generated as their upper triangle only (symmetric by construction).
-SYMMETRIC_OUTPUTS = frozenset({"K"})
-
-
-@functools.lru_cache(maxsize=None)
-def _triu_indices(n):
-    iu = np.triu_indices(n)
-    return iu, (iu[1], iu[0])
-
-
-def _stored_size(shape):
-    if shape and shape[0] == "sym":
-        return shape[1] * (shape[1] + 1) // 2
-    return int(np.prod(shape))
 
 
 class PlanarElement:
@@ -184,7 +167,7 @@ class PlanarElement:
         funcs = None
         if code is not None:
             try:
-                funcs = self._compile_code(code)
+                funcs = compile_code(code)
                 self.loaded_from_cache = True
             except Exception as err:  # source that does not execute: rebuild it
                 _cache.warn_damaged(_cache.entry_path(self.cache_stem, "code"), f"generated source fails: {err}"[:200])
@@ -195,7 +178,7 @@ class PlanarElement:
                 _cache.store(self.cache_stem, "sympy", symbolic)
             code = self._generate(symbolic)
             _cache.store(self.cache_stem, "code", code)
-            funcs = self._compile_code(code)
+            funcs = compile_code(code)
             self._symbolic = symbolic
             self.loaded_from_cache = False
             self.derivation_seconds = _time.perf_counter() - t0
@@ -204,36 +187,13 @@ class PlanarElement:
         self._kernels = {}
         self._sizes = {}
         for name, (_, outputs) in funcs.items():
-            sizes = [_stored_size(s) for _, s in outputs]
-            self._sizes[name] = (sizes, sum(sizes))
+            self._sizes[name] = output_sizes(outputs)
         self.load_seconds = _time.perf_counter() - t0
         return self
 
-    @staticmethod
-    def _compile_code(code):
-        return {name: (_codegen.compile_source(name, source), outputs) for name, (source, outputs) in code.items()}
-
     def _code_problem(self, code):
         """Why ``code`` (an unpickled cache entry) is not this element's generated code, or ``None``."""
-        if not isinstance(code, dict):
-            return f"expected a dict of generated functions, got {type(code).__name__}"
-        specs = self._function_specs()
-        if set(code) != set(specs):
-            return f"functions {sorted(map(str, code))}, expected {sorted(specs)}"
-        for name, (_, outs) in specs.items():
-            entry = code[name]
-            if not (isinstance(entry, tuple) and len(entry) == 2 and isinstance(entry[0], str)):
-                return f"{name}: expected (source, outputs)"
-            source, outputs = entry
-            if f"def {name}(" not in source:
-                return f"{name}: the source defines another function"
-            try:
-                names = [o for o, _ in outputs]
-            except (TypeError, ValueError):
-                return f"{name}: unreadable output layout"
-            if names != list(outs):
-                return f"{name}: outputs {names}, expected {list(outs)}"
-        return None
+        return code_problem(code, self._function_specs())
 
     def _symbolic_problem(self, sym):
         """Why ``sym`` (an unpickled cache entry) is not this element's symbolic quantities, or ``None``."""
@@ -269,28 +229,7 @@ class PlanarElement:
         return sym
 
     def _generate(self, sym) -> dict:
-        code = {}
-        for name, (groups, outs) in self._function_specs().items():
-            flat, shapes = [], []
-            for o in outs:
-                val = sym[o]
-                if isinstance(val, list):
-                    shape = (len(val),) + tuple(val[0].shape) if val else (0,)
-                    flat.extend(e for mat in val for e in mat)
-                elif o in SYMMETRIC_OUTPUTS:
-                    n = val.shape[0]
-                    shape = ("sym", n)
-                    flat.extend(val[i, j] for i in range(n) for j in range(i, n))
-                else:
-                    shape = tuple(val.shape)
-                    flat.extend(list(val))
-                # column vectors are stored as 1-D outputs
-                if len(shape) == 2 and shape[1] == 1:
-                    shape = (shape[0],)
-                shapes.append((o, shape))
-            source = _codegen.generate(name, groups, flat)
-            code[name] = (source, shapes)
-        return code
+        return generate_code(self._function_specs(), sym)
 
     # -- symbolic access -----------------------------------------------------------
     def expression(self, name: str):
@@ -372,70 +311,7 @@ class PlanarElement:
             Each output with shape ``out_shape`` or ``out_shape + (N,)``.
         """
         fn, outputs = self.function(name)
-        sizes, total = self._sizes[name]
-        arrays = [np.asarray(a, dtype=float) for a in args]
-        batch = None
-        for a in arrays:
-            if a.ndim > 1:
-                rest = a.shape[1:]
-                if batch is None:
-                    batch = rest
-                elif rest != batch:
-                    batch = np.broadcast_shapes(batch, rest)
-        batch = tuple(batch) if batch is not None else ()
-        nb = 1
-        for b in batch:
-            nb *= b
-        kern = None if backend == "numpy" else self.kernel(name)
-        if backend == "c" and kern is None:
-            raise RuntimeError(f"no compiled kernel for {name!r} (no C compiler, failed, or PYOMO_ANCF_NO_C set)")
-        if kern is not None:
-            out = self._evaluate_kernel(kern, name, arrays, batch, nb, total)
-        else:
-            out = np.empty((total,) + batch)
-            if not batch:
-                out[:] = fn(*[a.tolist() for a in arrays], _identity)
-            elif nb <= SMALL_BATCH:
-                # Few evaluations: Python floats beat numpy's per-operation overhead ~10x.
-                full = [
-                    np.broadcast_to(a.reshape(a.shape + (1,) * (1 + len(batch) - a.ndim)), (a.shape[0],) + batch)
-                    for a in arrays
-                ]
-                for b in np.ndindex(batch):
-                    sl = (slice(None),) + b
-                    out[sl] = fn(*[a[sl].tolist() for a in full], _identity)
-            else:
-                for k, val in enumerate(fn(*arrays, _identity)):
-                    out[k] = val
-        result, k = {}, 0
-        for (oname, shape), size in zip(outputs, sizes):
-            block = out[k : k + size]
-            if shape and shape[0] == "sym":
-                n = shape[1]
-                full_m = np.empty((n, n) + batch)
-                iu, il = _triu_indices(n)
-                full_m[iu] = block
-                full_m[il] = block
-                result[oname] = full_m
-            else:
-                result[oname] = block.reshape(shape + batch)
-            k += size
-        return result
-
-    @staticmethod
-    def _evaluate_kernel(kern, name, arrays, batch, nb, total):
-        """Run compiled ``kern``: ``(total,) + batch`` output array (see :mod:`._ccompile`)."""
-        if len(arrays) != len(kern.groups):
-            raise TypeError(
-                f"{name}() takes {len(kern.groups)} argument groups ({', '.join(kern.groups)}), got {len(arrays)}"
-            )
-        if total != kern.n_outputs:
-            raise RuntimeError(f"{name}: compiled kernel has {kern.n_outputs} outputs, expected {total}")
-        for a, need, gname in zip(arrays, kern.min_sizes, kern.groups):
-            if a.ndim == 0 or a.shape[0] < need:
-                raise IndexError(f"{name}: argument group {gname!r} needs at least {need} entries, got shape {a.shape}")
-        out = kern.run(arrays, batch, nb)
-        return out.reshape((total,) + batch)
+        return evaluate_function(name, fn, outputs, self._sizes[name], args, backend, self.kernel)
 
     # -- input checks ----------------------------------------------------------------
     # The named methods below (mass_matrix, elastic_force, ...) check their inputs, so
