@@ -23,9 +23,16 @@ import numpy as np
 import scipy.sparse as sp
 
 
-def lsm_matrix(nlp):
-    """Ipopt's least-squares multiplier matrix of a PyNumero NLP, lower triangle, 1-based (rows, cols, values)."""
+def lsm_matrix(nlp, max_gradient=None):
+    """Ipopt's least-squares multiplier matrix of a PyNumero NLP, lower triangle, 1-based (rows, cols, values).
+
+    ``max_gradient``: rows of the Jacobian scaled as Ipopt's gradient-based NLP scaling does
+    (a row whose largest entry exceeds ``max_gradient`` is scaled down to it); None: unscaled.
+    """
     J = nlp.evaluate_jacobian().tocsr()
+    if max_gradient is not None:
+        big = np.maximum(abs(J).max(axis=1).toarray().ravel(), 1e-300)
+        J = sp.diags(np.where(big > max_gradient, max_gradient / big, 1.0)) @ J
     lo, up = nlp.constraints_lb(), nlp.constraints_ub()
     ineq = np.flatnonzero(lo != up)
     m = nlp.n_constraints()
@@ -36,7 +43,7 @@ def lsm_matrix(nlp):
     return K.shape[0], m, K.row[low] + 1, K.col[low] + 1, K.data[low]
 
 
-def factor(n, r, c, v, ordering, scaling, pivtol):
+def factor(n, r, c, v, ordering, scaling, pivtol, permuting=7):
     import mumps
 
     ctx = mumps.DMumpsContext(sym=2, par=1)
@@ -46,7 +53,10 @@ def factor(n, r, c, v, ordering, scaling, pivtol):
         ctx.set_silent()
         ctx.set_icntl(7, ordering)
         ctx.set_icntl(8, scaling)
+        ctx.set_icntl(6, permuting)  # Ipopt's mumps_permuting_scaling (default 7: automatic)
         ctx.set_icntl(14, 1000)  # Ipopt's default workspace margin, mumps_mem_percent = 1000
+        ctx.set_icntl(24, 1)  # count null pivots (INFOG(28)): a rank-deficient Jacobian shows here
+        ctx.id.cntl[2] = -1e-12  # null-pivot threshold 1e-12 relative to the matrix norm
         ctx.id.cntl[0] = pivtol
         ctx.run(job=1)
         est = dict(entries=ctx.id.infog[2], front=ctx.id.infog[4])
@@ -57,7 +67,7 @@ def factor(n, r, c, v, ordering, scaling, pivtol):
             pass  # the status is in INFOG(1)
         g = ctx.id.infog
         return dict(status=g[0], est_entries=est["entries"], entries=g[8], est_front=est["front"], front=g[10],
-                    delayed=g[12], negative=g[11], seconds=time.perf_counter() - t0)
+                    delayed=g[12], negative=g[11], null=g[27], seconds=time.perf_counter() - t0)
     finally:
         ctx.destroy()
 
@@ -69,7 +79,14 @@ def main(argv=None):
     ap.add_argument("--start", default=None, help="a saved Solution to start from (default: the rigid motion)")
     ap.add_argument("--scaling", type=int, nargs="+", default=[77, 8], help="MUMPS ICNTL(8) values to compare")
     ap.add_argument("--ordering", type=int, default=4, help="MUMPS ICNTL(7) (4 = PORD, the library's choice)")
-    ap.add_argument("--pivtol", type=float, default=0.1, help="CNTL(1) (the library's mumps_pivtol)")
+    ap.add_argument("--pivtol", type=float, nargs="+", default=[0.1],
+                    help="CNTL(1) values to compare (the library's mumps_pivtol: 0.1, 0.01 with scaling 8)")
+    ap.add_argument("--elements-per-arm", type=int, default=1)
+    ap.add_argument("--permuting", type=int, nargs="+", default=[7],
+                    help="MUMPS ICNTL(6) values to compare (Ipopt's mumps_permuting_scaling, default 7)")
+    ap.add_argument("--max-gradient", type=float, nargs="+", default=[100.0],
+                    help="Jacobian rows scaled as Ipopt's gradient-based scaling with nlp_scaling_max_gradient = G "
+                         "(Ipopt's default 100); 0: unscaled")
     args = ap.parse_args(argv)
 
     from pyomo.contrib.pynumero.interfaces.pyomo_nlp import PyomoNLP
@@ -79,21 +96,25 @@ def main(argv=None):
     from pyomo_ancf.solution import Solution
     from pyomo_ancf.transcription import Collocation
 
-    scara = flexible_scara(elements_per_arm=1)
+    scara = flexible_scara(elements_per_arm=args.elements_per_arm)
     problem = time_optimal_problem(scara, control=args.control)
     start = Solution.load(args.start) if args.start else RigidMotion(final=ELBOW_RIGHT, tf=5.0)
     model = Collocation(nfe=args.nfe, ncp=3).transcribe(problem, start)
-    n, m, r, c, v = lsm_matrix(PyomoNLP(model.model))
-    print(f"flexible SCARA, {args.control} control, nfe {args.nfe}: matrix {n} x {n}, {m} rows, {v.size} entries "
-          f"(lower triangle); ordering ICNTL(7) = {args.ordering}, pivtol {args.pivtol}")
-    print(f"{'ICNTL(8)':>8} {'status':>6} {'entries est.':>12} {'actual':>10} {'ratio':>6} {'front est.':>10} "
-          f"{'actual':>7} {'delayed':>8} {'negative':>8} {'inertia':>8} {'seconds':>8}")
-    for scaling in args.scaling:
-        f = factor(n, r, c, v, args.ordering, scaling, args.pivtol)
+    nlp = PyomoNLP(model.model)
+    print(f"flexible SCARA, {args.elements_per_arm} element(s) per arm, {args.control} control, nfe {args.nfe}: "
+          f"{nlp.n_primals()} unknowns, {nlp.n_constraints()} rows; ordering ICNTL(7) = {args.ordering}")
+    print(f"{'max grad':>8} {'ICNTL(6)':>8} {'ICNTL(8)':>8} {'pivtol':>6} {'status':>6} {'entries est.':>12} "
+          f"{'actual':>10} {'ratio':>6} "
+          f"{'front est.':>10} {'actual':>7} {'delayed':>8} {'negative':>8} {'null':>5} {'inertia':>8} {'seconds':>8}")
+    runs = [(g, s, p, q) for g in args.max_gradient for q in args.permuting for s in args.scaling for p in args.pivtol]
+    for g, scaling, pivtol, permuting in runs:
+        n, m, r, c, v = lsm_matrix(nlp, g or None)
+        f = factor(n, r, c, v, args.ordering, scaling, pivtol, permuting)
         inertia = "right" if f["status"] == 0 and f["negative"] == m else ("-" if f["status"] else "wrong")
-        print(f"{scaling:>8} {f['status']:>6} {f['est_entries']:>12} {f['entries']:>10} "
+        print(f"{g:>8g} {permuting:>8} {scaling:>8} {pivtol:>6g} {f['status']:>6} {f['est_entries']:>12} "
+              f"{f['entries']:>10} "
               f"{f['entries'] / max(f['est_entries'], 1):>6.2f} {f['est_front']:>10} {f['front']:>7} {f['delayed']:>8} "
-              f"{f['negative']:>8} {inertia:>8} {f['seconds']:>8.1f}", flush=True)
+              f"{f['negative']:>8} {f['null']:>5} {inertia:>8} {f['seconds']:>8.1f}", flush=True)
 
 
 if __name__ == "__main__":

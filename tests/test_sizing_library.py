@@ -137,3 +137,30 @@ def test_resolved_settings_pick_their_scheme_and_keep_unset_fields():
     changed = base.replace(elements_per_arm=8, margin=None)
     assert changed.elements_per_arm == 8 and changed.margin == base.margin
     assert changed.as_dict()["elements_per_arm"] == 8
+
+
+@pytest.mark.slow
+def test_solve_resolved_builds_starts_and_reports_a_small_resolved_problem(require_ipopt):
+    """The library's resolved recipe on a coarse configuration: fully-stressed start, control stage, sizing."""
+    from pyomo_ancf.models.sizing import ResolvedResult, ResolvedSizing, fully_stressed_heights, solve_resolved
+
+    settings = ResolvedSizing(elements_per_arm=2, dt=0.01, macro=10, points=3, h_max=0.05, control_stage_iter=3,
+                              fully_stressed_passes=1)
+    nodes = np.zeros((2, 4))
+    lines = []
+    res = solve_resolved(nodes, np.full(4, 0.02), settings, k=4, max_iter=2, tol=1e-6, log=lines.append)
+    assert isinstance(res, ResolvedResult)
+    sol, nlp = res.solution, res.nlp
+    # one KS row per element (2 arms x 2 elements) at each of the macro + 1 instants, and the 4 TCP rows
+    assert nlp.nc == 4 + (settings.macro + 1) * 4 and nlp.nz == 4 + 2 * 4
+    assert sol.info["resolved_settings"] == settings.as_dict()
+    stage = sol.info["control_stage"]
+    assert stage["iterations"] <= 3 and len(stage["node_values"]) == 2
+    # the start heights are one fully-stressed pass from 20 mm at the zero controls
+    expected = fully_stressed_heights(nlp, res.case.stress, nodes, np.full(4, 0.02), (0.002, 0.05), passes=1)
+    np.testing.assert_allclose(sol.info["start_heights"], expected, rtol=1e-12)
+    # two iterations cannot reach the optimum, and the result says so
+    assert sol.status != "optimal" and sol.iterations == 2
+    assert any("fully-stressed start heights" in line for line in lines)
+    # the stress is limited with the margin: sigma_max / (1 + margin)
+    assert res.case.stress.sigma_max == pytest.approx(1.1e7 / (1 + settings.margin))
