@@ -12,6 +12,7 @@ from pyomo_ancf.discrete import (
     TimeGrid,
     Trapezoidal,
 )
+from pyomo_ancf.gradients import Auto
 from pyomo_ancf.models.oscillator import sensitivity_problem
 from pyomo_ancf.models.spring_pendulum import L_MAX, energy_optimal_problem, spring_length
 from pyomo_ancf.problem import ProblemError
@@ -125,7 +126,13 @@ def test_warm_start_from_a_solution_converges_at_once(quick_pendulum):
         pb, initial_guess=sols["adjoint"], options=IpoptOptions(tol=1e-8)
     )
     assert again.status == "optimal"
-    assert again.info["gradient"] == "forward"  # 12 variables against 6 + 51/2 adjoint rows
+    # the timed rule keeps the sweep that was faster here (which one depends on the machine's load)
+    times = again.info["auto_times"]
+    assert again.info["gradient"] == min(times, key=times.get)
+    # the count rule: 12 variables (forward columns) against 6 + 51/2 adjoint rows
+    work = again.info["auto_work"]
+    assert work["forward"] <= work["adjoint"]
+    assert Auto("count").choose_by_count(work["forward"], work["adjoint"]).name == "forward"
     assert again.iterations < sols["adjoint"].iterations
     assert abs(again.objective - sols["adjoint"].objective) < 1e-7 * again.objective
 
