@@ -10,7 +10,10 @@ No dependency on the rest of the package: the control parameterizations
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 __all__ = ["spline_conditions", "spline_local_form", "spline_matrix"]
 
@@ -40,12 +43,6 @@ def spline_conditions(k: int):
     return h, A, B
 
 
-def _spline_system(k: int):
-    """Moments form of the clamped spline: second derivatives ``M = S @ u_hat``."""
-    h, A, B = spline_conditions(k)
-    return h, np.linalg.solve(A, B)
-
-
 def spline_local_form(tau, k: int):
     """See :meth:`pyomo_ancf.controls.CubicSpline.local_form`."""
     if k < 2:
@@ -61,11 +58,17 @@ def spline_local_form(tau, k: int):
     return seg, wy, wm, A, B * (h**2 / 6.0)
 
 
-_CACHE: dict[int, tuple[float, np.ndarray]] = {}
+@functools.lru_cache(maxsize=None)
+def _clamped_spline(k: int) -> CubicSpline:
+    """scipy's clamped cubic spline through the unit vectors at ``k`` equidistant nodes."""
+    return CubicSpline(np.linspace(0.0, 1.0, k), np.eye(k), bc_type="clamped")
 
 
 def spline_matrix(tau, k: int, derivative: int = 0) -> np.ndarray:
     """Weights ``c(tau)`` of the clamped cubic spline through ``k`` nodes on ``[0, 1]``.
+
+    Column ``i`` is the spline through the ``i``-th unit vector (scipy's
+    ``CubicSpline(..., bc_type="clamped")``, built once per ``k``).
 
     Parameters
     ----------
@@ -84,27 +87,5 @@ def spline_matrix(tau, k: int, derivative: int = 0) -> np.ndarray:
         raise ValueError(f"k must be >= 2, got {k}")
     if derivative not in (0, 1, 2):
         raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
-    if k not in _CACHE:
-        _CACHE[k] = _spline_system(k)
-    h, S = _CACHE[k]
     tau = np.clip(np.atleast_1d(np.asarray(tau, dtype=float)), 0.0, 1.0)
-    seg = np.minimum((tau / h).astype(int), k - 2)
-    a = tau - seg * h  # distance from the left node
-    b = h - a  # distance to the right node
-    N = tau.size
-    C = np.zeros((N, k))
-    rows = np.arange(N)
-    # s(t) = M_i b^3/(6h) + M_{i+1} a^3/(6h) + (y_i - M_i h^2/6) b/h + (y_{i+1} - M_{i+1} h^2/6) a/h
-    if derivative == 0:
-        wMi, wMj = b**3 / (6 * h) - h * b / 6, a**3 / (6 * h) - h * a / 6
-        wyi, wyj = b / h, a / h
-    elif derivative == 1:
-        wMi, wMj = -(b**2) / (2 * h) + h / 6, a**2 / (2 * h) - h / 6
-        wyi, wyj = -np.ones_like(a) / h, np.ones_like(a) / h
-    else:
-        wMi, wMj = b / h, a / h
-        wyi, wyj = np.zeros_like(a), np.zeros_like(a)
-    C[rows, seg] += wyi
-    C[rows, seg + 1] += wyj
-    C += wMi[:, None] * S[seg] + wMj[:, None] * S[seg + 1]
-    return C
+    return _clamped_spline(k)(tau, derivative)

@@ -1,8 +1,8 @@
 """Hand-written pieces beside the library routines that could replace them (issue #11, item 5).
 
-Each test shows whether the library gives the same numbers; docs/api notes which were
-replaced.  ``kron_identity2`` is now ``sympy.kronecker_product``; the others stay (see
-the notes in each test).
+Each test shows whether the library gives the same numbers.  ``kron_identity2`` is now
+``sympy.kronecker_product`` and ``spline_matrix`` scipy's clamped ``CubicSpline`` (its old
+moment form is kept here as the reference); the others: see the notes in each test.
 """
 
 import numpy as np
@@ -12,20 +12,51 @@ import sympy as sp
 
 from pyomo_ancf.ancf.building_blocks import kron_identity2
 from pyomo_ancf.dense_output import CubicHermite
-from pyomo_ancf.spline import spline_matrix
+from pyomo_ancf.spline import spline_conditions, spline_matrix
 from pyomo_ancf.sympy_bridge import unique_name
 
 
-@pytest.mark.parametrize("k", [2, 3, 5, 10, 20, 50])
+def _reference_spline_matrix(tau, k, derivative):
+    """The hand-written moment form that spline_matrix was before scipy's CubicSpline."""
+    h, A, B = spline_conditions(k)
+    S = np.linalg.solve(A, B)  # second derivatives M = S @ u_hat
+    tau = np.clip(np.atleast_1d(np.asarray(tau, dtype=float)), 0.0, 1.0)
+    seg = np.minimum((tau / h).astype(int), k - 2)
+    a = tau - seg * h
+    b = h - a
+    one = np.ones_like(a)
+    wMi, wMj, wyi, wyj = {
+        0: (b**3 / (6 * h) - h * b / 6, a**3 / (6 * h) - h * a / 6, b / h, a / h),
+        1: (-(b**2) / (2 * h) + h / 6, a**2 / (2 * h) - h / 6, -one / h, one / h),
+        2: (b / h, a / h, 0 * one, 0 * one),
+    }[derivative]
+    rows = np.arange(tau.size)
+    C = wMi[:, None] * S[seg] + wMj[:, None] * S[seg + 1]
+    C[rows, seg] += wyi
+    C[rows, seg + 1] += wyj
+    return C
+
+
+@pytest.mark.parametrize("k", range(2, 22))
 def test_spline_matrix_is_scipys_clamped_cubic_spline(k):
-    # kept: the same spline, but scipy's is 3-6x slower to build and evaluate here
+    # replaced: spline_matrix is scipy's CubicSpline (cached per k); same numbers as before
     nodes = np.linspace(0.0, 1.0, k)
-    tau = np.concatenate([np.linspace(0.0, 1.0, 1001), nodes])
+    tau = np.concatenate([[-0.5, -1e-9, 0.0, 1.0, 1.0 + 1e-9, 2.0], np.linspace(0.0, 1.0, 1001), nodes])
     ref = si.CubicSpline(nodes, np.eye(k), bc_type="clamped")
     for d in (0, 1, 2):
-        expected = ref(tau, d)
-        scale = max(1.0, float(np.abs(expected).max()))
-        assert np.abs(spline_matrix(tau, k, d) - expected).max() <= 1e-13 * scale
+        got, old = spline_matrix(tau, k, d), _reference_spline_matrix(tau, k, d)
+        assert got.shape == old.shape == (tau.size, k)
+        scale = max(1.0, float(np.abs(old).max()))  # the second derivative is of order 1/h^2 = (k-1)^2
+        np.testing.assert_allclose(got, ref(np.clip(tau, 0.0, 1.0), d), rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(got, old, rtol=0, atol=1e-12 * scale)
+    assert spline_matrix(0.3, k).shape == (1, k)
+
+
+def test_spline_matrix_errors():
+    with pytest.raises(ValueError, match="k must be >= 2"):
+        spline_matrix([0.5], 1)
+    with pytest.raises(ValueError, match="derivative must be 0, 1 or 2"):
+        spline_matrix([0.5], 4, 3)
 
 
 def test_cubic_hermite_is_scipys_cubic_hermite_spline():
