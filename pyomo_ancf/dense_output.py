@@ -9,30 +9,25 @@ for :class:`~pyomo_ancf.simulation.RK4`) into one function of ``tau``.
 from __future__ import annotations
 
 import numpy as np
+from scipy.interpolate import CubicHermiteSpline
 
 __all__ = ["CubicHermite", "PiecewiseDense"]
 
 
 class CubicHermite:
-    """Cubic Hermite interpolant through step values ``y`` and slopes ``dy``."""
+    """Cubic Hermite interpolant through step values ``y`` and slopes ``dy`` (scipy's ``CubicHermiteSpline``).
+
+    ``t`` may come in either order; ``self(tau)`` returns shape ``(ny, N)`` like scipy's
+    ``OdeSolution`` (also for a scalar ``tau``), extrapolating with the end pieces.
+    """
 
     def __init__(self, t, y, dy):
         order = np.argsort(t)
         self.t, self.y, self.dy = t[order], y[order], dy[order]
+        self._spline = CubicHermiteSpline(self.t, self.y, self.dy, axis=0)
 
     def __call__(self, tau):
-        tau = np.atleast_1d(np.asarray(tau, dtype=float))
-        t = self.t
-        i = np.clip(np.searchsorted(t, tau, side="right") - 1, 0, t.size - 2)
-        h = t[i + 1] - t[i]
-        s = ((tau - t[i]) / h)[:, None]
-        h = h[:, None]
-        h00 = 2 * s**3 - 3 * s**2 + 1
-        h10 = s**3 - 2 * s**2 + s
-        h01 = -2 * s**3 + 3 * s**2
-        h11 = s**3 - s**2
-        out = h00 * self.y[i] + h10 * h * self.dy[i] + h01 * self.y[i + 1] + h11 * h * self.dy[i + 1]
-        return out.T  # (ny, N) like scipy's OdeSolution
+        return self._spline(np.atleast_1d(np.asarray(tau, dtype=float))).T
 
 
 class PiecewiseDense:

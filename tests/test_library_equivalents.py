@@ -59,17 +59,46 @@ def test_spline_matrix_errors():
         spline_matrix([0.5], 4, 3)
 
 
-def test_cubic_hermite_is_scipys_cubic_hermite_spline():
-    # kept: equal to round-off, but not bit for bit, and twice as slow for the few points
-    # per call that the adjoint sweep evaluates
+def _reference_cubic_hermite(t, y, dy, tau, derivative=0):
+    """The hand-written Hermite basis that CubicHermite was before scipy's CubicHermiteSpline.
+
+    ``derivative=1``: the same basis differentiated by hand (``d/dtau = (1/h) d/ds``).
+    """
+    order = np.argsort(t)
+    t, y, dy = t[order], y[order], dy[order]
+    tau = np.atleast_1d(np.asarray(tau, dtype=float))
+    i = np.clip(np.searchsorted(t, tau, side="right") - 1, 0, t.size - 2)
+    h = (t[i + 1] - t[i])[:, None]
+    s = (tau[:, None] - t[i][:, None]) / h
+    if derivative == 0:
+        h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+        h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    else:
+        h00, h10 = (6 * s**2 - 6 * s) / h, (3 * s**2 - 4 * s + 1) / h
+        h01, h11 = (-6 * s**2 + 6 * s) / h, (3 * s**2 - 2 * s) / h
+    return (h00 * y[i] + h10 * h * dy[i] + h01 * y[i + 1] + h11 * h * dy[i + 1]).T
+
+
+@pytest.mark.parametrize("backward", [False, True])
+def test_cubic_hermite_is_scipys_cubic_hermite_spline(backward):
+    # replaced: CubicHermite is scipy's CubicHermiteSpline inside; same values as before
     rng = np.random.default_rng(0)
     t = np.linspace(0.2, 0.5, 40)
     y, dy = rng.normal(size=(40, 6)), rng.normal(size=(40, 6))
-    tau = np.linspace(0.2, 0.5, 2001)
+    if backward:  # a segment integrated from its right end
+        t, y, dy = t[::-1], y[::-1], dy[::-1]
+    tau = np.concatenate([np.linspace(0.2, 0.5, 2001), t, [0.19, 0.51]])  # nodes and a little outside
     ours = CubicHermite(t, y, dy)(tau)
-    ref = si.CubicHermiteSpline(t, y, dy, axis=0)(tau).T
-    assert ours.shape == ref.shape == (6, tau.size)
-    assert np.abs(ours - ref).max() <= 1e-13
+    assert ours.shape == (6, tau.size)
+    np.testing.assert_allclose(ours, _reference_cubic_hermite(t, y, dy, tau), rtol=0, atol=1e-12)
+    o = np.argsort(t)
+    np.testing.assert_allclose(ours, si.CubicHermiteSpline(t[o], y[o], dy[o], axis=0)(tau).T, rtol=0, atol=1e-12)
+    assert CubicHermite(t, y, dy)(0.3).shape == (6, 1)
+    # the slopes: dy at the nodes, and the old basis differentiated by hand in between
+    spline = CubicHermite(t, y, dy)._spline
+    np.testing.assert_allclose(spline(t, 1), dy, rtol=0, atol=1e-12)
+    slopes = _reference_cubic_hermite(t, y, dy, tau, derivative=1)
+    np.testing.assert_allclose(spline(tau, 1).T, slopes, rtol=0, atol=1e-12 * max(1.0, np.abs(slopes).max()))
 
 
 def test_kron_identity2_is_sympys_kronecker_product():
