@@ -55,10 +55,20 @@ def to_numpy_function(args, expr):
 
 
 def unique_name(block, base: str) -> str:
-    """A component name on ``block`` starting with ``base`` that is not taken yet."""
-    if block.component(base) is None:
+    """A component name on ``block`` starting with ``base`` that is not taken yet: ``base``, ``base_1``, ...
+
+    Pyomo's ``pyomo.common.modeling.unique_component_name`` makes the same check (no
+    component and no attribute of that name) but appends random digits on a collision;
+    this one counts up, so a model's names (in ``pprint``, solver labels and logs) are the
+    same on every run.
+    """
+
+    def free(name):
+        return block.component(name) is None and not hasattr(block, name)
+
+    if free(base):
         return base
     i = 1
-    while block.component(f"{base}_{i}") is not None:
+    while not free(f"{base}_{i}"):
         i += 1
     return f"{base}_{i}"

@@ -114,7 +114,8 @@ def test_kron_identity2_is_sympys_kronecker_product():
 
 
 def test_unique_name_beside_pyomos_unique_component_name():
-    # kept: Pyomo's appends random digits to a taken name; ours is deterministic (ode, ode_1, ...)
+    # kept: Pyomo's appends random digits to a taken name; ours is deterministic (ode, ode_1, ...).
+    # Both skip a reserved attribute of the block, which add_component would refuse.
     import pyomo.environ as pyo
     from pyomo.common.modeling import unique_component_name
 
@@ -125,3 +126,5 @@ def test_unique_name_beside_pyomos_unique_component_name():
     assert unique_name(m, "ode") == "ode_2"
     other = unique_component_name(m, "ode")
     assert other.startswith("ode_") and m.component(other) is None
+    assert unique_name(m, "name") == "name_1" and unique_component_name(m, "name").startswith("name_")
+    m.add_component(unique_name(m, "name"), pyo.Var())
