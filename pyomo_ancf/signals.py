@@ -22,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-from pyomo_ancf.spline import spline_matrix
+from pyomo_ancf.spline import clamped_spline, spline_matrix
 
 __all__ = [
     "Signal",
@@ -88,8 +88,8 @@ class SplineSignal(Signal):
     Notes
     -----
     ``c(tau)`` is a cubic polynomial on each of the ``k - 1`` intervals; its
-    coefficients are tabulated once from :func:`pyomo_ancf.spline.spline_matrix`
-    so that evaluating ``u`` and ``c`` inside the integrator costs a Horner step.
+    coefficients are tabulated once from :func:`pyomo_ancf.spline.clamped_spline`
+    (scipy's ``CubicSpline``) so that evaluating ``u`` and ``c`` inside the integrator costs a Horner step.
     """
 
     _TABLES: dict = {}
@@ -108,14 +108,8 @@ class SplineSignal(Signal):
     @classmethod
     def _table(cls, k):
         if k not in cls._TABLES:
-            h = 1.0 / (k - 1)
-            left = np.linspace(0.0, 1.0, k)[:-1]
-            c0 = spline_matrix(left, k, 0)
-            c1 = spline_matrix(left, k, 1)
-            c2 = spline_matrix(left, k, 2)
-            c2r = spline_matrix(np.linspace(0.0, 1.0, k)[1:], k, 2)  # C2 continuity: same from both sides
-            c3 = (c2r - c2) / h
-            cls._TABLES[k] = np.stack([c0, c1, c2 / 2.0, c3 / 6.0], axis=1)
+            # scipy's coefficients (highest power first) as (segment, power 0..3, node)
+            cls._TABLES[k] = np.ascontiguousarray(np.moveaxis(clamped_spline(k).c[::-1], 0, 1))
         return cls._TABLES[k]
 
     def _local(self, tau, seg):

@@ -15,7 +15,7 @@ import functools
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-__all__ = ["spline_conditions", "spline_local_form", "spline_matrix"]
+__all__ = ["clamped_spline", "spline_conditions", "spline_local_form", "spline_matrix"]
 
 
 def spline_conditions(k: int):
@@ -59,8 +59,12 @@ def spline_local_form(tau, k: int):
 
 
 @functools.lru_cache(maxsize=None)
-def _clamped_spline(k: int) -> CubicSpline:
-    """scipy's clamped cubic spline through the unit vectors at ``k`` equidistant nodes."""
+def clamped_spline(k: int) -> CubicSpline:
+    """scipy's clamped cubic spline through the unit vectors at ``k`` equidistant nodes (one per ``k``).
+
+    Its column ``i`` is the weight of node value ``i``; ``.c`` (shape ``(4, k - 1, k)``,
+    highest power first) holds each segment's polynomial in the distance from its left node.
+    """
     return CubicSpline(np.linspace(0.0, 1.0, k), np.eye(k), bc_type="clamped")
 
 
@@ -88,4 +92,4 @@ def spline_matrix(tau, k: int, derivative: int = 0) -> np.ndarray:
     if derivative not in (0, 1, 2):
         raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
     tau = np.clip(np.atleast_1d(np.asarray(tau, dtype=float)), 0.0, 1.0)
-    return _clamped_spline(k)(tau, derivative)
+    return clamped_spline(k)(tau, derivative)

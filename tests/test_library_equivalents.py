@@ -12,6 +12,7 @@ import sympy as sp
 
 from pyomo_ancf.ancf.building_blocks import kron_identity2
 from pyomo_ancf.dense_output import CubicHermite
+from pyomo_ancf.signals import SplineSignal
 from pyomo_ancf.spline import spline_conditions, spline_matrix
 from pyomo_ancf.sympy_bridge import unique_name
 
@@ -57,6 +58,38 @@ def test_spline_matrix_errors():
         spline_matrix([0.5], 1)
     with pytest.raises(ValueError, match="derivative must be 0, 1 or 2"):
         spline_matrix([0.5], 4, 3)
+
+
+@pytest.mark.parametrize("k", range(2, 22))
+def test_spline_signal_table_is_scipys_coefficients(k):
+    # replaced: SplineSignal's Horner table is CubicSpline.c; the old one came from
+    # spline_matrix at the left nodes (c3 from the jump of c'' over each segment)
+    h = 1.0 / (k - 1)
+    left, right = np.linspace(0.0, 1.0, k)[:-1], np.linspace(0.0, 1.0, k)[1:]
+    c0, c1, c2 = (_reference_spline_matrix(left, k, d) for d in (0, 1, 2))
+    c3 = (_reference_spline_matrix(right, k, 2) - c2) / h
+    old = np.stack([c0, c1, c2 / 2.0, c3 / 6.0], axis=1)
+    new = SplineSignal._table(k)
+    assert new.shape == old.shape == (k - 1, 4, k)
+    np.testing.assert_allclose(new, old, rtol=0, atol=1e-12 * max(1.0, float(np.abs(old).max())))
+    nodes = np.random.default_rng(k).normal(size=(2, k))
+    sig = SplineSignal(nodes)
+    tau = np.linspace(0.0, 1.0, 301)
+    horner = np.array([sig.value(t) for t in tau])
+    np.testing.assert_allclose(horner, _reference_spline_matrix(tau, k, 0) @ nodes.T, rtol=0, atol=1e-12)
+
+
+def test_spline_signal_crossings_beside_ppoly_solve():
+    # kept: PPoly.solve finds the same crossings at generic levels (to round-off), but at a
+    # level that a node value or a touch attains (each clamped end is one: u' = 0 there) the
+    # two give different near-node roots, and those would change the penalty's break times
+    rng = np.random.default_rng(1)
+    for k in range(2, 15):
+        sig = SplineSignal(rng.normal(size=(1, k)))
+        pp = si.PPoly(np.moveaxis(sig._ucoef[:, ::-1, 0], 0, 1), sig.breakpoints)
+        for level in rng.normal(size=8):
+            roots = pp.solve(level, discontinuity=False, extrapolate=False)
+            np.testing.assert_allclose(sig.crossings(0, level), roots, rtol=0, atol=1e-12)
 
 
 def _reference_cubic_hermite(t, y, dy, tau, derivative=0):
