@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pyomo_ancf import plots
 from pyomo_ancf.case_study import format_table, int_at_least, output_directory, positive_float, say, write_summary
 from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler, FiniteDifference, gradient_mode
 from pyomo_ancf.models.spring_pendulum import (
@@ -42,7 +43,7 @@ from pyomo_ancf.models.spring_pendulum import (
     energy_optimal_problem,
     spring_length,
 )
-from pyomo_ancf.plots import _plt, _save, plot_controls
+from pyomo_ancf.plots import plot_controls
 from pyomo_ancf.solver import IpoptOptions
 
 
@@ -111,7 +112,7 @@ def collocation_run(k, nfe, options, guess=None, log=say):
 
 
 def plot_path3(sols, labels, path):
-    plt = _plt()
+    plt = plots.pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(12, 4))
     for s, lab in zip(sols, labels):
         q = s.states[:, :3]
@@ -129,11 +130,11 @@ def plot_path3(sols, labels, path):
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle("path of the mass (dashed: the sphere |q| = l_max)")
-    return _save(fig, path)
+    return plots.save_figure(fig, path)
 
 
 def plot_length(sols, labels, path):
-    plt = _plt()
+    plt = plots.pyplot()
     fig, ax = plt.subplots(figsize=(7, 3))
     for s, lab in zip(sols, labels):
         ax.plot(s.t, spring_length(s.states) / L_MAX, label=lab)
@@ -142,7 +143,7 @@ def plot_length(sols, labels, path):
     ax.set_ylabel("|q| / l_max")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return plots.save_figure(fig, path)
 
 
 def main(argv=None) -> int:

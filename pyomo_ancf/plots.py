@@ -8,7 +8,8 @@ from typing import Optional
 import numpy as np
 
 
-def _plt():
+def pyplot():
+    """``matplotlib.pyplot``, imported on first use with the non-interactive Agg backend unless one is set."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -24,11 +25,16 @@ def _write(fig, path, bbox_inches):
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     fig.savefig(tmp, dpi=120, bbox_inches=bbox_inches)
     tmp.replace(path)
-    _plt().close(fig)
+    pyplot().close(fig)
     return path
 
 
-def _save(fig, path):
+def save_figure(fig, path):
+    """Save ``fig`` as a PNG at ``path`` (tight bounding box, written atomically), close it, return the path.
+
+    The plotting functions call it through this module (``plots.save_figure``), so one
+    patch of that attribute sees every figure they save this way.
+    """
     return _write(fig, path, bbox_inches="tight")
 
 
@@ -59,7 +65,7 @@ def plot_controls(solutions, path, u_lower=None, u_upper=None, labels=None, titl
     Path
         The file written.
     """
-    plt = _plt()
+    plt = pyplot()
     sols = solutions if isinstance(solutions, (list, tuple)) else [solutions]
     labels = labels or [s.method or s.control for s in sols]
     m = sols[0].controls.shape[1]
@@ -93,12 +99,12 @@ def plot_controls(solutions, path, u_lower=None, u_upper=None, labels=None, titl
     axes[0, 0].legend(fontsize=8)
     if title:
         axes[0, 0].set_title(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_path(paths, path, target=None, labels=None, title="TCP path", base=(0.0, 0.0)):
     """Planar paths ``(N, 2)`` of a point (the TCP), with the target marked."""
-    plt = _plt()
+    plt = pyplot()
     paths = paths if isinstance(paths, (list, tuple)) else [paths]
     labels = labels or [None] * len(paths)
     fig, ax = plt.subplots(figsize=(5, 5))
@@ -115,7 +121,7 @@ def plot_path(paths, path, target=None, labels=None, title="TCP path", base=(0.0
     if any(labels):
         ax.legend(fontsize=8)
     ax.set_title(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_snapshots(frames, path, target=None, title="Motion snapshots", times=None):
@@ -128,7 +134,7 @@ def plot_snapshots(frames, path, target=None, title="Motion snapshots", times=No
         ``FlexibleMultibodySystem.centerlines``).
     times : list of float, optional; labels [s]
     """
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 6))
     cmap = plt.get_cmap("viridis")
     for i, frame in enumerate(frames):
@@ -147,7 +153,7 @@ def plot_snapshots(frames, path, target=None, title="Motion snapshots", times=No
     ax.set_title(title)
     if times is not None:
         ax.legend(fontsize=7, loc="best")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def animate_frames(frames, path, target=None, fps=20, times=None, speed=1.0):
@@ -182,7 +188,7 @@ def animate_frames(frames, path, target=None, fps=20, times=None, speed=1.0):
     shorter than 20 ms are stretched to 20 ms (browsers show shorter ones for
     100 ms), so give at most 50 frames per second of motion.
     """
-    plt = _plt()
+    plt = pyplot()
     from PIL import Image
 
     if not (np.isfinite(speed) and speed > 0):
@@ -276,7 +282,7 @@ def plot_verification(report, path, title: Optional[str] = None) -> Path:
     Path
         The file written.
     """
-    _plt()
+    pyplot()
     fig = verification_figure(report, title)
     fig.tight_layout()
     return _write(fig, path, bbox_inches=None)
@@ -371,7 +377,7 @@ def plot_sizing(out, scara, sol1, sol2, sigma_max: float, target=(1.0, 1.0), u_m
     dict
         Figure name -> file path (str).
     """
-    plt = _plt()
+    plt = pyplot()
     out = Path(out)
     files = {}
     files["controls"] = str(
@@ -407,7 +413,7 @@ def plot_sizing(out, scara, sol1, sol2, sigma_max: float, target=(1.0, 1.0), u_m
     ax[2].set_xlabel("t [s]")
     ax[2].legend(fontsize=7)
     ax[0].set_title("TCP and marker stress, sized robot (cf. Fig. 9)")
-    files["tcp"] = str(_save(fig, out / "tcp.png"))
+    files["tcp"] = str(save_figure(fig, out / "tcp.png"))
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     h0, h = np.asarray(sol1.xi, dtype=float), np.asarray(xi, dtype=float)
@@ -426,7 +432,7 @@ def plot_sizing(out, scara, sol1, sol2, sigma_max: float, target=(1.0, 1.0), u_m
     ax[1].set_xlabel("arc length from the shoulder [m]")
     ax[1].set_ylabel("height [mm]")
     ax[1].set_title("final sizing (blue) vs initial (orange) (cf. Fig. 10)")
-    files["sizing"] = str(_save(fig, out / "sizing.png"))
+    files["sizing"] = str(save_figure(fig, out / "sizing.png"))
 
     picks = np.linspace(0, X.shape[0] - 1, 9).astype(int)
     frames = [scara.system.centerlines(X[i], 11) for i in picks]
@@ -458,7 +464,7 @@ def plot_sizing_stress(out, entries, sigma_max: float, h_initial: float = 0.02, 
     """
     from pyomo_ancf.outputs import ResolvedStress
 
-    plt = _plt()
+    plt = pyplot()
     out = Path(out)
     files = {}
     fig, ax = plt.subplots(len(entries), 2, figsize=(12, 3.6 * len(entries)), squeeze=False)
@@ -507,5 +513,5 @@ def plot_sizing_stress(out, entries, sigma_max: float, h_initial: float = 0.02, 
     ax.set_ylabel("height [mm]")
     ax.set_title("final heights")
     ax.legend(fontsize=7)
-    files["heights"] = str(_save(fig, out / "heights.png"))
+    files["heights"] = str(save_figure(fig, out / "heights.png"))
     return files

@@ -14,15 +14,15 @@ from pyomo_ancf.models.rigid_scara import time_optimal_problem
 
 
 def _captured(monkeypatch):
-    """Record the y labels of every figure plots._save writes (the last one at [-1])."""
+    """Record the y labels of every figure plots.save_figure writes (the last one at [-1])."""
     labels = []
-    real = plots._save
+    real = plots.save_figure
 
     def keep(fig, path):
         labels.append([ax.get_ylabel() for ax in fig.axes])
         return real(fig, path)
 
-    monkeypatch.setattr(plots, "_save", keep)
+    monkeypatch.setattr(plots, "save_figure", keep)
     return labels
 
 
