@@ -12,6 +12,7 @@ import sympy as sp
 
 from pyomo_ancf.ancf.building_blocks import kron_identity2
 from pyomo_ancf.dense_output import CubicHermite
+from pyomo_ancf.models.rigid_scara import RigidScaraParameters, _derive_rigid_scara
 from pyomo_ancf.signals import SplineSignal
 from pyomo_ancf.spline import spline_conditions, spline_matrix
 from pyomo_ancf.sympy_bridge import unique_name
@@ -132,6 +133,52 @@ def test_cubic_hermite_is_scipys_cubic_hermite_spline(backward):
     np.testing.assert_allclose(spline(t, 1), dy, rtol=0, atol=1e-12)
     slopes = _reference_cubic_hermite(t, y, dy, tau, derivative=1)
     np.testing.assert_allclose(spline(tau, 1).T, slopes, rtol=0, atol=1e-12 * max(1.0, np.abs(slopes).max()))
+
+
+def _reference_rigid_scara(params):
+    """The hand-written Lagrange equations that rigid_scara derived before LagrangesMethod."""
+    phi1, phi2, w1, w2 = sp.symbols("phi1 phi2 omega1 omega2")
+    u1, u2 = sp.symbols("u1 u2")
+    t = sp.Symbol("t")
+    p1, p2 = sp.Function("p1")(t), sp.Function("p2")(t)
+    m1, m2, m3, l1, l2 = (sp.nsimplify(v) for v in (params.m1, params.m2, params.m3, params.l1, params.l2))
+
+    def e(a):
+        return sp.Matrix([sp.cos(a), sp.sin(a)])
+
+    def v(r):
+        return r.diff(t)
+
+    c1, c2, tcp = l1 / 2 * e(p1), l1 * e(p1) + l2 / 2 * e(p2), l1 * e(p1) + l2 * e(p2)
+    J1, J2 = m1 * l1**2 / 12, m2 * l2**2 / 12
+    T = (m1 * v(c1).dot(v(c1)) + J1 * p1.diff(t) ** 2 + m2 * v(c2).dot(v(c2)) + J2 * p2.diff(t) ** 2
+         + m3 * v(tcp).dot(v(tcp))) / 2
+    q, qd, Q = [p1, p2], [p1.diff(t), p2.diff(t)], [u1 - u2, u2]
+    eqs = [sp.diff(T.diff(qd[i]), t) - T.diff(q[i]) - Q[i] for i in range(2)]
+    acc = [p1.diff(t, 2), p2.diff(t, 2)]
+    M = sp.Matrix(2, 2, lambda i, j: sp.expand(eqs[i]).coeff(acc[j]))
+    rest = sp.Matrix([sp.expand(eqs[i] - sum(M[i, j] * acc[j] for j in range(2))) for i in range(2)])
+    subs_order = [(p1.diff(t), w1), (p2.diff(t), w2), (p1, phi1), (p2, phi2)]
+    M, rest = sp.simplify(M.subs(subs_order)), sp.simplify(rest.subs(subs_order))
+    return [phi1, phi2, w1, w2], [u1, u2], sp.Matrix([w1, w2, -rest[0], -rest[1]]), sp.diag(sp.eye(2), M)
+
+
+SCARA_PARAMETERS = [
+    RigidScaraParameters(),
+    RigidScaraParameters(m1=2.0, m2=0.7, m3=0.25, l1=0.8, l2=1.3),
+    RigidScaraParameters(m3=0.0),
+]
+
+
+@pytest.mark.parametrize("params", SCARA_PARAMETERS, ids=["published", "other", "no_tool_mass"])
+def test_rigid_scara_is_sympys_lagranges_method(params):
+    # replaced: the derivation is sympy.physics.mechanics.LagrangesMethod; the simplified mass
+    # matrix and forcing are the very expressions of the hand-written Lagrange equations
+    states, controls, F, E = _derive_rigid_scara(params)
+    ref_states, ref_controls, ref_F, ref_E = _reference_rigid_scara(params)
+    assert states == ref_states and controls == ref_controls
+    assert sp.simplify(E - ref_E) == sp.zeros(4, 4) and sp.simplify(F - ref_F) == sp.zeros(4, 1)
+    assert E == ref_E and F == ref_F  # identical expressions: the generated models do not change
 
 
 def test_kron_identity2_is_sympys_kronecker_product():

@@ -1,4 +1,4 @@
-"""The rigid two-link SCARA of Publications I and II, derived with Lagrange's equations.
+"""The rigid two-link SCARA of Publications I and II, derived with Lagrange's equations (sympy.physics.mechanics).
 
 Two rigid links in the horizontal plane (no gravity), absolute angles
 ``phi1, phi2``, state ``x = (phi1, phi2, omega1, omega2)``.  Link ``i`` has mass
@@ -57,40 +57,34 @@ def rigid_scara_dynamics(params: RigidScaraParameters = RigidScaraParameters()) 
 
 
 def _derive_rigid_scara(params: RigidScaraParameters):
+    from sympy.physics import mechanics as me
+
     phi1, phi2, w1, w2 = sp.symbols("phi1 phi2 omega1 omega2")
     u1, u2 = sp.symbols("u1 u2")
-    t = sp.Symbol("t")
-    p1, p2 = sp.Function("p1")(t), sp.Function("p2")(t)
+    p1, p2 = me.dynamicsymbols("p1 p2")
     m1, m2, m3, l1, l2 = (sp.nsimplify(v) for v in (params.m1, params.m2, params.m3, params.l1, params.l2))
-    def e(a):
-        return sp.Matrix([sp.cos(a), sp.sin(a)])
-
-    c1 = l1 / 2 * e(p1)
-    c2 = l1 * e(p1) + l2 / 2 * e(p2)
-    tcp = l1 * e(p1) + l2 * e(p2)
-    J1, J2 = m1 * l1**2 / 12, m2 * l2**2 / 12
-    def v(r):
-        return r.diff(t)
-
-    T = (
-        m1 * v(c1).dot(v(c1)) / 2
-        + J1 * p1.diff(t) ** 2 / 2
-        + m2 * v(c2).dot(v(c2)) / 2
-        + J2 * p2.diff(t) ** 2 / 2
-        + m3 * v(tcp).dot(v(tcp)) / 2
-    )
-    q = [p1, p2]
-    qd = [p1.diff(t), p2.diff(t)]
-    Q = [u1 - u2, u2]  # motor 1: ground -> link 1; motor 2: link 1 -> link 2
-    eqs = [sp.diff(T.diff(qd[i]), t) - T.diff(q[i]) - Q[i] for i in range(2)]
-    acc = [p1.diff(t, 2), p2.diff(t, 2)]
-    M = sp.Matrix(2, 2, lambda i, j: sp.expand(eqs[i]).coeff(acc[j]))
-    rest = sp.Matrix([sp.expand(eqs[i] - sum(M[i, j] * acc[j] for j in range(2))) for i in range(2)])
-    subs_order = [(p1.diff(t), w1), (p2.diff(t), w2), (p1, phi1), (p2, phi2)]
-    M = sp.simplify(M.subs(subs_order))
-    rest = sp.simplify(rest.subs(subs_order))
+    N = me.ReferenceFrame("N")
+    A = N.orientnew("A", "Axis", [p1, N.z])  # link 1 at absolute angle p1
+    B = N.orientnew("B", "Axis", [p2, N.z])  # link 2 at absolute angle p2
+    O = me.Point("O")
+    O.set_vel(N, 0)
+    elbow = O.locatenew("elbow", l1 * A.x)
+    c1, c2, tcp = O.locatenew("c1", l1 / 2 * A.x), elbow.locatenew("c2", l2 / 2 * B.x), elbow.locatenew("tcp", l2 * B.x)
+    for point in (c1, c2, tcp):
+        point.set_vel(N, point.pos_from(O).dt(N))
+    links = [
+        me.RigidBody("link1", c1, A, m1, (me.inertia(A, 0, 0, m1 * l1**2 / 12), c1)),
+        me.RigidBody("link2", c2, B, m2, (me.inertia(B, 0, 0, m2 * l2**2 / 12), c2)),
+    ]
+    L = me.Lagrangian(N, *links, me.Particle("tool", tcp, m3))
+    # motor 1: ground -> link 1; motor 2: link 1 -> link 2 (so Q1 = u1 - u2, Q2 = u2)
+    lagrange = me.LagrangesMethod(L, [p1, p2], forcelist=[(A, (u1 - u2) * N.z), (B, u2 * N.z)], frame=N)
+    lagrange.form_lagranges_equations()
+    subs_order = [(p1.diff(), w1), (p2.diff(), w2), (p1, phi1), (p2, phi2)]
+    M = sp.simplify(lagrange.mass_matrix.subs(subs_order))
+    forcing = sp.simplify(sp.expand(lagrange.forcing.subs(subs_order)))
     E = sp.diag(sp.eye(2), M)
-    F = sp.Matrix([w1, w2, -rest[0], -rest[1]])
+    F = sp.Matrix([w1, w2, forcing[0], forcing[1]])
     return ([phi1, phi2, w1, w2], [u1, u2], F, E)
 
 
