@@ -1,8 +1,10 @@
 """Hand-written pieces beside the library routines that could replace them (issue #11, item 5).
 
-Each test shows whether the library gives the same numbers.  ``kron_identity2`` is now
-``sympy.kronecker_product`` and ``spline_matrix`` scipy's clamped ``CubicSpline`` (its old
-moment form is kept here as the reference); the others: see the notes in each test.
+Each test shows whether the library gives the same numbers.  Replaced: ``kron_identity2``
+(``sympy.kronecker_product``), ``spline_matrix`` and ``SplineSignal``'s table (scipy's
+clamped ``CubicSpline``), ``CubicHermite`` (``CubicHermiteSpline``) and the rigid SCARA's
+derivation (``LagrangesMethod``); the old code is kept here as the reference.  Kept:
+``unique_name`` and ``SplineSignal.crossings`` (see the notes in their tests).
 """
 
 import numpy as np
