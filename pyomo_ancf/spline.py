@@ -71,8 +71,14 @@ def clamped_spline(k: int) -> CubicSpline:
 def spline_matrix(tau, k: int, derivative: int = 0) -> np.ndarray:
     """Weights ``c(tau)`` of the clamped cubic spline through ``k`` nodes on ``[0, 1]``.
 
-    Column ``i`` is the spline through the ``i``-th unit vector (scipy's
-    ``CubicSpline(..., bc_type="clamped")``, built once per ``k``).
+    Column ``i`` is the spline through the ``i``-th unit vector: the same numbers as
+    scipy's ``CubicSpline(..., bc_type="clamped")`` (:func:`clamped_spline`; equal to
+    1e-12 relative, ``tests/test_library_equivalents.py``), computed in the moment form.
+    Kept in this form on purpose: the flexible SCARA's first solve from the rigid motion
+    with inverse-dynamics torques (``RigidMotion``'s default) is sensitive to rounding,
+    and scipy's last-bit differences sent it from the 3.69177 s optimum (205 iterations)
+    to another point at 2.12 s (266 iterations); the collocation's numbers must not move
+    with a library's round-off.
 
     Parameters
     ----------
@@ -91,5 +97,32 @@ def spline_matrix(tau, k: int, derivative: int = 0) -> np.ndarray:
         raise ValueError(f"k must be >= 2, got {k}")
     if derivative not in (0, 1, 2):
         raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
+    h, S = _moment_system(k)
     tau = np.clip(np.atleast_1d(np.asarray(tau, dtype=float)), 0.0, 1.0)
-    return clamped_spline(k)(tau, derivative)
+    seg = np.minimum((tau / h).astype(int), k - 2)
+    a = tau - seg * h  # distance from the left node
+    b = h - a  # distance to the right node
+    N = tau.size
+    C = np.zeros((N, k))
+    rows = np.arange(N)
+    # s(t) = M_i b^3/(6h) + M_{i+1} a^3/(6h) + (y_i - M_i h^2/6) b/h + (y_{i+1} - M_{i+1} h^2/6) a/h
+    if derivative == 0:
+        wMi, wMj = b**3 / (6 * h) - h * b / 6, a**3 / (6 * h) - h * a / 6
+        wyi, wyj = b / h, a / h
+    elif derivative == 1:
+        wMi, wMj = -(b**2) / (2 * h) + h / 6, a**2 / (2 * h) - h / 6
+        wyi, wyj = -np.ones_like(a) / h, np.ones_like(a) / h
+    else:
+        wMi, wMj = b / h, a / h
+        wyi, wyj = np.zeros_like(a), np.zeros_like(a)
+    C[rows, seg] += wyi
+    C[rows, seg + 1] += wyj
+    C += wMi[:, None] * S[seg] + wMj[:, None] * S[seg + 1]
+    return C
+
+
+@functools.lru_cache(maxsize=None)
+def _moment_system(k: int):
+    """Moment form of the clamped spline: second derivatives ``M = S @ u_hat``."""
+    h, A, B = spline_conditions(k)
+    return h, np.linalg.solve(A, B)

@@ -1,10 +1,12 @@
 """Hand-written pieces beside the library routines that could replace them (issue #11, item 5).
 
 Each test shows whether the library gives the same numbers.  Replaced: ``kron_identity2``
-(``sympy.kronecker_product``), ``spline_matrix`` and ``SplineSignal``'s table (scipy's
-clamped ``CubicSpline``), ``CubicHermite`` (``CubicHermiteSpline``) and the rigid SCARA's
-derivation (``LagrangesMethod``); the old code is kept here as the reference.  Kept:
-``unique_name`` and ``SplineSignal.crossings`` (see the notes in their tests).
+(``sympy.kronecker_product``), ``SplineSignal``'s table (scipy's clamped ``CubicSpline``),
+``CubicHermite`` (``CubicHermiteSpline``) and the rigid SCARA's derivation
+(``LagrangesMethod``); the old code is kept here as the reference.  Kept: ``unique_name``,
+``SplineSignal.crossings`` (see the notes in their tests) and ``spline_matrix``: it gives
+scipy's numbers to 1e-12, but the flexible SCARA's rigid-start solve follows scipy's
+last-bit differences to another point (see its docstring).
 """
 
 import numpy as np
@@ -16,43 +18,21 @@ from pyomo_ancf.ancf.building_blocks import kron_identity2
 from pyomo_ancf.dense_output import CubicHermite
 from pyomo_ancf.models.rigid_scara import RigidScaraParameters, _derive_rigid_scara
 from pyomo_ancf.signals import SplineSignal
-from pyomo_ancf.spline import spline_conditions, spline_matrix
+from pyomo_ancf.spline import spline_matrix
 from pyomo_ancf.sympy_bridge import unique_name
-
-
-def _reference_spline_matrix(tau, k, derivative):
-    """The hand-written moment form that spline_matrix was before scipy's CubicSpline."""
-    h, A, B = spline_conditions(k)
-    S = np.linalg.solve(A, B)  # second derivatives M = S @ u_hat
-    tau = np.clip(np.atleast_1d(np.asarray(tau, dtype=float)), 0.0, 1.0)
-    seg = np.minimum((tau / h).astype(int), k - 2)
-    a = tau - seg * h
-    b = h - a
-    one = np.ones_like(a)
-    wMi, wMj, wyi, wyj = {
-        0: (b**3 / (6 * h) - h * b / 6, a**3 / (6 * h) - h * a / 6, b / h, a / h),
-        1: (-(b**2) / (2 * h) + h / 6, a**2 / (2 * h) - h / 6, -one / h, one / h),
-        2: (b / h, a / h, 0 * one, 0 * one),
-    }[derivative]
-    rows = np.arange(tau.size)
-    C = wMi[:, None] * S[seg] + wMj[:, None] * S[seg + 1]
-    C[rows, seg] += wyi
-    C[rows, seg + 1] += wyj
-    return C
 
 
 @pytest.mark.parametrize("k", range(2, 22))
 def test_spline_matrix_is_scipys_clamped_cubic_spline(k):
-    # replaced: spline_matrix is scipy's CubicSpline (cached per k); same numbers as before
+    # spline_matrix gives scipy's clamped CubicSpline numbers; it keeps its own moment form (see its docstring)
     nodes = np.linspace(0.0, 1.0, k)
     tau = np.concatenate([[-0.5, -1e-9, 0.0, 1.0, 1.0 + 1e-9, 2.0], np.linspace(0.0, 1.0, 1001), nodes])
     ref = si.CubicSpline(nodes, np.eye(k), bc_type="clamped")
     for d in (0, 1, 2):
-        got, old = spline_matrix(tau, k, d), _reference_spline_matrix(tau, k, d)
-        assert got.shape == old.shape == (tau.size, k)
-        scale = max(1.0, float(np.abs(old).max()))  # the second derivative is of order 1/h^2 = (k-1)^2
+        got = spline_matrix(tau, k, d)
+        assert got.shape == (tau.size, k)
+        scale = max(1.0, float(np.abs(got).max()))  # the second derivative is of order 1/h^2 = (k-1)^2
         np.testing.assert_allclose(got, ref(np.clip(tau, 0.0, 1.0), d), rtol=0, atol=1e-12 * scale)
-        np.testing.assert_allclose(got, old, rtol=0, atol=1e-12 * scale)
     assert spline_matrix(0.3, k).shape == (1, k)
 
 
@@ -69,8 +49,8 @@ def test_spline_signal_table_is_scipys_coefficients(k):
     # spline_matrix at the left nodes (c3 from the jump of c'' over each segment)
     h = 1.0 / (k - 1)
     left, right = np.linspace(0.0, 1.0, k)[:-1], np.linspace(0.0, 1.0, k)[1:]
-    c0, c1, c2 = (_reference_spline_matrix(left, k, d) for d in (0, 1, 2))
-    c3 = (_reference_spline_matrix(right, k, 2) - c2) / h
+    c0, c1, c2 = (spline_matrix(left, k, d) for d in (0, 1, 2))
+    c3 = (spline_matrix(right, k, 2) - c2) / h
     old = np.stack([c0, c1, c2 / 2.0, c3 / 6.0], axis=1)
     new = SplineSignal._table(k)
     assert new.shape == old.shape == (k - 1, 4, k)
@@ -79,7 +59,7 @@ def test_spline_signal_table_is_scipys_coefficients(k):
     sig = SplineSignal(nodes)
     tau = np.linspace(0.0, 1.0, 301)
     horner = np.array([sig.value(t) for t in tau])
-    np.testing.assert_allclose(horner, _reference_spline_matrix(tau, k, 0) @ nodes.T, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(horner, spline_matrix(tau, k, 0) @ nodes.T, rtol=0, atol=1e-12)
 
 
 def test_spline_signal_crossings_beside_ppoly_solve():
