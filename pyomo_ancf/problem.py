@@ -401,7 +401,7 @@ class NumericProblemFunctions:
 
         ``X (K, n)``, ``U (K, m)``; compiled on first use for batched evaluation.
         """
-        from pyomo_ancf.discrete.evaluation import MatrixFunction  # the discrete package imports this module
+        from pyomo_ancf.compiled_dynamics import MatrixFunction
 
         if self._lagrange_batch is None:
             args, L, xs, us, ps = self._lagrange_terms

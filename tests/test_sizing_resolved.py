@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from pyomo_ancf.ancf import OmarShabanaBeam
+from pyomo_ancf.compiled_dynamics import CompiledDynamics
 from pyomo_ancf.discrete import ImplicitEuler, NewtonConvergenceError, Trapezoidal
-from pyomo_ancf.discrete.evaluation import CompiledDynamics
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import verify_design
 from pyomo_ancf.multibody.model import MultibodyModel

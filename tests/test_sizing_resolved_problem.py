@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pyomo_ancf.compiled_dynamics import CompiledDynamics
 from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, Trapezoidal
-from pyomo_ancf.discrete.evaluation import CompiledDynamics
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import sizing_problem, stress_output, verify_design
 from pyomo_ancf.outputs import AggregatedStressRatio, MarkerStressRatio

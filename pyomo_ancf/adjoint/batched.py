@@ -29,8 +29,8 @@ _COMPILED = weakref.WeakKeyDictionary()
 
 
 def compiled_dynamics(dynamics):
-    """One :class:`~pyomo_ancf.discrete.evaluation.CompiledDynamics` per dynamics object (compiling costs)."""
-    from pyomo_ancf.discrete.evaluation import CompiledDynamics
+    """One :class:`~pyomo_ancf.compiled_dynamics.CompiledDynamics` per dynamics object (compiling costs)."""
+    from pyomo_ancf.compiled_dynamics import CompiledDynamics
 
     try:
         cd = _COMPILED.get(dynamics)
@@ -58,7 +58,7 @@ def batched_adjoint_gradients(problem, trajectory, integrator, cost: Optional[Ru
     the accepted steps of the forward solve, within each integration interval:
 
     1. ``f, f_x, f_u, f_xi`` and ``l`` with its gradients are evaluated at *all* stage
-       points in one batched call (:class:`~pyomo_ancf.discrete.evaluation.CompiledDynamics`),
+       points in one batched call (:class:`~pyomo_ancf.compiled_dynamics.CompiledDynamics`),
     2. each step's map ``W -> Phi W + phi e_0^T`` and its stage maps are formed for all
        steps at once (batched ``n x n`` products),
     3. only ``W_j = Phi_j W_{j+1} + phi_j e_0^T`` is sequential, one small product per step,

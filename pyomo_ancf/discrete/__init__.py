@@ -14,7 +14,7 @@ direct differentiation of the same map.
 (3, 3)
 """
 
-from pyomo_ancf.discrete.evaluation import CompiledDynamics
+from pyomo_ancf.compiled_dynamics import CompiledDynamics
 from pyomo_ancf.discrete.grid import MeshError, TimeGrid
 from pyomo_ancf.discrete.integrators import SCHEMES, ExplicitEuler, ImplicitEuler, StepSensitivities, Trapezoidal
 from pyomo_ancf.discrete.modes import Adjoint, Auto, FiniteDifference, Forward, gradient_mode

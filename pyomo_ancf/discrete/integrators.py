@@ -30,7 +30,7 @@ from typing import Optional
 
 import numpy as np
 
-from pyomo_ancf.discrete.evaluation import CompiledDynamics
+from pyomo_ancf.compiled_dynamics import CompiledDynamics
 
 # Newton's method of the implicit schemes lived here: its names stay importable from this module
 from pyomo_ancf.discrete.newton import MODIFIED_NEWTON_THETA as MODIFIED_NEWTON_THETA

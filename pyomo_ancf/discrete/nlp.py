@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.discrete.evaluation import CompiledDynamics, MatrixFunction
+from pyomo_ancf.compiled_dynamics import CompiledDynamics, MatrixFunction
 from pyomo_ancf.discrete.grid import TimeGrid
 from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, Trapezoidal
 from pyomo_ancf.discrete.modes import gradient_mode

@@ -11,7 +11,7 @@ class PathRows:
     """Sympy path constraints followed by numeric :class:`~pyomo_ancf.outputs.PathOutput` rows.
 
     Exposes ``g, gx, gu, gp`` with the ``batch(K, *x, *u, *xi)`` interface of
-    :class:`~pyomo_ancf.discrete.evaluation.MatrixFunction` (shapes ``(K, r, 1)``, ``(K, r, n)``, ``(K, r, m)``,
+    :class:`~pyomo_ancf.compiled_dynamics.MatrixFunction` (shapes ``(K, r, 1)``, ``(K, r, n)``, ``(K, r, m)``,
     ``(K, r, p)``), so the value, forward and adjoint code paths stay unchanged.
     The output Jacobians are computed once per point set and shared by the three
     derivative views.

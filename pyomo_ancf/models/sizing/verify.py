@@ -62,9 +62,9 @@ def verify_design(
     """
     import time
 
+    from pyomo_ancf.compiled_dynamics import CompiledDynamics
     from pyomo_ancf.controls import CubicSpline
     from pyomo_ancf.discrete import ImplicitEuler, Trapezoidal
-    from pyomo_ancf.discrete.evaluation import CompiledDynamics
     from pyomo_ancf.models.flexible_scara import sizing_scara
     from pyomo_ancf.outputs import ResolvedStress
 
