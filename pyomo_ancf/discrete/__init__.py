@@ -19,7 +19,7 @@ from pyomo_ancf.discrete.grid import MeshError, TimeGrid
 from pyomo_ancf.discrete.integrators import SCHEMES, ExplicitEuler, ImplicitEuler, StepSensitivities, Trapezoidal
 from pyomo_ancf.discrete.modes import Adjoint, Auto, FiniteDifference, Forward, gradient_mode
 from pyomo_ancf.discrete.newton import NewtonConvergenceError
-from pyomo_ancf.discrete.nlp import DesignOutOfBounds, DiscreteShooting, DiscreteShootingNLP, Trajectory
+from pyomo_ancf.discrete.nlp import DesignOutOfBounds, DiscreteShooting, DiscreteShootingNLP, StepTrajectory, Trajectory
 
 __all__ = [
     "CompiledDynamics",
@@ -39,5 +39,6 @@ __all__ = [
     "DesignOutOfBounds",
     "DiscreteShooting",
     "DiscreteShootingNLP",
+    "StepTrajectory",
     "Trajectory",
 ]

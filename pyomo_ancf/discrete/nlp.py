@@ -122,13 +122,18 @@ class DiscreteShooting:
 
 
 @dataclass
-class Trajectory:
-    """One simulation: states ``X (N+1, n)``, controls ``U (N+1, m)``, design ``xi (p,)``, nodes ``(m, k)``."""
+class StepTrajectory:
+    """One simulation on the step grid: states ``X (N+1, n)``, controls ``U (N+1, m)``, design ``xi (p,)``,
+    nodes ``(m, k)`` (the values at the steps, no dense output: not :class:`pyomo_ancf.simulation.Trajectory`)."""
 
     X: np.ndarray
     U: np.ndarray
     xi: np.ndarray
     nodes: np.ndarray
+
+
+#: The earlier name (kept for one release).
+Trajectory = StepTrajectory
 
 
 class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
@@ -306,7 +311,7 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
         self._cache_key = None
         self._cache = {}
 
-    def simulate(self, z, check: bool = True) -> Trajectory:
+    def simulate(self, z, check: bool = True) -> StepTrajectory:
         """Simulate at ``z`` (cached).  ``check``: refuse design parameters outside their bounds first."""
         if check:
             self.check_design(z)
@@ -315,15 +320,15 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
             cache["traj"] = self._simulate(z)
         return cache["traj"]
 
-    def _simulate(self, z) -> Trajectory:
+    def _simulate(self, z) -> StepTrajectory:
         t0 = time.perf_counter()
         xi, nodes = self.split(z)
         U = self.C @ nodes.T
         X = self.scheme.simulate(self.cd, self.problem.x0, U, xi, self.grid.dt)
         self.record_time("simulate", t0)
-        return Trajectory(X, U, xi, nodes)
+        return StepTrajectory(X, U, xi, nodes)
 
-    def _values_of(self, tr: Trajectory) -> tuple[float, np.ndarray]:
+    def _values_of(self, tr: StepTrajectory) -> tuple[float, np.ndarray]:
         X, U, xi = tr.X, tr.U, tr.xi
         K = X.shape[0]
         a = (*X.T, *U.T, *xi)
