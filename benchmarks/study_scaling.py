@@ -4,7 +4,9 @@
 1. Eight independent rigid SCARA solves (spline k = 10 ... 50, penalty mu = 10, Radau
    nfe = 100, ncp = 3, each from the linear guess): serial in this process, then as a
    study on the embedded LocalCluster with 1 and with 2 workers.  Printed: wall times
-   with and without starting the cluster, and the speed-up over serial.
+   with and without starting the cluster, the same study run a second time on the same
+   cluster (workers that have run this model before, like the warmed-up serial process),
+   and the speed-ups over serial.
 2. Per-run overhead (scheduling, serialization, result writing): ``--small`` runs of a
    small problem (rigid SCARA k = 10, nfe = 30) serially, then as a study on an already
    running 1-worker cluster; the difference per run against the solve time.
@@ -49,8 +51,10 @@ cpu_serial = 0.0
 
 
 def on_cluster(study, folder, workers):
-    """(total wall incl. cluster start, wall of the study alone, cluster start)."""
+    """(total wall incl. cluster start, wall of the study alone, cluster start, results, wall of the
+    same study run again on the same cluster, whose workers have then run this model before)."""
     shutil.rmtree(folder, ignore_errors=True)
+    shutil.rmtree(f"{folder}_again", ignore_errors=True)
     t0 = time.perf_counter()
     client, cluster = connect(workers=workers)
     t_up = time.perf_counter() - t0
@@ -58,11 +62,14 @@ def on_cluster(study, folder, workers):
         t1 = time.perf_counter()
         res = run_study(study, folder, client=client, progress=False)
         t_study = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        again = run_study(study, f"{folder}_again", client=client, progress=False)
+        t_again = time.perf_counter() - t2
     finally:
         client.close()
         cluster.close()
-    assert res.all_optimal, res.counts
-    return t_up + t_study, t_study, t_up, res
+    assert res.all_optimal and again.all_optimal, (res.counts, again.counts)
+    return t_up + t_study, t_study, t_up, res, t_again
 
 
 def main(argv=None) -> int:
@@ -82,17 +89,21 @@ def main(argv=None) -> int:
                   flush=True)
             t_serial = serial(params)
             rows = [{"how": "serial, this process", "wall": t_serial, "study": t_serial, "start": 0.0,
-                     "speedup": 1.0, "speedup_study": 1.0}]
+                     "speedup": 1.0, "speedup_study": 1.0, "again": t_serial, "speedup_again": 1.0}]
             for w in (1, 2):
-                total, t_study, t_up, res = on_cluster(study, tmp / f"scaling{w}", w)
+                total, t_study, t_up, res, t_again = on_cluster(study, tmp / f"scaling{w}", w)
                 rows.append({"how": f"LocalCluster, {w} worker{'s' if w > 1 else ''}", "wall": total, "study": t_study,
-                             "start": t_up, "speedup": t_serial / total, "speedup_study": t_serial / t_study})
+                             "start": t_up, "speedup": t_serial / total, "speedup_study": t_serial / t_study,
+                             "again": t_again, "speedup_again": t_serial / t_again})
                 print(f"   {w} worker(s): {total:.1f} s (cluster start {t_up:.1f} s)", flush=True)
+            # the serial runs come after this process's warm-up; "again" is the cluster's like for like:
+            # the same study a second time on workers that have already run this model once
             print(
                 format_table(
                     rows,
-                    ["how", "wall", "start", "study", "speedup", "speedup_study"],
-                    ["", "wall [s]", "cluster start [s]", "study alone [s]", "speed-up", "speed-up (study alone)"],
+                    ["how", "wall", "start", "study", "speedup", "speedup_study", "again", "speedup_again"],
+                    ["", "wall [s]", "cluster start [s]", "study alone [s]", "speed-up", "speed-up (study alone)",
+                     "again, warm workers [s]", "speed-up (warm)"],
                 )
             )
             solve = sum(r["wall_seconds"] for r in res.records)
