@@ -107,9 +107,10 @@ def main(argv=None):
     print(f"{'max grad':>8} {'ICNTL(6)':>8} {'ICNTL(8)':>8} {'pivtol':>6} {'status':>6} {'entries est.':>12} "
           f"{'actual':>10} {'ratio':>6} "
           f"{'front est.':>10} {'actual':>7} {'delayed':>8} {'negative':>8} {'null':>5} {'inertia':>8} {'seconds':>8}")
+    matrices = {g: lsm_matrix(nlp, g or None) for g in args.max_gradient}  # one matrix per row scaling
     runs = [(g, s, p, q) for g in args.max_gradient for q in args.permuting for s in args.scaling for p in args.pivtol]
     for g, scaling, pivtol, permuting in runs:
-        n, m, r, c, v = lsm_matrix(nlp, g or None)
+        n, m, r, c, v = matrices[g]
         f = factor(n, r, c, v, args.ordering, scaling, pivtol, permuting)
         inertia = "right" if f["status"] == 0 and f["negative"] == m else ("-" if f["status"] else "wrong")
         print(f"{g:>8g} {permuting:>8} {scaling:>8} {pivtol:>6g} {f['status']:>6} {f['est_entries']:>12} "

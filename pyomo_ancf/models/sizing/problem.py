@@ -79,6 +79,21 @@ def _tcp_constraints(scara: FlexibleScara, target):
     return [px - target[0], py - target[1], vx, vy]
 
 
+def _rest_to_rest(scara: FlexibleScara, k, tf, target, u_max, **terms) -> OptimalControlProblem:
+    """Both stages' problem: spline torques bounded at the nodes, from rest to the TCP at ``target`` at rest."""
+    return OptimalControlProblem(
+        dynamics=scara.system,
+        x0=scara.x0,
+        u_lower=-u_max,
+        u_upper=u_max,
+        control=CubicSpline(k),
+        bounds=HardBounds("nodes"),
+        tf=tf,
+        final_constraints=_tcp_constraints(scara, target),
+        **terms,
+    )
+
+
 def control_stage(
     scara: FlexibleScara | None = None,
     k: int = K_NODES,
@@ -105,18 +120,8 @@ def control_stage(
     scara = scara or sizing_scara(heights=heights, gravity=gravity)
     sysm = scara.system
     u1, u2 = sysm.control_symbols
-    pb = OptimalControlProblem(
-        dynamics=sysm,
-        x0=scara.x0,
-        u_lower=-u_max,
-        u_upper=u_max,
-        control=CubicSpline(k),
-        bounds=HardBounds("nodes"),
-        tf=tf,
-        lagrange=sp.Float(0.5 * weight) * (u1**2 + u2**2),
-        final_constraints=_tcp_constraints(scara, target),
-        name="flexible SCARA sizing, stage 1 (control)",
-    )
+    pb = _rest_to_rest(scara, k, tf, target, u_max, lagrange=sp.Float(0.5 * weight) * (u1**2 + u2**2),
+                       name="flexible SCARA sizing, stage 1 (control)")
     return SizingCase(scara, pb, None)
 
 
@@ -159,16 +164,9 @@ def sizing_problem(
     sysm = scara.system
     stress = stress_output(sysm, stress, sigma_max, stress_options)
     p = sysm.n_parameters
-    pb = OptimalControlProblem(
-        dynamics=sysm,
-        x0=scara.x0,
-        u_lower=-u_max,
-        u_upper=u_max,
-        control=CubicSpline(k),
-        bounds=HardBounds("nodes"),
-        tf=tf,
+    pb = _rest_to_rest(
+        scara, k, tf, target, u_max,
         mayer=sp.Float(mass_scale) * _mass_expression(scara),
-        final_constraints=_tcp_constraints(scara, target),
         path_outputs=[stress],
         design=True,
         xi_bounds=(np.full(p, h_bounds[0]), np.full(p, h_bounds[1])),
