@@ -3,7 +3,8 @@
 
 1. Eight independent rigid SCARA solves (spline k = 10 ... 50, penalty mu = 10, Radau
    nfe = 100, ncp = 3, each from the linear guess): serial in this process, then as a
-   study on the embedded LocalCluster with 1 and with 2 workers.  Printed: wall times
+   study on the embedded LocalCluster with 1 and with 2 workers (2 workers twice: the runs
+   in the listed order, and longest first by ``Study(cost=...)``).  Printed: wall times
    with and without starting the cluster, the same study run a second time on the same
    cluster (workers that have run this model before, like the warmed-up serial process),
    and the speed-ups over serial.
@@ -22,6 +23,7 @@ task: as a user meets them.  On a machine with other jobs running the times are 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shutil
 import sys
@@ -84,18 +86,21 @@ def main(argv=None) -> int:
     try:
         if not args.skip_scaling:
             params = [{"k": k, "nfe": 100, "ncp": 3, "scheme": "radau", "method": "collocation"} for k in KS]
-            study = Study("rigid_scaling", rigid_scara_spline, ListOf(params))
+            # a solve's time grows with k (1.2 s at k = 10, 3.0 s at k = 50): longest first
+            study = Study("rigid_scaling", rigid_scara_spline, ListOf(params), cost=spline_cost)
             print(f"\n1. {len(KS)} independent rigid SCARA solves, k = {', '.join(map(str, KS))} (Radau nfe = 100)",
                   flush=True)
             t_serial = serial(params)
             rows = [{"how": "serial, this process", "wall": t_serial, "study": t_serial, "start": 0.0,
                      "speedup": 1.0, "speedup_study": 1.0, "again": t_serial, "speedup_again": 1.0}]
-            for w in (1, 2):
-                total, t_study, t_up, res, t_again = on_cluster(study, tmp / f"scaling{w}", w)
-                rows.append({"how": f"LocalCluster, {w} worker{'s' if w > 1 else ''}", "wall": total, "study": t_study,
-                             "start": t_up, "speedup": t_serial / total, "speedup_study": t_serial / t_study,
-                             "again": t_again, "speedup_again": t_serial / t_again})
-                print(f"   {w} worker(s): {total:.1f} s (cluster start {t_up:.1f} s)", flush=True)
+            listed = dataclasses.replace(study, cost=None)
+            for w, st, how in ((1, study, ""), (2, listed, ", runs as listed"), (2, study, ", longest first")):
+                total, t_study, t_up, res, t_again = on_cluster(st, tmp / f"scaling{w}", w)
+                rows.append({"how": f"LocalCluster, {w} worker{'s' if w > 1 else ''}{how}", "wall": total,
+                             "study": t_study, "start": t_up, "speedup": t_serial / total,
+                             "speedup_study": t_serial / t_study, "again": t_again,
+                             "speedup_again": t_serial / t_again})
+                print(f"   {w} worker(s){how}: {total:.1f} s (cluster start {t_up:.1f} s)", flush=True)
             # the serial runs come after this process's warm-up; "again" is the cluster's like for like:
             # the same study a second time on workers that have already run this model once
             print(
@@ -166,6 +171,11 @@ def main(argv=None) -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
+
+
+def spline_cost(params):
+    """Expected relative cost of a run: its solve time grows about linearly with k."""
+    return params["k"]
 
 
 def rigid_scara_spline_tagged(k, nfe, tag):

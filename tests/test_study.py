@@ -123,6 +123,20 @@ def test_cluster_gives_the_serial_results(tmp_path, client, require_ipopt):
 
 
 @needs_dask
+def test_the_longest_runs_start_first_on_the_cluster(tmp_path, client, require_ipopt):
+    """With ``cost``, the expected-longest run starts first, so that no worker idles at the end."""
+    study = Study("di_longest_first", double_integrator, Grid(nfe=[4, 6, 8, 10, 12, 14]), cost=lambda p: p["nfe"])
+    res = run_study(study, tmp_path / "s", client=client, stream=quiet())
+    assert res.all_optimal
+    assert [r["parameters"]["nfe"] for r in res.records] == [4, 6, 8, 10, 12, 14]  # the table keeps the study's order
+    by_start = [r["parameters"]["nfe"] for r in sorted(res.records, key=lambda r: r["started"])]
+    # each worker freed takes the longest left; two workers freed at about the same time
+    # may swap neighbours, so every run starts within one place of its rank by cost
+    ranks = {nfe: i for i, nfe in enumerate([14, 12, 10, 8, 6, 4])}
+    assert all(abs(ranks[nfe] - i) <= 1 for i, nfe in enumerate(by_start)), by_start
+
+
+@needs_dask
 def test_chain_warm_starts_in_order_like_serial(tmp_path, client, require_ipopt):
     study = Study("di_chain", chain_step, Chain(nfe=[4, 8, 16], across=Grid(ncp=[2, 3])))
     serial = run_study(study, tmp_path / "serial", workers=0, stream=quiet())
@@ -269,6 +283,17 @@ def test_unknown_and_missing_parameter_names(tmp_path):
         run_study(Study("bad", double_integrator, Grid(ncp=[2])), tmp_path / "s", workers=0)
     with pytest.raises(StudyError, match=r"has no parameter 'start'"):
         run_study(Study("bad", sometimes_raises, Chain(nfe=[4, 8])), tmp_path / "s", workers=0)
+    assert _no_runs(tmp_path / "s")
+
+
+def test_a_cost_that_is_not_a_function_or_not_a_number_is_refused(tmp_path):
+    with pytest.raises(StudyError, match=r"cost must be a function of a run's parameters, got 5"):
+        Study("bad", double_integrator, Grid(nfe=[4]), cost=5)
+    with pytest.raises(StudyError, match=r"run 2: cost\(\{'nfe': 6\}\) = -6.0; expected a finite number >= 0"):
+        run_study(Study("bad", double_integrator, Grid(nfe=[4, 6]), cost=lambda p: 4 - p["nfe"] + (p["nfe"] > 4) * -4),
+                  tmp_path / "s", workers=0)
+    with pytest.raises(StudyError, match=r"run 1: cost\(\{'nfe': 4\}\) failed: KeyError: 'k'"):
+        run_study(Study("bad", double_integrator, Grid(nfe=[4]), cost=lambda p: p["k"]), tmp_path / "s", workers=0)
     assert _no_runs(tmp_path / "s")
 
 

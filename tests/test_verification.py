@@ -337,3 +337,50 @@ def test_thresholds_are_checked():
         Thresholds(stationarity=float("nan"))
     with pytest.raises(TypeError, match="thresholds"):
         verify(_di_solution(di.bang_bang_solution(401)[2]), di.time_optimal_problem(), thresholds={"agreement": 0.9})
+
+
+def _pointwise_pieces(problem, cost, pieces, xi):
+    """The Hamiltonian pieces evaluated point by point, as the verifier did before it batched them."""
+    K, q = pieces.tau.size, cost.num.q
+    H0, H1 = np.empty(K), np.empty((K, q))
+    h0, h1 = np.empty((K, problem.n_controls)), np.empty((K, problem.n_controls, q))
+    Lu = np.empty((K, problem.n_controls))
+    for r in range(K):
+        f, _fx, fu, _fp = problem.dynamics.jacobians(pieces.X[r], pieces.U[r], xi)
+        l, _lx, Lu[r], _lp = cost.grad(pieces.X[r], pieces.U[r], xi)
+        H0[r] = l + pieces.p[r] @ f
+        H1[r] = pieces.R[r].T @ f
+        h0[r] = fu.T @ pieces.p[r]
+        h1[r] = fu.T @ pieces.R[r]
+    return H0, H1, h0, h1, Lu
+
+
+@pytest.mark.parametrize("case", ["rigid_scara_penalty", "flexible_arm"])
+def test_batched_hamiltonian_pieces_equal_the_pointwise_ones(case):
+    """The verifier evaluates f, f_u and the running cost at all points in one call: same numbers."""
+    from pyomo_ancf.adjoint.continuous import RunningCost, solve_adjoints
+    from pyomo_ancf.simulation import Adaptive, simulate
+    from pyomo_ancf.verification.costates import sample_pieces
+
+    if case == "rigid_scara_penalty":
+        pb = time_optimal_problem(control=CubicSpline(6), bounds=PenaltyBounds(10.0))
+        u_nodes = 0.8 * np.sin(np.linspace(0.0, 3.0, pb.control.k))[:, None] * np.array([[1.0, -0.5]])
+        tf = 2.0
+    else:
+        from pyomo_ancf.models.flexible_scara import flexible_scara
+        from pyomo_ancf.models.flexible_scara import time_optimal_problem as flexible_problem
+
+        pb = flexible_problem(flexible_scara(elements_per_arm=2), "spline", "penalty", 5, 4.0)
+        u_nodes = 0.3 * np.cos(np.linspace(0.0, 2.0, pb.control.k))[:, None] * np.array([[1.0, 0.4]])
+        tf = 0.2  # short: the stiff arm needs many steps
+    sig = pb.control.signal(u_nodes.T, pb.n_controls)
+    xi = pb.xi
+    cost = RunningCost(pb)
+    traj = simulate(pb, sig, tf=tf, xi=xi, integrator=Adaptive())
+    adj, _, _ = solve_adjoints(pb, traj, Adaptive(), gradients=False, cost=cost)
+    pieces = sample_pieces(pb, cost, traj, adj, sig, xi, 41)
+    H0, H1, h0, h1, Lu = _pointwise_pieces(pb, cost, pieces, xi)
+    for name, batched, pointwise in (("H0", pieces.H0, H0), ("H1", pieces.H1, H1), ("h0", pieces.h0, h0),
+                                     ("h1", pieces.h1, h1), ("l_u", pieces.Lu, Lu)):
+        scale = max(1.0, float(np.max(np.abs(pointwise))))
+        assert np.max(np.abs(batched - pointwise)) <= 1e-12 * scale, name

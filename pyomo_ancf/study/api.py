@@ -403,6 +403,11 @@ class Study:
         Extra record keys (from :class:`Outcome` ``record``) shown in the printed table.
     cluster_rtol : float
         Relative tolerance on objective and tf when clustering local optima.
+    cost : callable, optional
+        ``cost(parameters)``: a run's expected relative cost (a number >= 0, e.g.
+        ``lambda p: p["nfe"]``).  On Dask the units start longest first (a chain: the sum
+        of its steps), so that a long run does not start last while the other workers
+        idle.  Default: a unit's number of steps.  It only orders the runs.
     """
 
     name: str
@@ -413,6 +418,7 @@ class Study:
     kind: str = "table"
     columns: list = field(default_factory=list)
     cluster_rtol: float = 1e-3
+    cost: Optional[Callable] = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not _NAME.match(self.name):
@@ -427,6 +433,26 @@ class Study:
         if self.kind not in ("table", "multistart"):
             raise StudyError(f"Study {self.name!r}: kind must be 'table' or 'multistart', got {self.kind!r}")
         check_plain(self.version, f"Study {self.name!r}: version")
+        if self.cost is not None and not callable(self.cost):
+            raise StudyError(f"Study {self.name!r}: cost must be a function of a run's parameters, "
+                             f"got {_short(self.cost)}")
+
+    def unit_cost(self, unit: list, where: str) -> float:
+        """Expected cost of a unit (its runs in order): the sum of ``cost`` over them, or their number."""
+        if self.cost is None:
+            return float(len(unit))
+        total = 0.0
+        for params in unit:
+            try:
+                c = float(self.cost(dict(params)))
+            except Exception as err:
+                raise StudyError(f"Study {self.name!r}, {where}: cost({_short(params)}) failed: "
+                                 f"{type(err).__name__}: {err}") from None
+            if not math.isfinite(c) or c < 0:
+                raise StudyError(f"Study {self.name!r}, {where}: cost({_short(params)}) = {c!r}; "
+                                 "expected a finite number >= 0")
+            total += c
+        return total
 
     # -- checks, before anything runs ---------------------------------------------------------
     def _signature(self):

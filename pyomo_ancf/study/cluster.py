@@ -74,6 +74,13 @@ def connect(scheduler=None, workers=None, timeout: float = 10.0, n_tasks=None):
     # a worker death is the study's business (recorded, rerun on resume), not the
     # scheduler's: no retries, and no task queued on a worker behind a running one
     settings = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
+    # A solve on a worker cost 6-10 % more CPU than the same solve in a plain process
+    # (benchmarks/study_scaling.py): the nanny sets MALLOC_TRIM_THRESHOLD_, which turns off
+    # glibc's adaptive mmap threshold (Pyomo and numpy then page-fault on every large
+    # allocation), and the statistical profiler walks the worker's deep Pyomo stacks every
+    # 10 ms.  Neither is needed here: a worker holds one run's memory, and nobody reads the profile.
+    settings.update({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                     "distributed.worker.profile.enabled": False})
     for name in ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.worker"):
         logging.getLogger(name).setLevel(logging.CRITICAL)  # worker deaths are reported as 'lost' runs instead
     with dask.config.set(settings):

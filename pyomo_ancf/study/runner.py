@@ -148,6 +148,9 @@ def run_study(study: Study, out, workers=None, scheduler=None, client=None, prog
     n_runs = sum(len(u) for u in units)
     # a resumed chain reuses its finished steps inside its task: they are not "to run"
     n_todo = sum(1 for t in todo for k in t.keys if store.complete(k, t.redo) is None)
+    # checked before any run starts; on Dask the longest units go first (the order of the
+    # records and of the table is the study's own either way)
+    costs = {id(t): study.unit_cost(t.steps, f"run {i + 1}") for i, t in enumerate(todo)}
     for t in todo:
         for k in t.keys:
             store.clear_running(k)  # notes left by workers that died in an earlier session
@@ -168,7 +171,7 @@ def run_study(study: Study, out, workers=None, scheduler=None, client=None, prog
             for t in todo:
                 run_unit(t, emit=show.event)
         elif todo:
-            _run_on(client, todo, store, show)
+            _run_on(client, sorted(todo, key=lambda t: -costs[id(t)]), store, show)
     finally:
         if own is not None:
             own[0].close()
@@ -193,8 +196,9 @@ def _run_on(client, todo, store, show):
     futures = {}
     try:
         for i, t in enumerate(todo):
+            # the scheduler hands out queued tasks by priority: the order of ``todo``
             fut = client.submit(run_unit, t, key=f"{t.study_name}-{i}-{t.keys[0][-12:]}-{os.getpid()}-{time.time_ns()}",
-                                pure=False, retries=0)
+                                pure=False, retries=0, priority=len(todo) - i)
             futures[fut] = t
         pending = set(futures)
         attempts = {}
@@ -215,7 +219,11 @@ def _run_on(client, todo, store, show):
                     futures[again] = t
                     pending.add(again)
             show.tick()
-        time.sleep(0.05)
+        # the last runs' end events can trail their results by a few milliseconds
+        deadline = time.perf_counter() + 0.25
+        while show.done + show.failed < show.total and time.perf_counter() < deadline:
+            time.sleep(0.002)
+            _drain(events, show)
         _drain(events, show)
     except KeyboardInterrupt:
         for fut in futures:

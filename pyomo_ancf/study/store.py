@@ -144,8 +144,12 @@ class StudyStore:
         return self.runs / f".{key}.running"
 
     def mark_running(self, key: str, what: str = ""):
-        """Note on disk that the run ``key`` starts now (a worker that dies leaves the note behind)."""
-        fileio.atomic_write(self.running_path(key), what)
+        """Note on disk that the run ``key`` starts now (a worker that dies leaves the note behind).
+
+        Written plainly, without fsync: the note only has to outlive the process, and its
+        content is informative (its existence is what counts).
+        """
+        self.running_path(key).write_text(what, encoding="utf-8")
 
     def clear_running(self, key: str):
         fileio.discard(self.running_path(key))

@@ -87,33 +87,23 @@ def sample_pieces(problem, cost, trajectory, adjoints, signal, xi, n_points) -> 
     xi : ndarray, shape (p,)
     n_points : int
     """
-    dyn = problem.dynamics
+    from pyomo_ancf.adjoint.batched import compiled_dynamics
+
     num = cost.num
-    q, m = num.q, problem.n_controls
+    q = num.q
     tau = np.linspace(0.0, 1.0, n_points)
     X = trajectory(tau)
     U = signal.values(tau)
-    P, R = adjoints.p(tau), adjoints.R(tau)
+    P, R = adjoints.p(tau), adjoints.R(tau)  # (K, n), (K, n, q)
     _, Etf, _ = num.mayer_grad(trajectory.final_state, trajectory.tf, xi)
-    H0 = np.empty(n_points)
-    H1 = np.empty((n_points, q))
-    h0 = np.empty((n_points, m))
-    h1 = np.empty((n_points, m, q))
-    Lr = np.empty(n_points)  # the running cost l = L + P
-    Lu = np.empty((n_points, m))  # l_u: H_u = l_u + h
-    G = np.empty((n_points, num.r))  # path constraints
-    for r in range(n_points):
-        f, _fx, fu, _fp = dyn.jacobians(X[r], U[r], xi)
-        l, _lx, lu, _lp = cost.grad(X[r], U[r], xi)
-        p_r, R_r = P[r], R[r]
-        H0[r] = l + p_r @ f
-        H1[r] = R_r.T @ f
-        h0[r] = fu.T @ p_r
-        h1[r] = fu.T @ R_r
-        Lr[r] = l
-        Lu[r] = lu
-        if num.r:
-            G[r] = num.path(X[r], U[r], xi)
+    # all points in one call: the compiled dynamics' and the running cost's batched Jacobians
+    f, _fx, fu, _fp = compiled_dynamics(problem.dynamics).batch(X, U, xi, need_u=True, need_xi=False)
+    Lr, _lx, Lu, _lp = cost.batch(X, U, xi)  # the running cost l = L + P and l_u: H_u = l_u + h
+    H0 = Lr + np.einsum("kn,kn->k", P, f)
+    H1 = np.einsum("knq,kn->kq", R, f) if q else np.empty((n_points, 0))
+    h0 = np.einsum("knm,kn->km", fu, P)
+    h1 = np.einsum("knm,knq->kmq", fu, R) if q else np.empty((n_points, problem.n_controls, 0))
+    G = np.array([num.path(X[r], U[r], xi) for r in range(n_points)]) if num.r else np.empty((n_points, 0))
     return GridPieces(
         tau=tau, X=X, U=U, p=P, R=R, H0=H0, H1=H1, h0=h0, h1=h1, Lr=Lr, Lu=Lu, G=G, Etf=Etf,
         wts=trapezoid_weights(tau),
