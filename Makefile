@@ -11,7 +11,8 @@ install:
 test: install
 	$(PYTHON) -m pytest -q tests
 
-# Everything but the tests marked slow (long case-study runs, the flexible tutorials, the API build).
+# Everything but the tests marked slow (long case-study runs, the flexible and gradient tutorials, the
+# API build, checks of more than about 2 s each): under 2 minutes on 2 cores.
 test-fast: install
 	$(PYTHON) -m pytest -q -m "not slow" tests
 

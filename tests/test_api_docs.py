@@ -48,6 +48,7 @@ def test_api_reference_builds_without_warnings(built):
     assert "Parameters" in ver
 
 
+@pytest.mark.slow
 def test_tutorial_links_into_the_reference_resolve(built):
     links = []
     for page in sorted(DOCS.glob("*.md")):

@@ -127,6 +127,7 @@ def corrupt_library(path, kind, cache):
 
 @needs_cc
 @pytest.mark.parametrize("kind", ["truncated", "random bytes", "empty", "another kernel's library"])
+@pytest.mark.slow
 def test_a_damaged_kernel_is_rebuilt_in_place_by_the_next_process(cache, tmp_path, kind):
     path = build_only("demo_a")
     good = path.read_bytes()

@@ -118,6 +118,7 @@ def test_pendulum_adjoint_equals_forward_to_roundoff(scheme):
 
 
 @pytest.mark.parametrize("scheme", SCHEMES, ids=lambda s: s.name)
+@pytest.mark.slow
 def test_pendulum_adjoint_matches_finite_differences_of_the_discrete_map(scheme):
     nlp = pendulum_nlp(scheme)
     z = pendulum_z(nlp)

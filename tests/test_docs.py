@@ -14,7 +14,10 @@ def blocks(page: Path):
     return FENCE.findall(page.read_text())
 
 
-SLOW_PAGES = {"flexible_arm.md", "sizing.md", "flexible_scara.md"}  # tens of seconds to minutes each
+# tens of seconds to minutes each; and the gradient and verifier tutorials (several seconds
+# each; the methods they show have their own tests in the fast subset)
+SLOW_PAGES = {"flexible_arm.md", "sizing.md", "flexible_scara.md", "gradients.md", "discrete_adjoints.md",
+              "verification.md"}
 
 
 @pytest.mark.parametrize(

@@ -110,6 +110,7 @@ def test_rigid_configuration_of_the_scara_puts_the_tcp_where_the_angles_say():
         RigidMotion()
 
 
+@pytest.mark.slow
 def test_carried_solution_has_a_small_collocation_residual(require_ipopt):
     """A 2-element optimum carried to 4 elements violates the collocated dynamics far less than
     the rigid-motion start does.

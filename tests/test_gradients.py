@@ -43,6 +43,7 @@ def scara():
     return ShootingFunctions(pb, layout, TIGHT), layout.join(1.9, NODES_K5)
 
 
+@pytest.mark.slow
 def test_continuous_shooting_all_methods_agree(scara):
     fun, z = scara
     assert isinstance(fun, DifferentiableNLP)
@@ -81,6 +82,7 @@ def _design_oscillator(scheme):
 
 
 @pytest.mark.parametrize("scheme", [ExplicitEuler(), ImplicitEuler()], ids=lambda s: s.name)
+@pytest.mark.slow
 def test_discrete_shooting_all_methods_agree(scheme):
     nlp, z = _design_oscillator(scheme)
     assert isinstance(nlp, DifferentiableNLP)
@@ -103,6 +105,7 @@ def test_discrete_shooting_all_methods_agree(scheme):
     np.testing.assert_array_equal(np.vstack([dJ, dc]), G["forward"])
 
 
+@pytest.mark.slow
 def test_taylor_remainder_through_the_protocol(scara):
     """|J(z + eps d) - J(z) - eps g.d| ~ eps^2: the fitted log-log slope is 2."""
     fun, z = scara

@@ -311,6 +311,7 @@ def test_joint_dampers_dissipate_d_times_rate_squared(scara):
     assert Qd @ x[nq:] == pytest.approx(-0.1 * (rates**2).sum(), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_undamped_free_vibration_conserves_energy():
     # Flexible double pendulum under gravity, released deformed and moving.
     sc = flexible_scara(elements_per_arm=2, damping=0.0, gravity=9.81)

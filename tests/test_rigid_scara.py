@@ -50,6 +50,7 @@ def test_spline_k10_reproduces_publication_ii(require_ipopt):
     assert 4.0 < np.abs(sol.controls[:, 0]).max() < 4.2
 
 
+@pytest.mark.slow
 def test_case_study_script_writes_summary_and_figures(require_ipopt, tmp_path):
     out = tmp_path / "rigid"
     proc = subprocess.run(
@@ -76,6 +77,7 @@ def test_case_study_script_writes_summary_and_figures(require_ipopt, tmp_path):
     assert "spline, penalty" in proc.stdout
 
 
+@pytest.mark.slow
 def test_case_study_exits_nonzero_when_not_optimal(require_ipopt, tmp_path):
     """A solve stopped by the iteration limit is reported as such: exit code non-zero, status in summary.json."""
     out = tmp_path / "fail"
@@ -89,6 +91,7 @@ def test_case_study_exits_nonzero_when_not_optimal(require_ipopt, tmp_path):
     assert summary["status"] == "max_iterations"
 
 
+@pytest.mark.slow
 def test_case_study_verify_writes_pontryagin_figures(require_ipopt, tmp_path):
     """--verify judges the free-control, hard-bound collocation solution by the minimum principle."""
     out = tmp_path / "verify"

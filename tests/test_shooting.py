@@ -58,6 +58,7 @@ def _di_spline(k=6):
 
 
 @pytest.mark.parametrize("gradient", [ForwardGradient(), FiniteDifferenceGradient(step=1e-6), "auto"])
+@pytest.mark.slow
 def test_gradient_modes_reach_the_same_optimum(require_ipopt, gradient):
     pb = _di_spline()
     ref = Shooting(gradient=AdjointGradient()).solve(pb)
@@ -162,6 +163,7 @@ def test_case_study_quick_writes_summary_and_figures(require_ipopt, tmp_path):
         assert (out / png).stat().st_size > 5000, png
 
 
+@pytest.mark.slow
 def test_case_study_exits_nonzero_when_not_optimal(require_ipopt, tmp_path):
     """The shooting script stopped after 2 iterations exits non-zero and still writes its summary."""
     import json

@@ -108,6 +108,7 @@ def test_sizing_problem_shape(short_sizing):
     assert np.max(c[8:]) > -1.0
 
 
+@pytest.mark.slow
 def test_sizing_gradients_adjoint_forward_fd(short_sizing):
     nlp, z = short_sizing
     dJa, A = nlp.derivatives(z, Adjoint())

@@ -64,6 +64,7 @@ def test_held_ends_control_stage_solves_with_the_ends_at_zero(require_ipopt):
     assert np.linalg.norm(scara.tcp(sol.states[-1]) - target) < 1e-6
 
 
+@pytest.mark.slow
 def test_time_gradients_uses_public_methods_and_agrees():
     case = sizing_problem(k=4, tf=0.2, heights=[0.02, 0.016, 0.012, 0.01])
     nlp = _shooting().transcribe(case.problem)

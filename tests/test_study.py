@@ -211,6 +211,7 @@ def test_a_killed_worker_loses_nothing_else_and_the_study_resumes(tmp_path, clie
 
 
 @needs_dask
+@pytest.mark.slow
 def test_a_chain_whose_worker_dies_resumes_from_its_last_finished_step(tmp_path, client, require_ipopt):
     marker = tmp_path / "kill-me"
     marker.write_text("")
@@ -402,6 +403,7 @@ def test_import_does_not_load_dask():
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
+@pytest.mark.slow
 def test_rigid_table_script_runs_the_study_with_the_numbers_of_a_serial_chain(tmp_path, require_ipopt):
     """The script's --table study gives the numbers of the library's continuation run in this process."""
     from pyomo_ancf.controls import CubicSpline, PenaltyBounds

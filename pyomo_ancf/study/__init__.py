@@ -11,18 +11,10 @@ optima).  See ``docs/studies.md``; the studies that ship are in
 Dask is imported only when a study runs on it.
 """
 
-from pyomo_ancf.study.api import (
-    Chain,
-    Grid,
-    ListOf,
-    Outcome,
-    ParameterSet,
-    RandomStarts,
-    Study,
-    StudyError,
-    settled,
-)
+from pyomo_ancf.study.api import Outcome, Study
 from pyomo_ancf.study.cluster import SCHEDULER_ENV, connect, serial_without_dask
+from pyomo_ancf.study.parameters import Chain, Grid, ListOf, ParameterSet, RandomStarts, settled
+from pyomo_ancf.study.plain_data import StudyError
 from pyomo_ancf.study.results import StudyResults
 from pyomo_ancf.study.runner import report_study, run_study
 

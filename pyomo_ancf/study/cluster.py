@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 
-from pyomo_ancf.study.api import StudyError
+from pyomo_ancf.study.plain_data import StudyError
 
 #: Environment variable with a scheduler address (``tcp://host:8786``) used when none is given.
 SCHEDULER_ENV = "PYOMO_ANCF_SCHEDULER"

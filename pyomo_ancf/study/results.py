@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pyomo_ancf.study.api import Study, plain
+from pyomo_ancf.study.api import Study
+from pyomo_ancf.study.plain_data import plain
 from pyomo_ancf.study.store import FAILED, StudyStore, unit_keys
 
 

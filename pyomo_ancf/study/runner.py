@@ -29,7 +29,7 @@ import sys
 import time
 from pathlib import Path
 
-from pyomo_ancf.study.api import Study, StudyError, plain
+from pyomo_ancf.study.api import Study
 
 # the cluster connection, the worker's unit, the progress lines and the results lived here:
 # their names stay importable from this module
@@ -37,6 +37,7 @@ from pyomo_ancf.study.cluster import SCHEDULER_ENV as SCHEDULER_ENV
 from pyomo_ancf.study.cluster import connect, describe_client
 from pyomo_ancf.study.cluster import machine_cores as machine_cores
 from pyomo_ancf.study.cluster import serial_without_dask as serial_without_dask
+from pyomo_ancf.study.plain_data import StudyError, plain
 from pyomo_ancf.study.progress import Progress
 from pyomo_ancf.study.results import StudyResults, collect
 from pyomo_ancf.study.store import FAILED, StudyStore, unit_keys
@@ -44,7 +45,7 @@ from pyomo_ancf.study.worker import TOPIC, UnitTask, run_unit
 
 
 def _tasks(study: Study, units, store: StudyStore, redo):
-    from pyomo_ancf.study.api import Chain
+    from pyomo_ancf.study.parameters import Chain
 
     parts = getattr(study.parameters, "parts", None)
     owners = []

@@ -33,7 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from pyomo_ancf.study.api import Chain, ListOf, Outcome, RandomStarts, Study, StudyError, settled
+from pyomo_ancf.study.api import Outcome, Study
+from pyomo_ancf.study.parameters import Chain, ListOf, RandomStarts, settled
+from pyomo_ancf.study.plain_data import StudyError
 
 #: Publication II, Sect. 4.2: the k of the table.
 TABLE_KS = (5, 10, 20, 30, 40, 50)

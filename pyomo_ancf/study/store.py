@@ -26,7 +26,7 @@ import re
 from pathlib import Path
 
 from pyomo_ancf import fileio
-from pyomo_ancf.study.api import StudyError, plain
+from pyomo_ancf.study.plain_data import StudyError, plain
 
 #: Statuses that mean "the run did not finish"; a rerun repeats these runs.
 FAILED = ("error", "lost")

@@ -18,7 +18,8 @@ import time
 import traceback
 from dataclasses import dataclass
 
-from pyomo_ancf.study.api import START, Outcome, plain
+from pyomo_ancf.study.api import Outcome
+from pyomo_ancf.study.plain_data import START, plain
 from pyomo_ancf.study.store import FAILED, StudyStore
 
 #: Event topic of the progress messages workers send.

@@ -74,9 +74,7 @@ class Collocation:
         constraint of the user's refers to ``dx``); ``model.dx`` still exists and holds
         the derivative values after a solve; a running cost that is a number ``c``
         (minimum time) becomes ``c tf`` in the objective, without a cost state.  Both
-        solve the same discrete equations.
-        Measured: rigid SCARA nfe 100, 4,221 -> 2,721 unknowns, 44 -> 41 iterations, same
-        tf to 1e-10; the flexible SCARA at nfe 192 converged in the classic form only.
+        solve the same discrete equations (sizes and measurements: docs/problems.md).
     lifted : bool
         Carry a free ``tf`` and the spline nodes as one copy per finite element
         (``tf_elem[e]``, ``u_nodes_elem[e, j, k]``), each equal to its neighbour's
