@@ -23,8 +23,8 @@ per element of the axial stress at 5 points and both fibres on M = 400, limited 
 started from fully-stressed heights and the control stage re-solved on the resolved robot),
 verifies it on 8 elements per arm at 0.5 ms and draws both results' stresses over time and
 along the arms and their heights (``stress_resolved.png``, ``heights.png``; drawn by
-:func:`pyomo_ancf.plots.plot_sizing_stress`, the other figures by
-:func:`pyomo_ancf.plots.plot_sizing`; gradient timings by
+:func:`pyomo_ancf.models.sizing.figures.plot_sizing_stress`, the other figures by
+:func:`pyomo_ancf.models.sizing.figures.plot_sizing`; gradient timings by
 :func:`pyomo_ancf.discrete.timing.time_gradients`).
 
 Gravity acts normal to the plane of motion by default (``--gravity 0``): with
@@ -77,7 +77,7 @@ from pyomo_ancf.models.sizing import (
     solve_sizing_collocation,
     verify_design,
 )
-from pyomo_ancf.plots import plot_sizing, plot_sizing_stress
+from pyomo_ancf.models.sizing.figures import plot_sizing, plot_sizing_stress
 
 PAPER = {
     "mass_initial": 0.1040,

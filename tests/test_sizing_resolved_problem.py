@@ -110,7 +110,7 @@ def test_case_study_refuses_coarser_collocation_elements(capsys):
 
 
 def test_verifier_returns_its_trajectory_and_the_library_draws_both_results(tmp_path):
-    from pyomo_ancf.plots import plot_sizing_stress
+    from pyomo_ancf.models.sizing.figures import plot_sizing_stress
 
     h = np.array([0.012, 0.008, 0.01, 0.006])
     nodes = np.array([[1.0, 0.5, -0.5, 0.0], [-1.0, 0.5, 0.5, 0.0]])

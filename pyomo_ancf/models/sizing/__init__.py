@@ -37,7 +37,8 @@ stress (not constrained in stage 1) starts low for stage 2.
 The package: :mod:`.problem` (data, mass, the two stages, the stress outputs),
 :mod:`.verify` (the design verifier), :mod:`.held_ends` (controls held at the holding
 torque), :mod:`.resolved` (the resolved problem, its start and settings),
-:mod:`.collocation` (the combined problem by Pyomo.DAE collocation).
+:mod:`.collocation` (the combined problem by Pyomo.DAE collocation), :mod:`.figures` (the
+case study's figures).
 """
 
 from pyomo_ancf.models.sizing.collocation import solve_sizing_collocation
