@@ -83,6 +83,10 @@ def main(argv=None):
                     help="CNTL(1) values to compare (the library's mumps_pivtol: 0.1, 0.01 with scaling 8)")
     ap.add_argument("--elements-per-arm", type=int, default=1)
     ap.add_argument("--form", choices=("auto", "classic", "compact"), default="auto", help="Collocation(form=...)")
+    ap.add_argument("--lifted", action="store_true",
+                    help="Collocation(lifted=True): tf and the spline nodes as one linked copy per finite element")
+    ap.add_argument("--spline-form", choices=("dense", "local", "points"), default="dense",
+                    help="Collocation(spline_form=...)")
     ap.add_argument("--permuting", type=int, nargs="+", default=[7],
                     help="MUMPS ICNTL(6) values to compare (Ipopt's mumps_permuting_scaling, default 7)")
     ap.add_argument("--max-gradient", type=float, nargs="+", default=[100.0],
@@ -100,7 +104,8 @@ def main(argv=None):
     scara = flexible_scara(elements_per_arm=args.elements_per_arm)
     problem = time_optimal_problem(scara, control=args.control)
     start = Solution.load(args.start) if args.start else RigidMotion(final=ELBOW_RIGHT, tf=5.0)
-    model = Collocation(nfe=args.nfe, ncp=3, form=args.form).transcribe(problem, start)
+    model = Collocation(nfe=args.nfe, ncp=3, form=args.form, lifted=args.lifted,
+                        spline_form=args.spline_form).transcribe(problem, start)
     nlp = PyomoNLP(model.model)
     print(f"flexible SCARA, {args.elements_per_arm} element(s) per arm, {args.control} control, nfe {args.nfe}: "
           f"{nlp.n_primals()} unknowns, {nlp.n_constraints()} rows; ordering ICNTL(7) = {args.ordering}")
