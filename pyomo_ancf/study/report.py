@@ -166,18 +166,33 @@ def plot_optima(results, optima, path, best: int = 4):
     recs = results.records
     which = {i: k for k, o in enumerate(optima) for i in o.runs}
     fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    # the axis spans the optima; a non-optimal start far off is drawn at the edge (as a
+    # triangle pointing where it lies), so that it does not squash the optima into a line
+    lo = hi = None
+    if optima:
+        lo, hi = min(o.objective for o in optima), max(o.objective for o in optima)
+        pad = 0.25 * (hi - lo) + 0.05 * max(abs(hi), 1e-12)
+        lo, hi = lo - pad, hi + pad
     for i, r in enumerate(recs):
         y = r.get("objective")
         if i in which:
             ax[0].plot(i + 1, y, "o", color=f"C{which[i] % 10}")
         elif y is not None and math.isfinite(y):
-            ax[0].plot(i + 1, y, "x", color="0.5")
+            if lo is not None and y > hi:
+                ax[0].plot(i + 1, hi, "^", color="0.5")
+            elif lo is not None and y < lo:
+                ax[0].plot(i + 1, lo, "v", color="0.5")
+            else:
+                ax[0].plot(i + 1, y, "x", color="0.5")
+    if lo is not None:
+        ax[0].set_ylim(lo, hi)
     for k, o in enumerate(optima[:10]):
         ax[0].axhline(o.objective, color=f"C{k}", lw=0.6, ls=":",
                       label=f"optimum {k + 1}: {o.objective:.5g}" + (f", tf = {o.tf:.4f} s" if o.tf is not None else "")
                       + f" ({o.count}x)")
     failed = [i + 1 for i, r in enumerate(recs) if r["status"] != "optimal"]
-    ax[0].set_title(f"objective per start ({len(failed)} not optimal" + (": x" if failed else "") + ")")
+    ax[0].set_title(f"objective per start ({len(failed)} not optimal" + (": x, off the axis ^ v" if failed else "")
+                    + ")")
     ax[0].set_xlabel("start")
     ax[0].set_ylabel("objective")
     if optima:

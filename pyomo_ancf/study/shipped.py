@@ -161,7 +161,7 @@ def bent_path(start, final, bend: float):
 
 def flexible_scara_start(elbow: str, bend: float = 0.0, tf_guess: float = 5.0, seed=None, perturb: float = 0.0,
                          controls: str = "inverse_dynamics", nfe: int = 96, elements_per_arm: int = 1, k: int = 10,
-                         max_iter: int = 1000):
+                         max_iter: int = 1000, max_seconds: float = 1e6):
     """One start of the flexible SCARA multistart, solved on meshes 12, 24, ... up to ``nfe``.
 
     Parameters
@@ -181,6 +181,9 @@ def flexible_scara_start(elbow: str, bend: float = 0.0, tf_guess: float = 5.0, s
         Controls of the rigid-motion guess (see :class:`~pyomo_ancf.multibody.RigidMotion`).
     nfe : int
         Final mesh; meshes double from 12 (each warm-started from the last).
+    max_iter, max_seconds : int, float
+        Ipopt's iteration and CPU-time limits per mesh (a start that wanders is recorded
+        ``max_iterations`` / ``max_cpu_time`` and the multistart goes on).
     """
     from pyomo_ancf.models.flexible_scara import branch_of, flexible_scara, time_optimal_problem
     from pyomo_ancf.multibody import RigidMotion
@@ -199,7 +202,8 @@ def flexible_scara_start(elbow: str, bend: float = 0.0, tf_guess: float = 5.0, s
         guess = PerturbedNodes(guess, int(seed or 0), float(perturb))
     nfe = int(nfe)
     chain = refine_mesh(problem, guess, coarsest=min(12, nfe), min_nfe=nfe, max_nfe=nfe, rtol=1e-4,
-                        options=IpoptOptions(max_iter=int(max_iter), extra={"mu_strategy": "adaptive"}))
+                        options=IpoptOptions(max_iter=int(max_iter), max_cpu_time=float(max_seconds),
+                                             extra={"mu_strategy": "adaptive"}))
     sol = chain.solution
     return Outcome(solution=sol, record={
         "branch": branch_of(scara, sol.states[-1]), "nfe": chain.nfe,
@@ -217,7 +221,8 @@ def flexible_scara_multistart(quick: bool = False, n_random: int = 8, seed: int 
     [-0.8, 0.8], tf guess in [3.5, 6] s, spline nodes perturbed by N(0, 0.1^2) N m).
     ``options``: further parameters of :func:`flexible_scara_start` (``k``, ``max_iter``: default
     500 per mesh, so that a start that wanders costs minutes, not an hour; it is recorded
-    ``max_iterations``).  ``quick``: 2 + 2 starts, nfe = 12, at most 300 Ipopt iterations.
+    ``max_iterations``; ``max_seconds``, Ipopt's CPU-time limit per mesh).  ``quick``: 2 + 2
+    starts, nfe = 12, at most 300 Ipopt iterations.
     """
     fixed = {"nfe": 12 if quick else int(nfe), "elements_per_arm": int(elements_per_arm), **options}
     fixed.setdefault("max_iter", 300 if quick else 500)
