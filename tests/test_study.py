@@ -192,6 +192,23 @@ def test_a_non_optimal_solve_is_recorded_as_such_and_kept(tmp_path, require_ipop
     assert redo.ran == 1
 
 
+def cpu_limited(nfe, max_seconds):
+    """The double integrator under an Ipopt CPU-time limit (a start that wanders, cut short)."""
+    from pyomo_ancf.models.double_integrator import time_optimal_problem
+    from pyomo_ancf.solver import IpoptOptions
+    from pyomo_ancf.transcription import Collocation, LinearGuess
+
+    return Collocation(nfe=nfe, ncp=3).solve(time_optimal_problem(), LinearGuess(),
+                                             IpoptOptions(max_cpu_time=max_seconds))
+
+
+def test_a_solve_cut_by_its_cpu_limit_is_recorded_and_the_study_goes_on(tmp_path, require_ipopt):
+    study = Study("di_cpu", cpu_limited, ListOf([{"nfe": 40, "max_seconds": 1e-9}, {"nfe": 10, "max_seconds": 60.0}]))
+    res = run_study(study, tmp_path / "s", workers=0, stream=quiet())
+    assert [r["status"] for r in res.records] == ["max_cpu_time", "optimal"]
+    assert abs(res.records[1]["tf"] - 2.0) < 1e-6
+
+
 @needs_dask
 def test_a_killed_worker_loses_nothing_else_and_the_study_resumes(tmp_path, client, require_ipopt):
     marker = tmp_path / "kill-me"
