@@ -70,11 +70,9 @@ from pyomo_ancf.models.sizing import (
     TARGET,
     ResolvedSizing,
     beam_mass,
-    control_stage,
-    sizing_ipopt_options,
-    sizing_problem,
     solve_resolved,
     solve_sizing_collocation,
+    solve_two_stage,
     verify_design,
 )
 from pyomo_ancf.models.sizing.figures import plot_sizing, plot_sizing_stress
@@ -235,27 +233,13 @@ def main(argv=None) -> int:
         "status": "running",
     }
 
-    # -- stage 1 -----------------------------------------------------------------------
+    # -- stage 1 (controls only), then stage 2 (controls and heights): the library's two-stage
+    # solve, which the sizing_open_choices study runs too ------------------------------------
     scara_kwargs = dict(gravity=args.gravity, marker=(args.marker, 0.5), poisson=args.poisson, nu=args.nu)
     scara = sizing_scara(heights=0.02, **scara_kwargs)
-    s1 = control_stage(scara, k=cfg["k"])
-    nlp1 = shooting.transcribe(s1.problem)
-    say(f"stage 1: controls only, {nlp1.nz} variables, {nlp1.nc} constraints, N = {nlp1.grid.steps}")
-    sol1 = nlp1.solve(None, sizing_ipopt_options(cfg["iter1"], cfg["tol"]))
-    say(f"stage 1: {sol1.status} after {sol1.iterations} iterations, {sol1.solve_seconds:.1f} s, "
-        f"final defect {sol1.info['final_defect']:.2e}")
-
-    # -- stage 2 -----------------------------------------------------------------------
-    case = sizing_problem(scara, k=cfg["k"])
-    nlp2 = shooting.transcribe(case.problem)
-    z0 = nlp2.join(sol1.node_values, np.full(4, 0.02))
-    J0, c0 = nlp2.values(z0)
-    say(
-        f"stage 2: combined, {nlp2.nz} variables, {nlp2.nc} constraints; start: mass "
-        f"{beam_mass(case.scara, z0[:4]):.4f} kg, "
-        f"max stress ratio {1 + c0[4:].max():.3f}"
-    )
-    sol2 = nlp2.solve(z0, sizing_ipopt_options(cfg["iter2"], cfg["tol"]))
+    two = solve_two_stage(scara, shooting, k=cfg["k"], iter1=cfg["iter1"], iter2=cfg["iter2"], tol=cfg["tol"],
+                          log=say)
+    case, nlp2, sol1, sol2 = two.case, two.nlp2, two.sol1, two.sol2
     h = np.asarray(sol2.xi, dtype=float)
     _, cf = nlp2.values(nlp2.join(sol2.node_values, h))
     m_init, m_final = beam_mass(case.scara, np.full(4, 0.02)), beam_mass(case.scara, h)

@@ -217,6 +217,12 @@ def test_quick_case_study_converges_with_the_stress_limit_active(tmp_path, requi
     assert ver["elements_per_arm"] == 4 and ver["dt"] == pytest.approx(0.0025)
     assert set(ver["tcp_defect"]) == {"position", "velocity"} and ver["verdict"] in ("feasible", "infeasible")
     assert ver["max_stress_ratio"] > 1.0 and ver["verdict"] == "infeasible"  # the marker misses the bending stress
+    # the sizing_open_choices study runs the same two stages (models.sizing.solve_two_stage)
+    from pyomo_ancf.study.shipped import sizing_choice
+
+    same = sizing_choice(quick=True)
+    assert same.status == "optimal"
+    assert same.record["mass_final"] == pytest.approx(summary["mass_final"], rel=1e-6)
 
 
 @pytest.mark.parametrize("where, n_points", [("points", 8), ("elements", 5)])

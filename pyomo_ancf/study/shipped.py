@@ -248,34 +248,26 @@ def sizing_choice(marker: float = 0.0, poisson: str = "centerline", nu: float = 
                   gravity: float = 0.0):
     """The two-stage sizing of Publication III, Sect. 5.3 under one set of modelling choices.
 
-    The same pipeline as ``case_studies/flexible_scara_sizing.py`` (stage 1 controls only,
-    stage 2 controls and heights; implicit Euler, discrete shooting, exact gradients),
-    without the gradient timings and figures.  ``quick``: dt = 0.01 s, M = 10, k = 4.
+    The two stages of ``case_studies/flexible_scara_sizing.py``
+    (:func:`~pyomo_ancf.models.sizing.solve_two_stage`: stage 1 controls only, stage 2
+    controls and heights; implicit Euler, discrete shooting, exact gradients), without the
+    gradient timings and figures.  ``quick``: dt = 0.01 s, M = 10, k = 4.
     """
     from pyomo_ancf.discrete import DiscreteShooting, ImplicitEuler
     from pyomo_ancf.models.flexible_scara import sizing_scara
-    from pyomo_ancf.models.sizing import SIGMA_MAX, beam_mass, control_stage, sizing_problem
-    from pyomo_ancf.solver import IpoptOptions
+    from pyomo_ancf.models.sizing import SIGMA_MAX, beam_mass, solve_two_stage
 
     cfg = (
         dict(dt=0.01, macro=10, k=4, iter1=100, iter2=200)
         if quick
         else dict(dt=0.001, macro=100, k=21, iter1=200, iter2=300)
     )
-
-    def ipopt(max_iter):
-        return IpoptOptions(tol=1e-6, acceptable_tol=1e-4, max_iter=max_iter, hessian_approximation="limited-memory",
-                            extra={"limited_memory_max_history": 30, "nlp_scaling_method": "gradient-based"})
-
     shooting = DiscreteShooting(ImplicitEuler(tol=1e-10, max_newton=30, newton="modified"), dt=cfg["dt"],
                                 macro_intervals=cfg["macro"], gradient="auto")
     scara = sizing_scara(heights=0.02, gravity=gravity, marker=(float(marker), 0.5), poisson=poisson, nu=float(nu))
-    nlp1 = shooting.transcribe(control_stage(scara, k=cfg["k"]).problem)
-    sol1 = nlp1.solve(None, ipopt(cfg["iter1"]))
-    case = sizing_problem(scara, k=cfg["k"])
-    nlp2 = shooting.transcribe(case.problem)
-    sol2 = nlp2.solve(nlp2.join(sol1.node_values, np.full(4, 0.02)), ipopt(cfg["iter2"]))
-    h = np.asarray(sol2.xi, dtype=float)
+    two = solve_two_stage(scara, shooting, k=cfg["k"], iter1=cfg["iter1"], iter2=cfg["iter2"], progress=False)
+    case, sol1, sol2 = two.case, two.sol1, two.sol2
+    h = two.heights
     m0, m1 = beam_mass(case.scara, np.full(4, 0.02)), beam_mass(case.scara, h)
     status = sol2.status if sol1.status == "optimal" else f"stage 1 {sol1.status}"
     return Outcome(solution=sol2, status=status, objective=m1, record={

@@ -53,10 +53,12 @@ from pyomo_ancf.models.sizing.problem import (
     TF,
     U_MAX,
     SizingCase,
+    TwoStageResult,
     beam_mass,
     control_stage,
     sizing_ipopt_options,
     sizing_problem,
+    solve_two_stage,
     stress_output,
 )
 from pyomo_ancf.models.sizing.resolved import ResolvedResult, ResolvedSizing, fully_stressed_heights, solve_resolved
@@ -66,5 +68,5 @@ __all__ = [
     "GRAVITY", "H_BOUNDS", "H_INITIAL", "K_NODES", "SIGMA_MAX", "TARGET", "TF", "U_MAX", "VERIFY_THRESHOLDS",
     "SizingCase", "beam_mass", "control_stage", "fully_stressed_heights", "held_ends_nlp", "holding_torques",
     "sizing_problem", "stress_output", "verify_design", "sizing_ipopt_options", "ResolvedSizing", "ResolvedResult",
-    "solve_resolved", "solve_sizing_collocation",
+    "solve_resolved", "solve_sizing_collocation", "solve_two_stage", "TwoStageResult",
 ]

@@ -217,3 +217,69 @@ def sizing_ipopt_options(max_iter: int, tol: float = 1e-6, progress: bool = True
         progress_every=10,
         extra={"limited_memory_max_history": 30, "nlp_scaling_method": "gradient-based"},
     )
+
+
+@dataclass
+class TwoStageResult:
+    """The two stages of the published sizing run (:func:`solve_two_stage`).
+
+    Attributes
+    ----------
+    case : SizingCase
+        The stage-2 problem (controls and heights).
+    nlp1, nlp2 : DiscreteShootingNLP
+        The stages' NLPs.
+    sol1, sol2 : Solution
+        Stage 1 (controls only, heights at ``H_INITIAL``) and stage 2.
+    z0 : ndarray
+        Stage 2's start: stage 1's nodes and the initial heights.
+    """
+
+    case: SizingCase
+    nlp1: object
+    nlp2: object
+    sol1: object
+    sol2: object
+    z0: np.ndarray
+
+    @property
+    def heights(self) -> np.ndarray:
+        """Stage 2's heights [m], shape (4,)."""
+        return np.asarray(self.sol2.xi, dtype=float)
+
+
+def solve_two_stage(scara: FlexibleScara, shooting, k: int = K_NODES, iter1: int = 200, iter2: int = 300,
+                    tol: float = 1e-6, progress: bool = True, log=None) -> TwoStageResult:
+    """Publication III's initialization and sizing by discrete shooting, as the case study runs them.
+
+    Stage 1 solves the controls with the heights at ``H_INITIAL`` (TCP constraints only);
+    stage 2 starts from its nodes and the initial heights and solves controls and heights
+    with the stress constraints (:func:`sizing_problem`).  Both with
+    :func:`sizing_ipopt_options`.
+
+    Parameters
+    ----------
+    scara : FlexibleScara
+        The robot (its marker, Poisson coupling, nu and gravity are the modelling choices).
+    shooting : DiscreteShooting
+        Scheme, step, macro mesh and gradient method.
+    k, iter1, iter2, tol : int, int, int, float
+        Spline nodes per control, Ipopt iterations of the two stages, Ipopt tolerance.
+    log : callable(str), optional
+        Progress lines between the stages.
+    """
+    log = log or (lambda text: None)
+    s1 = control_stage(scara, k=k)
+    nlp1 = shooting.transcribe(s1.problem)
+    log(f"stage 1: controls only, {nlp1.nz} variables, {nlp1.nc} constraints, N = {nlp1.grid.steps}")
+    sol1 = nlp1.solve(None, sizing_ipopt_options(iter1, tol, progress))
+    log(f"stage 1: {sol1.status} after {sol1.iterations} iterations, {sol1.solve_seconds:.1f} s, "
+        f"final defect {sol1.info['final_defect']:.2e}")
+    case = sizing_problem(scara, k=k)
+    nlp2 = shooting.transcribe(case.problem)
+    z0 = nlp2.join(sol1.node_values, np.full(4, H_INITIAL))
+    _, c0 = nlp2.values(z0)
+    log(f"stage 2: combined, {nlp2.nz} variables, {nlp2.nc} constraints; start: mass "
+        f"{beam_mass(case.scara, z0[:4]):.4f} kg, max stress ratio {1 + c0[4:].max():.3f}")
+    sol2 = nlp2.solve(z0, sizing_ipopt_options(iter2, tol, progress))
+    return TwoStageResult(case, nlp1, nlp2, sol1, sol2, z0)
