@@ -2,11 +2,16 @@
 
 __version__ = "0.1.0"
 
+# pyomo_ancf.solver first: importing it swaps Pyomo's scipy hook, which has to happen before
+# anything imports scipy (Pyomo resolves scipy at once, scipy.stats included, 0.35 s, when it
+# finds scipy imported already)
+from pyomo_ancf.solver import IpoptOptions, SolverUnavailable
+
+# isort: split
 from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds, PiecewiseConstant
 from pyomo_ancf.dynamics import Dynamics, SymbolicDynamics
-from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
+from pyomo_ancf.problem import OptimalControlProblem, ProblemError
 from pyomo_ancf.solution import Solution
-from pyomo_ancf.solver import IpoptOptions, SolverUnavailable
 
 __all__ = [
     "CubicSpline",
@@ -23,3 +28,12 @@ __all__ = [
     "IpoptOptions",
     "SolverUnavailable",
 ]
+
+
+def __getattr__(name):
+    # ``pyomo_ancf.TF``, the final-time symbol, needs sympy: made on first use
+    if name == "TF":
+        from pyomo_ancf.problem import tf_symbol
+
+        return tf_symbol()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

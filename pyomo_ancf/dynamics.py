@@ -21,9 +21,12 @@ import abc
 from typing import Optional, Sequence
 
 import numpy as np
-import sympy as sp
+from pyomo.common.dependencies import attempt_import
 
 from pyomo_ancf import sympy_bridge
+
+# deferred: sympy costs a quarter of a second to import, and `import pyomo_ancf` should not pay it
+sp, _ = attempt_import("sympy", defer_import=True)
 
 
 class PointScale:

@@ -3,7 +3,7 @@
 The same :class:`OptimalControlProblem` goes to the collocation transcription
 (Pyomo.DAE) and to the single-shooting transcription.  Objective, final and path
 constraints are sympy expressions in the dynamics' symbols (states ``x``,
-controls ``u``, design parameters ``xi``) and :data:`TF` for the final time.
+controls ``u``, design parameters ``xi``) and ``TF`` (:func:`tf_symbol`) for the final time.
 
 In normalized time ``tau = t / tf`` the problem reads::
 
@@ -21,14 +21,30 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
-import sympy as sp
+from pyomo.common.dependencies import attempt_import
 
 from pyomo_ancf import sympy_bridge
 from pyomo_ancf.controls import BoundHandling, ControlParameterization, FreeControl, HardBounds
 from pyomo_ancf.dynamics import Dynamics
 
-#: The final time as a sympy symbol, for Mayer terms.
-TF = sp.Symbol("tf", positive=True)
+# deferred: sympy costs a quarter of a second to import, and `import pyomo_ancf` should not pay it
+sp, _ = attempt_import("sympy", defer_import=True)
+
+
+def tf_symbol():
+    """The final time as a sympy symbol (``tf``, positive), for Mayer terms; also ``problem.TF``.
+
+    A function, so that importing this module does not import sympy; sympy returns the
+    same symbol for the same name and assumptions, so every call gives ``TF``.
+    """
+    return sp.Symbol("tf", positive=True)
+
+
+def __getattr__(name):
+    # ``TF`` (the final-time symbol) is made on first use: it needs sympy
+    if name == "TF":
+        return tf_symbol()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class ProblemError(ValueError):
@@ -203,7 +219,7 @@ class OptimalControlProblem:
             self.x_final_guess = _vector("x_final_guess", self.x_final_guess, n)
         xs, us, ps = set(dyn.state_symbols), set(dyn.control_symbols), set(dyn.parameter_symbols)
         self.lagrange = self._check_expr("lagrange", self.lagrange, xs | us | ps)
-        self.mayer = self._check_expr("mayer", self.mayer, xs | ps | {TF})
+        self.mayer = self._check_expr("mayer", self.mayer, xs | ps | {tf_symbol()})
         self.final_constraints = tuple(
             self._check_expr(f"final_constraints[{i}]", e, xs | ps) for i, e in enumerate(self.final_constraints)
         )
@@ -239,7 +255,7 @@ class OptimalControlProblem:
         us = set(dyn.control_symbols)
         if self.lagrange.free_symbols & us:
             return  # the cost limits the controls (e.g. tf + int u^2)
-        L, dE = self.lagrange, sp.diff(self.mayer, TF)
+        L, dE = self.lagrange, sp.diff(self.mayer, tf_symbol())
         time_cost = (L.is_number and L.is_positive) or (L == 0 and dE.is_number and dE.is_positive)
         if not time_cost:
             return
@@ -353,7 +369,7 @@ class NumericProblemFunctions:
         self.n, self.m, self.p = len(xs), len(us), len(ps)
         args_xu = (*xs, *us, *ps)
         args_x = (*xs, *ps)
-        args_e = (*xs, TF, *ps)
+        args_e = (*xs, tf_symbol(), *ps)
 
         def jac(exprs, syms):
             M = sp.Matrix(exprs)
@@ -375,7 +391,7 @@ class NumericProblemFunctions:
         E = sp.Matrix([problem.mayer])
         self._E = f(args_e, [problem.mayer], 1, 1)
         self._Ex = f(args_e, jac(E, xs).T, self.n, 1)
-        self._Etf = f(args_e, [sp.diff(problem.mayer, TF)], 1, 1)
+        self._Etf = f(args_e, [sp.diff(problem.mayer, tf_symbol())], 1, 1)
         self._Ep = f(args_e, jac(E, ps).T, self.p, 1)
         phi = list(problem.final_constraints)
         self.q = len(phi)

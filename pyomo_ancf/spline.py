@@ -13,7 +13,6 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 __all__ = ["clamped_spline", "spline_conditions", "spline_local_form", "spline_matrix"]
 
@@ -59,12 +58,14 @@ def spline_local_form(tau, k: int):
 
 
 @functools.lru_cache(maxsize=None)
-def clamped_spline(k: int) -> CubicSpline:
+def clamped_spline(k: int) -> "scipy.interpolate.CubicSpline":  # noqa: F821
     """scipy's clamped cubic spline through the unit vectors at ``k`` equidistant nodes (one per ``k``).
 
     Its column ``i`` is the weight of node value ``i``; ``.c`` (shape ``(4, k - 1, k)``,
     highest power first) holds each segment's polynomial in the distance from its left node.
     """
+    from scipy.interpolate import CubicSpline  # here: scipy.interpolate costs 0.4 s to import
+
     return CubicSpline(np.linspace(0.0, 1.0, k), np.eye(k), bc_type="clamped")
 
 

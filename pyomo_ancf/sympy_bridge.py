@@ -9,7 +9,11 @@ lambdifies with numpy.
 from __future__ import annotations
 
 import numpy as np
-import sympy as sp
+from pyomo.common.dependencies import attempt_import
+
+# deferred: sympy costs a quarter of a second to import, and `import pyomo_ancf` should not pay it
+sp, _ = attempt_import("sympy", defer_import=True)
+
 
 
 def _pyomo_modules():

@@ -146,3 +146,18 @@ def test_state_interpolation_and_its_derivative():
     fd = (sol.state_at(s + h) - sol.state_at(s - h)) / (2 * h)
     np.testing.assert_allclose(sol.state_at(s, derivative=1), fd, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(sol.state_at(s, derivative=1)[:, 1], 3 * s**2, atol=2e-3)
+
+
+def test_importing_the_package_leaves_sympy_and_scipy_for_later():
+    """``import pyomo_ancf`` costs a fifth of a second: sympy, scipy (and Pyomo's scipy.stats) load on first use."""
+    import subprocess
+    import sys
+
+    code = ("import sys, pyomo_ancf; heavy = {'sympy', 'scipy', 'scipy.stats', 'scipy.interpolate'} & "
+            "set(sys.modules); print(sorted(heavy)); sys.exit(1 if heavy else 0)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    # and the lazily made pieces are the real ones
+    code = ("import pyomo_ancf, sympy; from pyomo_ancf.problem import TF; "
+            "assert pyomo_ancf.TF == TF == sympy.Symbol('tf', positive=True)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
