@@ -9,7 +9,6 @@ for :class:`~pyomo_ancf.simulation.RK4`) into one function of ``tau``.
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline
 
 __all__ = ["CubicHermite", "PiecewiseDense"]
 
@@ -24,6 +23,8 @@ class CubicHermite:
     def __init__(self, t, y, dy):
         order = np.argsort(t)
         self.t, self.y, self.dy = t[order], y[order], dy[order]
+        from scipy.interpolate import CubicHermiteSpline  # here: scipy.interpolate takes 0.35 s to import
+
         self._spline = CubicHermiteSpline(self.t, self.y, self.dy, axis=0)
 
     def __call__(self, tau):
