@@ -221,11 +221,15 @@ def flexible_scara_multistart(quick: bool = False, n_random: int = 8, seed: int 
     [-0.8, 0.8], tf guess in [3.5, 6] s, spline nodes perturbed by N(0, 0.1^2) N m).
     ``options``: further parameters of :func:`flexible_scara_start` (``k``, ``max_iter``: default
     500 per mesh, so that a start that wanders costs minutes, not an hour; it is recorded
-    ``max_iterations``; ``max_seconds``, Ipopt's CPU-time limit per mesh).  ``quick``: 2 + 2
-    starts, nfe = 12, at most 300 Ipopt iterations.
+    ``max_iterations``; ``max_seconds``, Ipopt's CPU-time limit per mesh: default 300 s,
+    recorded ``max_cpu_time``).  ``quick``: 2 + 2 starts, nfe = 12, at most 300 Ipopt
+    iterations and 60 s per mesh.
     """
     fixed = {"nfe": 12 if quick else int(nfe), "elements_per_arm": int(elements_per_arm), **options}
     fixed.setdefault("max_iter", 300 if quick else 500)
+    # a start that wanders can spend many minutes per iteration on a fine mesh (measured: two
+    # elbow-up starts ran for more than 15 minutes inside 300 iterations on nfe 12): cut it
+    fixed.setdefault("max_seconds", 60.0 if quick else 300.0)
     det = ListOf([{"elbow": e, "bend": b, "tf_guess": t}
                   for e in ("elbow-right", "elbow-up")
                   for b in ((0.0,) if quick else (0.0, 0.6, -0.6))
