@@ -26,7 +26,7 @@ from pyomo.common.dependencies import attempt_import
 from pyomo_ancf import sympy_bridge
 
 # deferred: sympy costs a quarter of a second to import, and `import pyomo_ancf` should not pay it
-sp, _ = attempt_import("sympy", defer_import=True)
+sp, _ = attempt_import("sympy")  # deferred (Pyomo's default)
 
 
 class PointScale:

@@ -28,7 +28,7 @@ from pyomo_ancf.controls import BoundHandling, ControlParameterization, FreeCont
 from pyomo_ancf.dynamics import Dynamics
 
 # deferred: sympy costs a quarter of a second to import, and `import pyomo_ancf` should not pay it
-sp, _ = attempt_import("sympy", defer_import=True)
+sp, _ = attempt_import("sympy")  # deferred (Pyomo's default)
 
 
 def tf_symbol():

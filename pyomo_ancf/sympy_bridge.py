@@ -12,7 +12,7 @@ import numpy as np
 from pyomo.common.dependencies import attempt_import
 
 # deferred: sympy costs a quarter of a second to import, and `import pyomo_ancf` should not pay it
-sp, _ = attempt_import("sympy", defer_import=True)
+sp, _ = attempt_import("sympy")  # deferred (Pyomo's default)
 
 
 
