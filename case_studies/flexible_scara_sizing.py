@@ -60,16 +60,19 @@ from pyomo_ancf.case_study import (
     say,
     write_summary,
 )
-from pyomo_ancf.discrete import DiscreteShooting, ImplicitEuler
+from pyomo_ancf.discrete import DiscreteShooting
 from pyomo_ancf.discrete.timing import time_gradients
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import (
     GRAVITY,
     H_BOUNDS,
+    PUBLISHED_SETTINGS,
+    QUICK_SETTINGS,
     SIGMA_MAX,
     TARGET,
     ResolvedSizing,
     beam_mass,
+    sizing_scheme,
     solve_resolved,
     solve_sizing_collocation,
     solve_two_stage,
@@ -87,14 +90,11 @@ PAPER = {
 
 #: Newton settings of implicit Euler: modified Newton, converged when the correction
 #: is below 1e-10 (1 + |x|) (the residual of this stiff system cannot get below ~1e-8).
-SCHEME = ImplicitEuler(tol=1e-10, max_newton=30, newton="modified")
+SCHEME = sizing_scheme()
 
 
 def settings(quick: bool, args) -> dict:
-    if quick:
-        base = dict(dt=0.01, macro=10, k=4, iter1=100, iter2=200, tol=1e-6)
-    else:
-        base = dict(dt=0.001, macro=100, k=21, iter1=200, iter2=300, tol=1e-6)
+    base = dict(QUICK_SETTINGS if quick else PUBLISHED_SETTINGS)
     for key in ("dt", "macro", "k", "iter1", "iter2"):
         v = getattr(args, key, None)
         if v is not None:
@@ -240,7 +240,7 @@ def main(argv=None) -> int:
     two = solve_two_stage(scara, shooting, k=cfg["k"], iter1=cfg["iter1"], iter2=cfg["iter2"], tol=cfg["tol"],
                           log=say)
     case, nlp2, sol1, sol2 = two.case, two.nlp2, two.sol1, two.sol2
-    h = np.asarray(sol2.xi, dtype=float)
+    h = two.heights
     _, cf = nlp2.values(nlp2.join(sol2.node_values, h))
     m_init, m_final = beam_mass(case.scara, np.full(4, 0.02)), beam_mass(case.scara, h)
     ratio_macro = 1.0 + float(cf[4:].max())

@@ -257,19 +257,22 @@ def sizing_choice(marker: float = 0.0, poisson: str = "centerline", nu: float = 
     controls and heights; implicit Euler, discrete shooting, exact gradients), without the
     gradient timings and figures.  ``quick``: dt = 0.01 s, M = 10, k = 4.
     """
-    from pyomo_ancf.discrete import DiscreteShooting, ImplicitEuler
+    from pyomo_ancf.discrete import DiscreteShooting
     from pyomo_ancf.models.flexible_scara import sizing_scara
-    from pyomo_ancf.models.sizing import SIGMA_MAX, beam_mass, solve_two_stage
-
-    cfg = (
-        dict(dt=0.01, macro=10, k=4, iter1=100, iter2=200)
-        if quick
-        else dict(dt=0.001, macro=100, k=21, iter1=200, iter2=300)
+    from pyomo_ancf.models.sizing import (
+        PUBLISHED_SETTINGS,
+        QUICK_SETTINGS,
+        SIGMA_MAX,
+        beam_mass,
+        sizing_scheme,
+        solve_two_stage,
     )
-    shooting = DiscreteShooting(ImplicitEuler(tol=1e-10, max_newton=30, newton="modified"), dt=cfg["dt"],
-                                macro_intervals=cfg["macro"], gradient="auto")
+
+    cfg = QUICK_SETTINGS if quick else PUBLISHED_SETTINGS
+    shooting = DiscreteShooting(sizing_scheme(), dt=cfg["dt"], macro_intervals=cfg["macro"], gradient="auto")
     scara = sizing_scara(heights=0.02, gravity=gravity, marker=(float(marker), 0.5), poisson=poisson, nu=float(nu))
-    two = solve_two_stage(scara, shooting, k=cfg["k"], iter1=cfg["iter1"], iter2=cfg["iter2"], progress=False)
+    two = solve_two_stage(scara, shooting, k=cfg["k"], iter1=cfg["iter1"], iter2=cfg["iter2"], tol=cfg["tol"],
+                          progress=False)
     case, sol1, sol2 = two.case, two.sol1, two.sol2
     h = two.heights
     m0, m1 = beam_mass(case.scara, np.full(4, 0.02)), beam_mass(case.scara, h)

@@ -48,6 +48,8 @@ from pyomo_ancf.models.sizing.problem import (
     H_BOUNDS,
     H_INITIAL,
     K_NODES,
+    PUBLISHED_SETTINGS,
+    QUICK_SETTINGS,
     SIGMA_MAX,
     TARGET,
     TF,
@@ -58,6 +60,7 @@ from pyomo_ancf.models.sizing.problem import (
     control_stage,
     sizing_ipopt_options,
     sizing_problem,
+    sizing_scheme,
     solve_two_stage,
     stress_output,
 )
@@ -69,4 +72,5 @@ __all__ = [
     "SizingCase", "beam_mass", "control_stage", "fully_stressed_heights", "held_ends_nlp", "holding_torques",
     "sizing_problem", "stress_output", "verify_design", "sizing_ipopt_options", "ResolvedSizing", "ResolvedResult",
     "solve_resolved", "solve_sizing_collocation", "solve_two_stage", "TwoStageResult",
+    "PUBLISHED_SETTINGS", "QUICK_SETTINGS", "sizing_scheme",
 ]

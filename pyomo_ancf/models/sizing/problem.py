@@ -22,6 +22,18 @@ H_INITIAL = 0.02
 K_NODES = 21
 #: In-plane gravity [m/s^2] along -y used by the builders (see the module docstring).
 GRAVITY = 0.0
+#: The published run: implicit Euler step [s], macro intervals M of the stress constraints,
+#: spline nodes k per control, Ipopt iterations of the two stages and Ipopt's tolerance.
+PUBLISHED_SETTINGS = {"dt": 0.001, "macro": 100, "k": K_NODES, "iter1": 200, "iter2": 300, "tol": 1e-6}
+#: A coarse variant of it (the case study's ``--quick``).
+QUICK_SETTINGS = {"dt": 0.01, "macro": 10, "k": 4, "iter1": 100, "iter2": 200, "tol": 1e-6}
+
+
+def sizing_scheme():
+    """The published run's integrator: implicit Euler, modified Newton, correction test 1e-10."""
+    from pyomo_ancf.discrete import ImplicitEuler
+
+    return ImplicitEuler(tol=1e-10, max_newton=30, newton="modified")
 
 
 @dataclass
@@ -231,8 +243,6 @@ class TwoStageResult:
         The stages' NLPs.
     sol1, sol2 : Solution
         Stage 1 (controls only, heights at ``H_INITIAL``) and stage 2.
-    z0 : ndarray
-        Stage 2's start: stage 1's nodes and the initial heights.
     """
 
     case: SizingCase
@@ -240,7 +250,6 @@ class TwoStageResult:
     nlp2: object
     sol1: object
     sol2: object
-    z0: np.ndarray
 
     @property
     def heights(self) -> np.ndarray:
@@ -282,4 +291,4 @@ def solve_two_stage(scara: FlexibleScara, shooting, k: int = K_NODES, iter1: int
     log(f"stage 2: combined, {nlp2.nz} variables, {nlp2.nc} constraints; start: mass "
         f"{beam_mass(case.scara, z0[:4]):.4f} kg, max stress ratio {1 + c0[4:].max():.3f}")
     sol2 = nlp2.solve(z0, sizing_ipopt_options(iter2, tol, progress))
-    return TwoStageResult(case, nlp1, nlp2, sol1, sol2, z0)
+    return TwoStageResult(case, nlp1, nlp2, sol1, sol2)
