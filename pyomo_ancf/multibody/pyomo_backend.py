@@ -71,6 +71,8 @@ def add_to_pyomo(system, block, time, x, dxdt, u, xi, scale):
     # solve_pyomo finds these on the block (a user's own model gets the flexible settings too)
     # and calls them with the NLP's size; the mesh length decides MUMPS' scaling
     block.pyomo_ancf_ipopt_settings = functools.partial(system.ipopt_settings, n_points=len(time))
+    # and the NLP scaling it asks for on that mesh (Ipopt's user scaling, computed at the start)
+    block.pyomo_ancf_nlp_scaling = system.nlp_scaling(n_points=len(time))
     wrap, params = pyomo_context(block, xi, system.n_parameters)
     # Mass matrix and gravity: time independent (functions of xi only).
     M, Qg = {}, {}

@@ -62,6 +62,30 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
     #: stalled with PORD and with QAMD); see Collocation's ``form``
     COLLOCATION_FORM = "classic"
 
+    def nlp_scaling(self, n_points: int | None = None):
+        """The NLP scaling for a collocation of this system with ``n_points`` time points.
+
+        On long time meshes (at least
+        :data:`~pyomo_ancf.multibody.ipopt_settings.FLEXIBLE_LONG_MESH_POINTS` points) the
+        constraint Jacobian equilibrated at the start
+        (:class:`~pyomo_ancf.solver.scaling.Equilibration`), as Ipopt's user scaling;
+        otherwise ``None`` (Ipopt's own gradient-based scaling).
+
+        Without it, 4 elements per arm at nfe 192 gave MUMPS a matrix it could not factor
+        stably (wrong inertia, Newton steps of 1e3, stalled solves); with it the same
+        solve converges.  On short meshes it is not used: the flexible SCARA's first solve
+        from a rigid motion (nfe 12) did not converge with it.  ``docs/flexible_arm.md``
+        has the measurements; ``IpoptOptions(extra={"nlp_scaling_method":
+        "gradient-based"})`` turns it off.
+        """
+        from pyomo_ancf.multibody.ipopt_settings import FLEXIBLE_LONG_MESH_POINTS
+
+        if n_points is None or n_points < FLEXIBLE_LONG_MESH_POINTS:
+            return None
+        from pyomo_ancf.solver.scaling import Equilibration
+
+        return Equilibration()
+
     def ipopt_settings(self, n_variables=None, n_points: int | None = None) -> dict:
         """The library's Ipopt options for a collocation of this system
         (:func:`~pyomo_ancf.multibody.ipopt_settings.flexible_ipopt_settings`).

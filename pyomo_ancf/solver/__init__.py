@@ -13,7 +13,8 @@ Every name is importable from ``pyomo_ancf.solver``; the modules:
   :func:`check_pynumero`, :func:`ipopt_available`, ``INSTALL_HINT``;
 * :mod:`~pyomo_ancf.solver.report`: :class:`SolveReport`, :func:`status_word`;
 * :mod:`~pyomo_ancf.solver.nlp_interface`: :class:`NLPInterface` (the hand-over, reused);
-* :mod:`~pyomo_ancf.solver.pyomo_solve`: :func:`solve_pyomo`, :func:`model_ipopt_settings`;
+* :mod:`~pyomo_ancf.solver.pyomo_solve`: :func:`solve_pyomo`, :func:`model_ipopt_settings`, :func:`model_nlp_scaling`;
+* :mod:`~pyomo_ancf.solver.scaling`: :class:`Equilibration`, :func:`equilibrate` (Ipopt's user scaling);
 * :mod:`~pyomo_ancf.solver.callback`: :class:`CallbackNLP`, :class:`NLPCounts`, :func:`solve_nlp` (shooting);
 * :mod:`~pyomo_ancf.solver.scipy_hook`: Pyomo's scipy hook without scipy.stats, swapped on import.
 """
@@ -30,8 +31,9 @@ from pyomo_ancf.solver.availability import (
 from pyomo_ancf.solver.callback import CallbackNLP, NLPCounts, solve_nlp
 from pyomo_ancf.solver.nlp_interface import NLPInterface
 from pyomo_ancf.solver.options import IpoptOptions
-from pyomo_ancf.solver.pyomo_solve import model_ipopt_settings, solve_pyomo
+from pyomo_ancf.solver.pyomo_solve import model_ipopt_settings, model_nlp_scaling, solve_pyomo
 from pyomo_ancf.solver.report import SolveReport, status_word
+from pyomo_ancf.solver.scaling import Equilibration, equilibrate
 from pyomo_ancf.solver.scipy_hook import lighten_pyomo_scipy_hook
 
 # before anything imports scipy (the modules above import neither scipy nor cyipopt yet)
@@ -50,6 +52,9 @@ __all__ = [
     "cyipopt_available",
     "NLPInterface",
     "model_ipopt_settings",
+    "model_nlp_scaling",
+    "Equilibration",
+    "equilibrate",
     "solve_pyomo",
     "NLPCounts",
     "CallbackNLP",

@@ -32,11 +32,33 @@ def model_ipopt_settings(model, n_variables: int | None = None) -> dict:
     return found
 
 
+def model_nlp_scaling(model):
+    """The NLP scaling strategy a model part recorded (``pyomo_ancf_nlp_scaling``), or None.
+
+    A system's ``add_to_pyomo`` records it on its block (an ANCF system: an
+    :class:`~pyomo_ancf.solver.scaling.Equilibration`); the first one found is used.
+    """
+    import pyomo.environ as pyo
+
+    found = getattr(model, "pyomo_ancf_nlp_scaling", None)
+    if found is not None:
+        return found
+    for blk in model.component_data_objects(pyo.Block, descend_into=True):
+        found = getattr(blk, "pyomo_ancf_nlp_scaling", None)
+        if found is not None:
+            return found
+    return None
+
+
 def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterface | None = None) -> SolveReport:
     """Solve a Pyomo model with Ipopt through PyNumero and cyipopt.
 
     Ipopt options asked for by the model's parts (:func:`model_ipopt_settings`) are
-    applied first, ``options`` (including its ``extra``) on top.
+    applied first, ``options`` (including its ``extra``) on top.  Ipopt's user scaling
+    comes from the model's ``scaling_factor`` Suffix if it has one, else from the
+    strategy a model part recorded (:func:`model_nlp_scaling`; ANCF systems ask for
+    :class:`~pyomo_ancf.solver.scaling.Equilibration`); ``extra={"nlp_scaling_method": ...}``
+    turns both off.  ``SolveReport.nlp_scaling`` says which was used.
 
     Primal values, constraint duals (into ``model.dual`` if that import Suffix exists)
     and bound multipliers are loaded back into the model whatever the outcome, so
@@ -77,22 +99,33 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
 
     problem = CyIpoptNLP(nlp, intermediate_callback=callback)
     ipopt_options = {**model_ipopt_settings(model, nlp.n_primals() - n_fixed), **options.as_ipopt()}
-    # A `scaling_factor` Suffix on the model (e.g. written by an ANCF system's add_to_pyomo)
-    # is Ipopt's user scaling; CyIpoptNLP reads it but leaves passing it on to the caller.
+    # Ipopt's user scaling, in this order: the model's own `scaling_factor` Suffix (which
+    # CyIpoptNLP reads but leaves passing on to the caller), else the strategy a model part
+    # recorded (`pyomo_ancf_nlp_scaling`, e.g. an ANCF system's Jacobian equilibration),
+    # else none.  An `nlp_scaling_method` in the options turns both off.
     # (looking the factors up walks every Var and row: skip it when there is no such Suffix)
-    has_scaling = any(
-        sfx.local_name == "scaling_factor" for sfx in model.component_objects(pyo.Suffix, descend_into=True)
-    )
-    obj_s, x_s, g_s = problem.scaling_factors() if has_scaling else (None, None, None)
-    if any(s is not None for s in (obj_s, x_s, g_s)) and "nlp_scaling_method" not in options.extra:
-        import numpy as np
-
-        problem.set_problem_scaling(
-            1.0 if obj_s is None else obj_s,
-            np.ones(nlp.n_primals()) if x_s is None else x_s,
-            np.ones(nlp.n_constraints()) if g_s is None else g_s,
+    scaling_source = None
+    if "nlp_scaling_method" not in options.extra:
+        has_suffix = any(
+            sfx.local_name == "scaling_factor" for sfx in model.component_objects(pyo.Suffix, descend_into=True)
         )
-        ipopt_options["nlp_scaling_method"] = "user-scaling"
+        obj_s, x_s, g_s = problem.scaling_factors() if has_suffix else (None, None, None)
+        if any(s is not None for s in (obj_s, x_s, g_s)):
+            scaling_source = "scaling_factor suffix"
+        else:
+            strategy = model_nlp_scaling(model)
+            if strategy is not None:
+                obj_s, x_s, g_s = strategy(nlp)
+                scaling_source = repr(strategy)
+        if scaling_source is not None:
+            import numpy as np
+
+            problem.set_problem_scaling(
+                1.0 if obj_s is None else obj_s,
+                np.ones(nlp.n_primals()) if x_s is None else x_s,
+                np.ones(nlp.n_constraints()) if g_s is None else g_s,
+            )
+            ipopt_options["nlp_scaling_method"] = "user-scaling"
     for key, value in ipopt_options.items():
         problem.add_option(key, value)
     t1 = time.perf_counter()
@@ -128,5 +161,6 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         ipopt_options={k: v for k, v in ipopt_options.items() if k not in ("sb",)},
         interface=interface,
         reused_interface=reused,
+        nlp_scaling=scaling_source,
     )
 

@@ -55,6 +55,8 @@ class SolveReport:
     interface: Any = field(default=None, repr=False, compare=False)
     #: whether that interface was reused from an earlier solve (no NL file written)
     reused_interface: bool = False
+    #: Ipopt's user scaling and where it came from (``None``: Ipopt's own gradient-based scaling)
+    nlp_scaling: str | None = None
 
 
 class IterationProgress:

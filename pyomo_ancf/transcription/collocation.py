@@ -390,6 +390,7 @@ class CollocationModel:
         sol.info["nl_variables"] = report.n_variables
         sol.info["nl_constraints"] = report.n_constraints
         sol.info["nlp_reused"] = report.reused_interface
+        sol.info["nlp_scaling"] = report.nlp_scaling
         return sol
 
     def to_solution(self) -> Solution:
