@@ -168,3 +168,43 @@ def test_a_long_flexible_mesh_is_equilibrated_unless_told_otherwise(require_ipop
     assert scaled.status == plain.status == "optimal"
     assert scaled.info["nlp_scaling"].startswith("Equilibration(") and plain.info["nlp_scaling"] is None
     assert scaled.objective == pytest.approx(plain.objective, rel=1e-6)
+
+
+def test_the_options_override_the_models_choice(require_ipopt):
+    """IpoptOptions.nlp_scaling: a strategy for any model, None for Ipopt's own scaling."""
+    import pyomo.environ as pyo
+
+    from pyomo_ancf.solver import IpoptOptions, solve_pyomo
+
+    def model(recorded):
+        m = pyo.ConcreteModel()
+        m.x = pyo.Var(initialize=1.0)
+        m.y = pyo.Var(initialize=1.0)
+        m.c = pyo.Constraint(expr=1e-4 * m.x + 1e3 * m.y == 2.0)
+        m.obj = pyo.Objective(expr=(m.x - 1.0) ** 2 + (1e3 * m.y) ** 2)
+        if recorded:
+            m.pyomo_ancf_nlp_scaling = Equilibration()
+        return m
+
+    asked = solve_pyomo(model(False), IpoptOptions(nlp_scaling=Equilibration(iterations=3)))
+    declined = solve_pyomo(model(True), IpoptOptions(nlp_scaling=None))
+    assert asked.status == declined.status == "optimal"
+    assert asked.nlp_scaling == "Equilibration(iterations=3, bounds=(0.0001, 10000.0))"
+    assert declined.nlp_scaling is None and "nlp_scaling_method" not in declined.ipopt_options
+
+
+def test_a_bad_scaling_option_is_refused_and_shooting_refuses_a_strategy():
+    from pyomo_ancf.solver import CallbackNLP, IpoptOptions
+
+    with pytest.raises(ValueError, match="IpoptOptions.nlp_scaling must be 'model', None or a scaling strategy"):
+        IpoptOptions(nlp_scaling="ruiz")
+
+    class Tiny(CallbackNLP):
+        def variable_bounds(self):
+            return [-1.0], [1.0]
+
+        def constraint_bounds(self):
+            return [], []
+
+    with pytest.raises(ValueError, match="IpoptOptions.nlp_scaling = Equilibration.*shooting problem"):
+        Tiny().run_ipopt([0.0], IpoptOptions(nlp_scaling=Equilibration()))

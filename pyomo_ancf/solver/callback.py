@@ -96,6 +96,11 @@ class CallbackNLP:
         """
         import numpy as np
 
+        if options is not None and options.nlp_scaling != "model":
+            raise ValueError(
+                f"IpoptOptions.nlp_scaling = {options.nlp_scaling!r}: a shooting problem is scaled by Ipopt "
+                "itself; the strategies scale Pyomo models (collocation)"
+            )
         check_cyipopt()
         options = (options or IpoptOptions()).replace(hessian_approximation="limited-memory")
         z0 = np.asarray(z0, dtype=float)

@@ -116,6 +116,14 @@ class IpoptOptions:
         Print a compact line every ``progress_every`` iterations (independent of Ipopt's log).
     hessian_approximation : str
         ``'exact'`` (collocation) or ``'limited-memory'`` (shooting).
+    nlp_scaling : "model", None or callable
+        Ipopt's user scaling of a Pyomo model (collocation; :func:`~pyomo_ancf.solver.solve_pyomo`):
+        ``"model"`` (default) lets the model decide (its ``scaling_factor`` Suffix, else the
+        strategy its parts recorded, e.g. :class:`~pyomo_ancf.solver.scaling.Equilibration` for
+        ANCF systems on long meshes); ``None`` is Ipopt's own gradient-based scaling; a
+        strategy, such as ``Equilibration()``, is applied to any model (a callable of the
+        PyNumero NLP returning the objective, unknowns' and constraints' factors).  Shooting
+        problems refuse anything but ``"model"``.
     extra : dict
         Any further Ipopt option, passed as is.  Names and values are checked
         against Ipopt's own option list when the options are created (an unknown
@@ -134,6 +142,7 @@ class IpoptOptions:
     hessian_approximation: str = "exact"
     acceptable_tol: float = 1e-6
     max_cpu_time: float = 1e6
+    nlp_scaling: Any = "model"
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -160,6 +169,11 @@ class IpoptOptions:
             )
         if not isinstance(self.progress, (bool, int)):
             raise ValueError(f"IpoptOptions.progress must be True or False, got {self.progress!r}")
+        if not (self.nlp_scaling is None or self.nlp_scaling == "model" or callable(self.nlp_scaling)):
+            raise ValueError(
+                "IpoptOptions.nlp_scaling must be 'model', None or a scaling strategy such as Equilibration(), "
+                f"got {self.nlp_scaling!r}"
+            )
         if not isinstance(self.extra, Mapping):
             raise ValueError(f"IpoptOptions.extra must be a dict of Ipopt options, got {self.extra!r}")
         for key, value in self.extra.items():

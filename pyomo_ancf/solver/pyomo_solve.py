@@ -57,8 +57,9 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
     applied first, ``options`` (including its ``extra``) on top.  Ipopt's user scaling
     comes from the model's ``scaling_factor`` Suffix if it has one, else from the
     strategy a model part recorded (:func:`model_nlp_scaling`; ANCF systems ask for
-    :class:`~pyomo_ancf.solver.scaling.Equilibration`); ``extra={"nlp_scaling_method": ...}``
-    turns both off.  ``SolveReport.nlp_scaling`` says which was used.
+    :class:`~pyomo_ancf.solver.scaling.Equilibration`); ``options.nlp_scaling`` overrides the
+    model's choice and ``extra={"nlp_scaling_method": ...}`` turns all of it off.
+    ``SolveReport.nlp_scaling`` says which was used.
 
     Primal values, constraint duals (into ``model.dual`` if that import Suffix exists)
     and bound multipliers are loaded back into the model whatever the outcome, so
@@ -102,10 +103,14 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
     # Ipopt's user scaling, in this order: the model's own `scaling_factor` Suffix (which
     # CyIpoptNLP reads but leaves passing on to the caller), else the strategy a model part
     # recorded (`pyomo_ancf_nlp_scaling`, e.g. an ANCF system's Jacobian equilibration),
-    # else none.  An `nlp_scaling_method` in the options turns both off.
+    # else none; `options.nlp_scaling` overrides the model (None: Ipopt's own, a strategy: that
+    # one), and an `nlp_scaling_method` in the options' extra turns all of it off.
     # (looking the factors up walks every Var and row: skip it when there is no such Suffix)
     scaling_source = None
-    if "nlp_scaling_method" not in options.extra:
+    if callable(options.nlp_scaling) and "nlp_scaling_method" not in options.extra:
+        obj_s, x_s, g_s = options.nlp_scaling(nlp)
+        scaling_source = repr(options.nlp_scaling)
+    elif options.nlp_scaling == "model" and "nlp_scaling_method" not in options.extra:
         has_suffix = any(
             sfx.local_name == "scaling_factor" for sfx in model.component_objects(pyo.Suffix, descend_into=True)
         )
