@@ -79,6 +79,7 @@ from pyomo_ancf.models.sizing import (
     verify_design,
 )
 from pyomo_ancf.models.sizing.figures import plot_sizing, plot_sizing_stress
+from pyomo_ancf.solver import Equilibration
 
 PAPER = {
     "mass_initial": 0.1040,
@@ -139,6 +140,13 @@ def main(argv=None) -> int:
         choices=("library", "pord", "qamd"),
         default="library",
         help="MUMPS ordering of the collocation solve: the library's choice (PORD, default), or PORD / QAMD",
+    )
+    ap.add_argument(
+        "--collocation-scaling",
+        choices=("model", "equilibration", "ipopt"),
+        default="model",
+        help="NLP scaling of the collocation solve: the model's choice (Jacobian equilibration on meshes of at "
+        "least 400 points, default), equilibration on any mesh, or Ipopt's own gradient-based scaling",
     )
     ap.add_argument("--ncp", type=int_at_least(1), default=2)
     ap.add_argument(
@@ -321,6 +329,9 @@ def main(argv=None) -> int:
                 ipopt_extra={"library": {}, "pord": {"mumps_pivot_order": 4}, "qamd": {"mumps_pivot_order": 6}}[
                     args.collocation_ordering
                 ],
+                nlp_scaling={"model": "model", "equilibration": Equilibration(), "ipopt": None}[
+                    args.collocation_scaling
+                ],
             )
             hc = np.asarray(solc.xi, dtype=float)
             summary["collocation"] = {
@@ -329,6 +340,7 @@ def main(argv=None) -> int:
                 "elements_per_arm": n_col,
                 "stress_points": args.stress_points,
                 "ordering": args.collocation_ordering,
+                "nlp_scaling": solc.info.get("nlp_scaling"),
                 "start": "shooting optimum"
                 + (f" carried to {n_col} elements per arm (RefinedStart)" if n_col != 2 else ""),
                 "status": solc.status,

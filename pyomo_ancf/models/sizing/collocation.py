@@ -13,7 +13,8 @@ __all__ = ["solve_sizing_collocation"]
 
 def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int = 500, where: str = "elements",
                              elements_per_arm: int | None = None, coarse_system=None, scara_kwargs: dict | None = None,
-                             print_level: int = 0, progress_every: int = 20, ipopt_extra: dict | None = None):
+                             print_level: int = 0, progress_every: int = 20, ipopt_extra: dict | None = None,
+                             nlp_scaling="model"):
     """Solve the sizing problem ``case`` by Radau collocation from ``start`` (a shooting solution).
 
     Parameters
@@ -35,6 +36,10 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
     ipopt_extra : dict, optional
         Ipopt options on top of the library's flexible settings and an adaptive barrier
         (e.g. ``{"mumps_pivot_order": 6}``).
+    nlp_scaling : "model", None or a strategy
+        :attr:`IpoptOptions.nlp_scaling <pyomo_ancf.solver.IpoptOptions>` (e.g.
+        :class:`~pyomo_ancf.solver.Equilibration` on a mesh shorter than the library's
+        long-mesh rule).
 
     Returns
     -------
@@ -65,5 +70,6 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
     # with Ipopt's defaults this warm start never converged (dual infeasibility 1e9 and more); the MUMPS
     # pivoting and ordering come from the model (FlexibleMultibodySystem.ipopt_settings)
     sol = cm.solve(IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=progress_every,
-                                print_level=print_level, extra={"mu_strategy": "adaptive", **(ipopt_extra or {})}))
+                                print_level=print_level, nlp_scaling=nlp_scaling,
+                                extra={"mu_strategy": "adaptive", **(ipopt_extra or {})}))
     return cm, sol, build, case
