@@ -274,9 +274,10 @@ def test_compact_form_keeps_a_users_constraint_on_dx_meaningful(require_ipopt):
     assert results["compact"] == pytest.approx(np.sqrt(6.0), abs=1e-3)  # the switch falls inside an element
 
 
-def test_flexible_settings_are_pord_at_every_size_and_reach_solve_pyomo():
+def test_flexible_settings_are_pord_below_the_huge_size_and_reach_solve_pyomo():
     from pyomo_ancf.models.flexible_scara import flexible_scara
     from pyomo_ancf.multibody.ipopt_settings import (
+        FLEXIBLE_HUGE_NLP_VARIABLES,
         FLEXIBLE_LONG_MESH_POINTS,
         FLEXIBLE_MULTIBODY,
         FLEXIBLE_MULTIBODY_LARGE,
@@ -285,8 +286,10 @@ def test_flexible_settings_are_pord_at_every_size_and_reach_solve_pyomo():
 
     system = flexible_scara(elements_per_arm=1).system
     assert system.ipopt_settings() == dict(FLEXIBLE_MULTIBODY)
-    for n in (10, 20001, 10 ** 6):
+    for n in (10, 20001, FLEXIBLE_HUGE_NLP_VARIABLES - 1):
         assert system.ipopt_settings(n)["mumps_pivot_order"] == 4  # PORD
+    # from 150,000 unknowns METIS (PORD crashed in MUMPS' analysis at 172,000)
+    assert system.ipopt_settings(FLEXIBLE_HUGE_NLP_VARIABLES)["mumps_pivot_order"] == 5
     # long time meshes add MUMPS' iterative scaling, short ones keep the automatic one
     assert "mumps_scaling" not in system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS - 1)
     long = system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS)
@@ -300,8 +303,9 @@ def test_flexible_settings_are_pord_at_every_size_and_reach_solve_pyomo():
     m.b.pyomo_ancf_ipopt_settings = system.ipopt_settings
     m.c = pyo.Block()
     m.c.pyomo_ancf_ipopt_settings = {"mu_strategy": "adaptive"}
-    got = model_ipopt_settings(m, 10 ** 6)
+    got = model_ipopt_settings(m, 10 ** 5)
     assert got["mumps_pivot_order"] == 4 and got["mumps_pivtol"] == 0.1 and got["mu_strategy"] == "adaptive"
+    assert model_ipopt_settings(m, 10 ** 6)["mumps_pivot_order"] == 5
 
 
 def test_the_old_settings_names_still_import_from_solver():

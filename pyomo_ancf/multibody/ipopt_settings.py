@@ -12,7 +12,7 @@ from __future__ import annotations
 from types import MappingProxyType
 
 __all__ = ["FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS", "FLEXIBLE_WARM_START",
-           "flexible_ipopt_settings"]
+           "FLEXIBLE_MULTIBODY_HUGE", "FLEXIBLE_HUGE_NLP_VARIABLES", "flexible_ipopt_settings"]
 
 #: Every ANCF collocation.  ``mumps_pivtol = 0.1``: one collocated row mixes bending
 #: stiffness ``EI / l_e^3`` with slope inertia ``rhoA l_e^3`` (a ratio growing like the
@@ -31,13 +31,27 @@ FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol":
 #: 289 points and factors well with the automatic scaling, nfe 192 with 577 does not).
 FLEXIBLE_LONG_MESH_POINTS = 400
 
+#: Added for NLPs of at least :data:`FLEXIBLE_HUGE_NLP_VARIABLES` unknowns: the METIS
+#: ordering.  Debian's MUMPS 5.5 crashed (segmentation fault in its analysis, with PORD)
+#: on the flexible SCARA with 4 elements per arm at nfe 384 (172,000 unknowns); with METIS
+#: the same solve converged in 18 iterations.  PORD stays below: METIS sent the fragile
+#: first solve from a rigid motion astray, and PORD converged at 125,000 unknowns (one
+#: element per arm, nfe 768).
+FLEXIBLE_MULTIBODY_HUGE = MappingProxyType({"mumps_pivot_order": 5})
+
+#: Unknowns from which a flexible NLP gets :data:`FLEXIBLE_MULTIBODY_HUGE`.
+FLEXIBLE_HUGE_NLP_VARIABLES = 150_000
+
 #: The flexible settings plus an adaptive barrier (kept for callers of the earlier name).
 FLEXIBLE_WARM_START = MappingProxyType({**FLEXIBLE_MULTIBODY, "mu_strategy": "adaptive"})
 
 
-def flexible_ipopt_settings(n_points: int | None = None) -> dict:
-    """The options for an ANCF collocation with ``n_points`` time points (``None``: unknown, short)."""
+def flexible_ipopt_settings(n_points: int | None = None, n_variables: int | None = None) -> dict:
+    """The options for an ANCF collocation with ``n_points`` time points and ``n_variables``
+    unknowns (``None``: unknown, small)."""
     settings = dict(FLEXIBLE_MULTIBODY)
     if n_points is not None and n_points >= FLEXIBLE_LONG_MESH_POINTS:
         settings.update(FLEXIBLE_MULTIBODY_LARGE)
+    if n_variables is not None and n_variables >= FLEXIBLE_HUGE_NLP_VARIABLES:
+        settings.update(FLEXIBLE_MULTIBODY_HUGE)
     return settings

@@ -93,13 +93,13 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
         Parameters
         ----------
         n_variables : int, optional
-            Unknowns of the NLP (the :class:`~pyomo_ancf.dynamics.Dynamics` signature; no
-            rule here depends on it: the mesh length is what the measurements single out).
+            Unknowns of the NLP (``solve_pyomo`` passes them); very large NLPs get the METIS
+            ordering (``FLEXIBLE_MULTIBODY_HUGE``).
         n_points : int, optional
             Time points of the collocation (``add_to_pyomo`` records them); long meshes get
             MUMPS' iterative scaling.
         """
-        return flexible_ipopt_settings(n_points)
+        return flexible_ipopt_settings(n_points, n_variables)
 
     def __init__(self, model):
         self.model = model
