@@ -30,6 +30,8 @@ class MeshStep:
     handover_seconds: float
     solve_seconds: float
     change: float  # relative change of the watched quantity against the previous mesh (nan first)
+    #: Ipopt's user scaling of this mesh's solve (``None``: Ipopt's own; see ``SolveReport.nlp_scaling``)
+    nlp_scaling: str | None = None
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -89,7 +91,7 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         watched = sol.tf if problem.free_final_time else sol.objective
         change = float("nan") if prev is None else abs(watched - prev) / max(abs(watched), 1e-12)
         step = MeshStep(nfe, sol.tf, sol.objective, sol.status, sol.iterations, sol.build_seconds,
-                        sol.handover_seconds, sol.solve_seconds, change)
+                        sol.handover_seconds, sol.solve_seconds, change, sol.info.get("nlp_scaling"))
         out.steps.append(step)
         out.solution = sol
         out.solutions.append(sol)
