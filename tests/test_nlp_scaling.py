@@ -190,6 +190,7 @@ def test_the_options_override_the_models_choice(require_ipopt):
     declined = solve_pyomo(model(True), IpoptOptions(nlp_scaling=None))
     assert asked.status == declined.status == "optimal"
     assert asked.nlp_scaling == "Equilibration(iterations=3, bounds=(0.0001, 10000.0))"
+    assert asked.ipopt_options["nlp_scaling_method"] == "user-scaling"  # the factors reach Ipopt
     assert declined.nlp_scaling is None and "nlp_scaling_method" not in declined.ipopt_options
 
 

@@ -50,6 +50,42 @@ def model_nlp_scaling(model):
     return None
 
 
+def _user_scaling(model, nlp, problem, options):
+    """Hand Ipopt its user scaling, if any; return where it came from (None: Ipopt's own).
+
+    In this order: an ``nlp_scaling_method`` in ``options.extra`` turns all of it off; a
+    strategy in ``options.nlp_scaling`` is applied to any model (``None`` declines); with
+    ``"model"``, the model's own ``scaling_factor`` Suffix (which CyIpoptNLP reads but leaves
+    passing on to the caller), else the strategy a model part recorded (:func:`model_nlp_scaling`).
+    """
+    import numpy as np
+    import pyomo.environ as pyo
+
+    choice = options.nlp_scaling
+    if "nlp_scaling_method" in options.extra or choice is None:
+        return None
+    if callable(choice):
+        factors, source = choice(nlp), repr(choice)
+    else:
+        # looking the factors up walks every Var and row: skip it when there is no such Suffix
+        has_suffix = any(
+            sfx.local_name == "scaling_factor" for sfx in model.component_objects(pyo.Suffix, descend_into=True)
+        )
+        factors, source = (problem.scaling_factors() if has_suffix else (None, None, None)), "scaling_factor suffix"
+        if all(f is None for f in factors):
+            strategy = model_nlp_scaling(model)
+            if strategy is None:
+                return None
+            factors, source = strategy(nlp), repr(strategy)
+    obj_s, x_s, g_s = factors
+    problem.set_problem_scaling(
+        1.0 if obj_s is None else obj_s,
+        np.ones(nlp.n_primals()) if x_s is None else x_s,
+        np.ones(nlp.n_constraints()) if g_s is None else g_s,
+    )
+    return source
+
+
 def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterface | None = None) -> SolveReport:
     """Solve a Pyomo model with Ipopt through PyNumero and cyipopt.
 
@@ -81,7 +117,6 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
             f"solve_pyomo: interface must be an NLPInterface (a report's .interface) or None, got {interface!r}"
         )
     check_pynumero()
-    import pyomo.environ as pyo
     from pyomo.contrib.pynumero.interfaces.cyipopt_interface import CyIpoptNLP
 
     t0 = time.perf_counter()
@@ -100,37 +135,9 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
 
     problem = CyIpoptNLP(nlp, intermediate_callback=callback)
     ipopt_options = {**model_ipopt_settings(model, nlp.n_primals() - n_fixed), **options.as_ipopt()}
-    # Ipopt's user scaling, in this order: the model's own `scaling_factor` Suffix (which
-    # CyIpoptNLP reads but leaves passing on to the caller), else the strategy a model part
-    # recorded (`pyomo_ancf_nlp_scaling`, e.g. an ANCF system's Jacobian equilibration),
-    # else none; `options.nlp_scaling` overrides the model (None: Ipopt's own, a strategy: that
-    # one), and an `nlp_scaling_method` in the options' extra turns all of it off.
-    # (looking the factors up walks every Var and row: skip it when there is no such Suffix)
-    scaling_source = None
-    if callable(options.nlp_scaling) and "nlp_scaling_method" not in options.extra:
-        obj_s, x_s, g_s = options.nlp_scaling(nlp)
-        scaling_source = repr(options.nlp_scaling)
-    elif options.nlp_scaling == "model" and "nlp_scaling_method" not in options.extra:
-        has_suffix = any(
-            sfx.local_name == "scaling_factor" for sfx in model.component_objects(pyo.Suffix, descend_into=True)
-        )
-        obj_s, x_s, g_s = problem.scaling_factors() if has_suffix else (None, None, None)
-        if any(s is not None for s in (obj_s, x_s, g_s)):
-            scaling_source = "scaling_factor suffix"
-        else:
-            strategy = model_nlp_scaling(model)
-            if strategy is not None:
-                obj_s, x_s, g_s = strategy(nlp)
-                scaling_source = repr(strategy)
-        if scaling_source is not None:
-            import numpy as np
-
-            problem.set_problem_scaling(
-                1.0 if obj_s is None else obj_s,
-                np.ones(nlp.n_primals()) if x_s is None else x_s,
-                np.ones(nlp.n_constraints()) if g_s is None else g_s,
-            )
-            ipopt_options["nlp_scaling_method"] = "user-scaling"
+    scaling_source = _user_scaling(model, nlp, problem, options)
+    if scaling_source is not None:
+        ipopt_options["nlp_scaling_method"] = "user-scaling"
     for key, value in ipopt_options.items():
         problem.add_option(key, value)
     t1 = time.perf_counter()
