@@ -9,7 +9,7 @@ install:
 	@bash scripts/install.sh
 
 test: install
-	$(PYTHON) -m pytest -q tests
+	$(PYTHON) -m pytest -q --durations=25 tests
 
 # Everything but the tests marked slow (long case-study runs, the flexible and gradient tutorials, the
 # API build, checks of more than about 2 s each): under 2 minutes on 2 cores.

@@ -113,6 +113,49 @@ def test_simulation_guess_follows_the_dynamics():
     np.testing.assert_allclose(guess.node_values, [[1.0, 1.0, 1.0]])
 
 
+@pytest.mark.parametrize("steps", [200, 400])
+def test_a_stepped_simulation_guess_converges_to_the_exact_motion_at_first_order(steps):
+    from pyomo_ancf.discrete import ImplicitEuler
+
+    pb = double_integrator(CubicSpline(3))
+    tau = np.linspace(0, 1, 5)
+    guess = SimulationGuess(np.array([[1.0, 1.0, 1.0]]), integrator=ImplicitEuler(), dt=pb.tf / steps)
+    x = guess.trajectory(pb, tau).states[:, 0]
+    exact = 0.5 * (pb.tf * tau) ** 2
+    # implicit Euler on x'' = 1: x_N = t^2/2 + t dt/2 exactly
+    np.testing.assert_allclose(x, exact + 0.5 * pb.tf * tau * pb.tf / steps, rtol=1e-9, atol=1e-12)
+
+
+def test_a_simulation_guess_from_a_solution_takes_its_controls_final_time_and_design(require_ipopt):
+    from pyomo_ancf.discrete import ImplicitEuler
+
+    pb = double_integrator(CubicSpline(6))
+    sol = Collocation(nfe=20, ncp=3).solve(pb, LinearGuess())
+    assert sol.optimal
+    tau = np.linspace(0, 1, 11)
+    g = SimulationGuess.from_solution(sol, ImplicitEuler(), dt=sol.tf / 4000).trajectory(pb, tau)
+    assert g.tf == sol.tf and g.tf != pb.tf
+    np.testing.assert_allclose(g.node_values, sol.node_values, atol=1e-12)
+    # the same motion as the collocation's, to the first-order error of the steps
+    np.testing.assert_allclose(g.states, sol.state_at(tau), atol=2e-3)
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("dt", 0.0, "SimulationGuess.dt must be a positive number, got 0.0"),
+    ("tf", float("nan"), "SimulationGuess.tf must be a positive number, got nan"),
+])
+def test_a_simulation_guess_refuses_a_bad_step_or_final_time(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        SimulationGuess(0.0, **{field: value})
+
+
+def test_a_simulation_guess_refuses_what_is_not_an_integrator_and_a_wrong_design():
+    with pytest.raises(TypeError, match="SimulationGuess.integrator: expected a discrete integrator"):
+        SimulationGuess(0.0, integrator="implicit_euler")
+    with pytest.raises(ValueError, match="SimulationGuess.xi: 2 design parameters, the problem has 0"):
+        SimulationGuess(0.0, xi=[1.0, 2.0]).trajectory(double_integrator(), np.linspace(0, 1, 3))
+
+
 def test_non_optimal_solve_is_reported_as_such(require_ipopt):
     from pyomo_ancf.solver import IpoptOptions
 

@@ -153,6 +153,14 @@ def test_carried_solution_has_a_small_collocation_residual(require_ipopt):
 
     carried, rigid = max_residual(RefinedStart(sol2, s2)), max_residual(RigidMotion(final=[1.0]))
     assert carried < 0.2 * rigid, (carried, rigid)
+    # the coarse optimum's controls simulated on the finer link satisfy its dynamics up to the
+    # difference between implicit Euler (0.5 ms) and the collocation (measured: 3.7e2 against
+    # 3.0e3 for the carried states)
+    from pyomo_ancf.discrete import ImplicitEuler
+    from pyomo_ancf.transcription import SimulationGuess
+
+    simulated = max_residual(SimulationGuess.from_solution(sol2, ImplicitEuler(newton="modified"), dt=5e-4))
+    assert simulated < 0.2 * carried, (simulated, carried)
 
 
 @pytest.mark.parametrize(

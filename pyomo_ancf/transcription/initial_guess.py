@@ -72,7 +72,7 @@ class LinearGuess:
 
 @dataclass(frozen=True)
 class SimulationGuess:
-    """States from simulating a given control.
+    """States from simulating a given control: a start that satisfies the dynamics.
 
     Parameters
     ----------
@@ -80,12 +80,51 @@ class SimulationGuess:
         ``control(tau) -> (m,)`` for scalar ``tau``, or spline node values ``(m, k)``
         (when the problem's control is a :class:`CubicSpline`), or a constant.
     rtol, atol : float
-        Tolerances of the adaptive integrator.
+        Tolerances of the adaptive integrator (``integrator=None``).
+    integrator : discrete integrator, optional
+        A scheme of :mod:`pyomo_ancf.discrete` (e.g. ``ImplicitEuler(newton="modified")``)
+        stepping with the fixed step ``dt``; for stiff models (ANCF beams), on which the
+        adaptive explicit integrator crawls.  ``None``: scipy's RK45 with ``rtol``, ``atol``.
+    dt : float, optional
+        Step of ``integrator`` [s] (default ``tf / 2000``); rounded down so that it divides ``tf``.
+    tf : float, optional
+        Final time of the simulation and of the guess [s] (default the problem's ``tf``).
+    xi : array (p,), optional
+        Design parameters to simulate with (default the problem's ``xi``).
+
+    Notes
+    -----
+    :meth:`from_solution` simulates the controls, final time and design of an earlier
+    solution, on the problem's own model: for a flexible robot with more elements than the
+    solution's, this start satisfies the finer robot's dynamics, which the carried states of
+    :class:`~pyomo_ancf.multibody.RefinedStart` do not (their fast modes are far from
+    equilibrium); only the end conditions are then violated.
     """
 
     control: Any = 0.0
     rtol: float = 1e-8
     atol: float = 1e-10
+    integrator: Any = None
+    dt: Optional[float] = None
+    tf: Optional[float] = None
+    xi: Any = None
+
+    def __post_init__(self):
+        if self.integrator is not None and not callable(getattr(self.integrator, "simulate", None)):
+            raise TypeError(
+                f"SimulationGuess.integrator: expected a discrete integrator with simulate(), "
+                f"got {type(self.integrator).__name__}"
+            )
+        for name in ("dt", "tf"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"SimulationGuess.{name} must be a positive number, got {v!r}")
+
+    @classmethod
+    def from_solution(cls, solution, integrator=None, dt: float | None = None, **kwargs) -> "SimulationGuess":
+        """The controls, final time and design parameters of ``solution``, simulated on the problem's model."""
+        return cls(control=solution.control_at, integrator=integrator, dt=dt, tf=float(solution.tf),
+                   xi=np.asarray(solution.xi, dtype=float).copy(), **kwargs)
 
     def _control_fn(self, problem) -> Callable:
         c = self.control
@@ -101,22 +140,46 @@ class SimulationGuess:
             return fn
         return lambda s: _controls(problem, np.atleast_1d(s), c)[0]
 
+    def _xi(self, problem) -> np.ndarray:
+        if self.xi is None:
+            return np.asarray(problem.xi, dtype=float).copy()
+        xi = np.asarray(self.xi, dtype=float).reshape(-1)
+        if xi.size != problem.n_parameters:
+            raise ValueError(
+                f"SimulationGuess.xi: {xi.size} design parameters, the problem has {problem.n_parameters}"
+            )
+        return xi
+
     def trajectory(self, problem, tau) -> Guess:
-        from scipy.integrate import solve_ivp
-
         ufn = self._control_fn(problem)
-        dyn, tf, xi = problem.dynamics, problem.tf, problem.xi
+        dyn = problem.dynamics
+        tf = float(self.tf) if self.tf is not None else float(problem.tf)
+        xi = self._xi(problem)
+        tau = np.asarray(tau, dtype=float)
+        if self.integrator is None:
+            from scipy.integrate import solve_ivp
 
-        def rhs(s, x):
-            return tf * dyn.rhs(x, ufn(s), xi)
+            def rhs(s, x):
+                return tf * dyn.rhs(x, ufn(s), xi)
 
-        sol = solve_ivp(rhs, (0.0, 1.0), problem.x0, method="RK45", rtol=self.rtol, atol=self.atol, dense_output=True)
-        if sol.status != 0:
-            raise RuntimeError(f"SimulationGuess: the simulation stopped at tau = {sol.t[-1]:.4g}: {sol.message}")
-        x = sol.sol(tau).T
-        u = np.array([ufn(s) for s in tau])
+            sol = solve_ivp(rhs, (0.0, 1.0), problem.x0, method="RK45", rtol=self.rtol, atol=self.atol,
+                            dense_output=True)
+            if sol.status != 0:
+                raise RuntimeError(f"SimulationGuess: the simulation stopped at tau = {sol.t[-1]:.4g}: {sol.message}")
+            x = sol.sol(tau).T
+        else:
+            from pyomo_ancf.compiled_dynamics import CompiledDynamics
+
+            steps = int(np.ceil(tf / (self.dt if self.dt is not None else tf / 2000.0) - 1e-9))
+            grid = np.linspace(0.0, 1.0, steps + 1)
+            U = np.array([ufn(s) for s in grid]).reshape(steps + 1, problem.n_controls)
+            X = self.integrator.simulate(CompiledDynamics(dyn), np.asarray(problem.x0, dtype=float), U, xi,
+                                         tf / steps)
+            # the steps resolve the motion; between them the states are linear
+            x = np.column_stack([np.interp(tau, grid, X[:, i]) for i in range(X.shape[1])])
+        u = np.array([ufn(s) for s in tau]).reshape(tau.size, problem.n_controls)
         nodes = _nodes_from_controls(problem, lambda s: np.array([ufn(v) for v in s]))
-        return Guess(x, u, tf, xi.copy(), nodes)
+        return Guess(x, u, tf, xi, nodes)
 
 
 @dataclass(frozen=True)
