@@ -7,14 +7,20 @@ import time
 import numpy as np
 
 from pyomo_ancf.models.sizing.problem import sizing_problem
+from pyomo_ancf.solver import Equilibration, IpoptOptions
 
-__all__ = ["solve_sizing_collocation"]
+__all__ = ["FINE_STARTS", "fully_stressed_collocation_start", "solve_sizing_collocation"]
+
+
+#: Starts of :func:`solve_sizing_collocation` on more elements per arm than the start's.
+FINE_STARTS = ("carried", "fully_stressed")
 
 
 def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int = 500, where: str = "elements",
                              elements_per_arm: int | None = None, coarse_system=None, scara_kwargs: dict | None = None,
                              print_level: int = 0, progress_every: int = 20, ipopt_extra: dict | None = None,
-                             nlp_scaling="model"):
+                             nlp_scaling="model", fine_start: str = "carried", passes: int = 2,
+                             simulation_dt: float = 5e-4):
     """Solve the sizing problem ``case`` by Radau collocation from ``start`` (a shooting solution).
 
     Parameters
@@ -40,6 +46,12 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
         :attr:`IpoptOptions.nlp_scaling <pyomo_ancf.solver.IpoptOptions>` (e.g.
         :class:`~pyomo_ancf.solver.Equilibration` on a mesh shorter than the library's
         long-mesh rule).
+    fine_start : {"carried", "fully_stressed"}
+        With ``elements_per_arm``: ``"carried"`` starts from ``start``'s states carried onto
+        the finer arms.  ``"fully_stressed"`` builds a start that satisfies the finer robot's
+        dynamics and is near the stress limit (:func:`fully_stressed_collocation_start`:
+        ``passes`` updates of the heights, each from ``start``'s controls simulated on the finer
+        robot with implicit Euler at ``simulation_dt`` [s] and re-solved with the heights fixed).
 
     Returns
     -------
@@ -47,9 +59,20 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
     """
     from pyomo_ancf.models.flexible_scara import sizing_scara
     from pyomo_ancf.outputs import add_path_outputs
-    from pyomo_ancf.solver import IpoptOptions
     from pyomo_ancf.transcription.collocation import Collocation
 
+    if fine_start not in FINE_STARTS:
+        raise ValueError(f"solve_sizing_collocation: fine_start must be one of {FINE_STARTS}, got {fine_start!r}")
+    if fine_start == "fully_stressed" and elements_per_arm is None:
+        raise ValueError("solve_sizing_collocation: fine_start='fully_stressed' needs elements_per_arm")
+    options = IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=progress_every,
+                           print_level=print_level, nlp_scaling=nlp_scaling,
+                           extra={"mu_strategy": "adaptive", **(ipopt_extra or {})})
+    if fine_start == "fully_stressed":
+        coarse = coarse_system if coarse_system is not None else case.scara.system
+        return fully_stressed_collocation_start(
+            case, start, nfe, ncp, elements_per_arm, segments_per_arm=coarse.n_parameters // 2, passes=passes,
+            dt=simulation_dt, where=where, scara_kwargs=scara_kwargs, options=options)
     t0 = time.perf_counter()
     guess = start
     if elements_per_arm is not None:
@@ -69,7 +92,98 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
     build = time.perf_counter() - t0
     # with Ipopt's defaults this warm start never converged (dual infeasibility 1e9 and more); the MUMPS
     # pivoting and ordering come from the model (FlexibleMultibodySystem.ipopt_settings)
-    sol = cm.solve(IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=progress_every,
-                                print_level=print_level, nlp_scaling=nlp_scaling,
-                                extra={"mu_strategy": "adaptive", **(ipopt_extra or {})}))
+    sol = cm.solve(options)
     return cm, sol, build, case
+
+
+def _segment_ratios(cm, system, n_segments):
+    """Largest ``sigma / sigma_max`` of the model's stress rows per design segment (rows ``s^2/s_max^2 - 1``)."""
+    import pyomo.environ as pyo
+
+    design_of = {}
+    for _name, group, e, _ in system.layout.markers:
+        (seg,) = {l for (_, ee, l) in group.design if ee == e}
+        design_of[len(design_of)] = seg
+    worst = np.zeros(n_segments)
+    per_marker = np.zeros(len(design_of))
+    for (_, _, k), row in cm.model.path_outputs.items():
+        r = float(np.sqrt(max(0.0, 1.0 + pyo.value(row.body))))
+        per_marker[k] = max(per_marker[k], r)
+        worst[design_of[k]] = max(worst[design_of[k]], r)
+    return worst, per_marker
+
+
+def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_per_arm: int, segments_per_arm: int,
+                                     passes: int = 2, dt: float = 5e-4, where: str = "elements",
+                                     scara_kwargs: dict | None = None, options=None):
+    """The sizing collocation on finer arms, from a start built for them; then the sizing solve.
+
+    Started from the coarse optimum's states carried onto more elements, the sizing
+    collocation stalls (4 elements per arm: primal infeasibility 0.2-30 for as long as it was
+    run, with every scaling tried): the carried states violate the finer robot's fast
+    dynamics and its stresses, both at once.  Here each is restored in turn:
+
+    1. ``start``'s controls simulated on the finer robot at its heights (implicit Euler,
+       modified Newton, step ``dt``; :class:`~pyomo_ancf.transcription.SimulationGuess`), then
+       the collocation solved with the heights fixed and the stress rows off (a trajectory of
+       the finer robot that meets the TCP conditions);
+    2. the classical fully-stressed update ``h_s <- h_s sqrt(max sigma / sigma_max)`` per design
+       segment (bending stress ~ ``M / h^2``), clipped to the height bounds;
+
+    ``passes`` times, then the step-1 solve once more at the last heights, and from there the
+    sizing problem itself (heights free, stress rows on).
+
+    Returns
+    -------
+    (CollocationModel, Solution, build_seconds, SizingCase)
+        As :func:`solve_sizing_collocation`; ``Solution.info["start_passes"]`` lists, per
+        pass, the heights [m], the fixed-height solve's status and iterations, and the largest
+        stress ratio per segment.  A fixed-height solve that is not optimal is returned as the
+        result (its status says so).
+    """
+    import dataclasses
+
+    from pyomo_ancf.discrete import ImplicitEuler
+    from pyomo_ancf.models.flexible_scara import sizing_scara
+    from pyomo_ancf.outputs import add_path_outputs
+    from pyomo_ancf.transcription import SimulationGuess
+    from pyomo_ancf.transcription.collocation import Collocation
+
+    if not (isinstance(passes, (int, np.integer)) and passes >= 0):
+        raise ValueError(f"fully_stressed_collocation_start: passes must be an integer >= 0, got {passes!r}")
+    if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"fully_stressed_collocation_start: dt must be a positive number [s], got {dt!r}")
+    h = np.asarray(start.xi, dtype=float).reshape(-1).copy()
+    nodes = np.asarray(start.node_values, dtype=float)
+    lo, hi = case.problem.xi_bounds
+    k = case.problem.control.k
+    record, build = [], 0.0
+    for p in range(int(passes) + 1):
+        t0 = time.perf_counter()
+        fine = sizing_scara(heights=h, elements_per_arm=int(elements_per_arm), segments_per_arm=int(segments_per_arm),
+                            **(scara_kwargs or {}))
+        fcase = sizing_problem(fine, k=k)
+        guess = SimulationGuess(control=nodes, integrator=ImplicitEuler(newton="modified"), dt=dt,
+                                tf=float(fcase.problem.tf), xi=h)
+        cm = Collocation(nfe=nfe, ncp=ncp).transcribe(fcase.problem, guess)
+        add_path_outputs(cm, where=where)
+        cm.model.xi.fix()
+        cm.model.path_outputs.deactivate()
+        build += time.perf_counter() - t0
+        # the fixed-height solve is a pure feasibility problem of the stiff finer robot: the
+        # equilibrated Jacobian is what made it converge (9 iterations on 4 elements per arm)
+        fixed = cm.solve(dataclasses.replace(options, nlp_scaling=Equilibration(), max_iter=200))
+        ratio, _ = _segment_ratios(cm, fine.system, h.size)
+        record.append({"heights": h.tolist(), "status": fixed.status, "iterations": fixed.iterations,
+                       "stress_ratio_per_segment": ratio.tolist()})
+        if fixed.status != "optimal":
+            fixed.info["start_passes"] = record
+            return cm, fixed, build, fcase
+        nodes = np.asarray(fixed.node_values, dtype=float)
+        if p < passes:
+            h = np.clip(h * np.sqrt(ratio), lo, hi)
+    cm.model.xi.unfix()
+    cm.model.path_outputs.activate()
+    sol = cm.solve(options)
+    sol.info["start_passes"] = record
+    return cm, sol, build, fcase
