@@ -148,6 +148,14 @@ def main(argv=None) -> int:
         help="NLP scaling of the collocation solve: the model's choice (Jacobian equilibration on meshes of at "
         "least 400 points, default), equilibration on any mesh, or Ipopt's own gradient-based scaling",
     )
+    ap.add_argument(
+        "--collocation-start",
+        choices=("carried", "fully_stressed"),
+        default="carried",
+        help="with --collocation-elements: the shooting optimum's states carried to the finer arms (default), or "
+        "its controls simulated on them and the heights brought near the stress limit first "
+        "(fully_stressed_collocation_start)",
+    )
     ap.add_argument("--ncp", type=int_at_least(1), default=2)
     ap.add_argument(
         "--collocation-iter", type=int_at_least(0), default=1000, help="Ipopt iterations of the collocation solve"
@@ -212,6 +220,8 @@ def main(argv=None) -> int:
         ap.error(f"--collocation-elements {args.collocation_elements} is coarser than the design's 2 elements per arm")
     if args.collocation_elements is not None and not args.collocation:
         ap.error("--collocation-elements needs --collocation NFE")
+    if args.collocation_start != "carried" and not args.collocation_elements:
+        ap.error(f"--collocation-start {args.collocation_start} needs --collocation-elements N")
     if args.verify_elements is not None and args.verify_elements < 2:
         ap.error(f"--verify-elements {args.verify_elements} is coarser than the design's 2 elements per arm")
     if args.verify_dt is not None and args.verify_dt > cfg["dt"]:
@@ -332,6 +342,7 @@ def main(argv=None) -> int:
                 nlp_scaling={"model": "model", "equilibration": Equilibration(), "ipopt": None}[
                     args.collocation_scaling
                 ],
+                fine_start=args.collocation_start if args.collocation_elements else "carried",
             )
             hc = np.asarray(solc.xi, dtype=float)
             summary["collocation"] = {
@@ -341,8 +352,11 @@ def main(argv=None) -> int:
                 "stress_points": args.stress_points,
                 "ordering": args.collocation_ordering,
                 "nlp_scaling": solc.info.get("nlp_scaling"),
-                "start": "shooting optimum"
-                + (f" carried to {n_col} elements per arm (RefinedStart)" if n_col != 2 else ""),
+                "start": "shooting optimum" + (
+                    "" if n_col == 2 else f" carried to {n_col} elements per arm (RefinedStart)"
+                    if args.collocation_start == "carried" else
+                    f", its controls simulated on {n_col} elements per arm, heights fully stressed"),
+                "start_passes": solc.info.get("start_passes"),
                 "status": solc.status,
                 "iterations": solc.iterations,
                 "solve_seconds": solc.solve_seconds,

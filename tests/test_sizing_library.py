@@ -165,3 +165,30 @@ def test_solve_resolved_builds_starts_and_reports_a_small_resolved_problem(requi
     assert any("fully-stressed start heights" in line for line in lines)
     # the stress is limited with the margin: sigma_max / (1 + margin)
     assert res.case.stress.sigma_max == pytest.approx(1.1e7 / (1 + settings.margin))
+
+
+def test_markers_map_to_the_height_segment_of_their_element():
+    from pyomo_ancf.models.sizing.collocation import marker_segments
+
+    # 4 elements per arm sharing 2 heights per arm: elements (0, 1) -> h1, (2, 3) -> h2 on arm 1, h3, h4 on arm 2
+    system = sizing_scara(heights=0.01, elements_per_arm=4, segments_per_arm=2).system
+    assert marker_segments(system) == [0, 0, 1, 1, 2, 2, 3, 3]
+    assert marker_segments(sizing_scara(heights=0.01).system) == [0, 1, 2, 3]
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"fine_start": "simulated"}, "fine_start must be one of"),
+    ({"fine_start": "fully_stressed"}, "fine_start='fully_stressed' needs elements_per_arm"),
+    ({"fine_start": "fully_stressed", "elements_per_arm": 4, "passes": -1}, "passes must be an integer >= 0, got -1"),
+    ({"fine_start": "fully_stressed", "elements_per_arm": 4, "simulation_dt": 0.0},
+     r"dt must be a positive number \[s\], got 0.0"),
+])
+def test_sizing_collocation_refuses_a_bad_fine_start(kwargs, message):
+    from pyomo_ancf.models.sizing import solve_sizing_collocation
+    from pyomo_ancf.solution import Solution
+
+    case = sizing_problem(sizing_scara(heights=0.01), k=4)
+    start = Solution(tau=[0.0, 1.0], states=np.vstack([case.scara.x0] * 2), controls=np.zeros((2, 2)), tf=2.0,
+                     objective=0.0, status="optimal", xi=np.full(4, 0.01), node_values=np.zeros((2, 4)))
+    with pytest.raises(ValueError, match=message):
+        solve_sizing_collocation(case, start, nfe=4, ncp=2, **kwargs)

@@ -9,7 +9,7 @@ import numpy as np
 from pyomo_ancf.models.sizing.problem import sizing_problem
 from pyomo_ancf.solver import Equilibration, IpoptOptions
 
-__all__ = ["FINE_STARTS", "fully_stressed_collocation_start", "solve_sizing_collocation"]
+__all__ = ["FINE_STARTS", "fully_stressed_collocation_start", "marker_segments", "solve_sizing_collocation"]
 
 
 #: Starts of :func:`solve_sizing_collocation` on more elements per arm than the start's.
@@ -96,14 +96,23 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
     return cm, sol, build, case
 
 
+def marker_segments(system) -> list[int]:
+    """The design parameter (height segment) of each stress marker's element, in marker order."""
+    out = []
+    for name, group, e, _ in system.layout.markers:
+        segs = {l for (_, ee, l) in group.design if ee == e}
+        if len(segs) != 1:
+            raise ValueError(f"marker_segments: the element of marker {name!r} has design parameters {sorted(segs)}, "
+                             "expected exactly one height")
+        out.append(segs.pop())
+    return out
+
+
 def _segment_ratios(cm, system, n_segments):
     """Largest ``sigma / sigma_max`` of the model's stress rows per design segment (rows ``s^2/s_max^2 - 1``)."""
     import pyomo.environ as pyo
 
-    design_of = {}
-    for _name, group, e, _ in system.layout.markers:
-        (seg,) = {l for (_, ee, l) in group.design if ee == e}
-        design_of[len(design_of)] = seg
+    design_of = marker_segments(system)
     worst = np.zeros(n_segments)
     per_marker = np.zeros(len(design_of))
     for (_, _, k), row in cm.model.path_outputs.items():
