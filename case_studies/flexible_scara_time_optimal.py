@@ -76,8 +76,10 @@ def element_chains(counts, args, out):
     workers = serial_without_dask(args.workers, args.scheduler, say)
     for name in args.guesses:
         say(f"  start {name!r}: {GUESSES[name]}")
+    # carry_nfe only when asked for: the default keeps the keys of stores written before it existed
+    carry = {} if args.carry_nfe == 12 else {"carry_nfe": args.carry_nfe}
     study = flexible_scara_elements(counts=counts, guesses=args.guesses, nfe=args.nfe, max_nfe=args.max_nfe,
-                                    k=args.k, rtol=args.rtol, ncp=args.ncp, max_iter=args.max_iter)
+                                    k=args.k, rtol=args.rtol, ncp=args.ncp, max_iter=args.max_iter, **carry)
     results = run_study(study, out / "study", workers=workers, scheduler=args.scheduler, progress=args.progress)
     chains = {}
     for rec in results.records:
@@ -109,6 +111,10 @@ def main(argv=None) -> int:
     ap.add_argument("--nfe", type=int_at_least(1), default=96,
                     help="smallest final mesh (default 96); meshes double from 12 until tf settles")
     ap.add_argument("--max-nfe", type=int_at_least(1), default=768, help="largest mesh (default 768)")
+    ap.add_argument("--carry-nfe", type=int_at_least(1), default=12,
+                    help="a further element count starts from the previous count's solution on the first mesh of at "
+                    "least this many elements, carried to more elements (default 12: every count runs all meshes; "
+                    "192 skips the coarse meshes of the finer counts)")
     ap.add_argument("--rtol", type=float, default=1e-4, help="relative tf change that counts as mesh-converged")
     ap.add_argument("--ncp", type=int_at_least(1), default=3)
     ap.add_argument("--guesses", nargs="+", choices=sorted(GUESSES), default=["elbow-right", "elbow-up"],

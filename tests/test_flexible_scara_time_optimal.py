@@ -96,3 +96,22 @@ def test_four_elements_per_arm_continue_the_one_element_optimum(require_ipopt):
         start = RefinedStart(sol, scara.system)
     assert tfs == pytest.approx([3.69177, 3.69986, 3.70030], abs=2e-5)
     assert abs(tfs[2] - tfs[1]) < 0.1 * abs(tfs[1] - tfs[0])  # converging in the element count
+
+
+@pytest.mark.slow
+def test_a_later_element_count_starts_on_the_mesh_it_was_carried_from(require_ipopt):
+    """``carry_nfe``: the next count starts from the previous count's solution on that mesh,
+    not from its coarsest one, and its own chain begins there."""
+    from pyomo_ancf.study.shipped import flexible_scara_element_count
+
+    one = flexible_scara_element_count(1, nfe=24, max_nfe=24, carry_nfe=24)
+    assert [m["nfe"] for m in one.record["meshes"]] == [12, 24]
+    assert one.carry.info["mesh_nfe"] == 24 and one.carry.tf == one.solution.tf
+    one.carry.info["study_parameters"] = {"elements_per_arm": 1}  # what the study's worker records
+    two = flexible_scara_element_count(2, nfe=24, max_nfe=24, carry_nfe=24, start=one.carry)
+    assert [m["nfe"] for m in two.record["meshes"]] == [24]
+    # the same optima as through the whole chain (docs/flexible_scara.md, nfe 24: 3.69661 and 3.68650 s)
+    assert one.solution.tf == pytest.approx(3.69661, abs=2e-5)
+    assert two.solution.optimal and two.solution.tf == pytest.approx(3.68650, abs=2e-5)
+    with pytest.raises(ValueError, match="carry_nfe must be a positive integer, got 0"):
+        flexible_scara_element_count(1, carry_nfe=0)

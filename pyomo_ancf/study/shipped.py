@@ -312,14 +312,20 @@ def _flexible_options(max_iter):
 
 def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-right", k: int = 10, nfe: int = 96,
                                  max_nfe: int = 768, rtol: float = 1e-4, ncp: int = 3, max_iter: int = 1000,
-                                 start=None):
-    """One element count of the convergence chain, mesh-refined from nfe = 12 until tf settles.
+                                 start=None, carry_nfe: int = 12):
+    """One element count of the convergence chain, mesh-refined until tf settles.
 
-    The first count starts from the rigid motion into ``guess``; a later one from the
-    previous count's coarsest-mesh solution carried to more elements
-    (:class:`~pyomo_ancf.multibody.RefinedStart`), as in
-    ``case_studies/flexible_scara_time_optimal.py``.
+    The first count starts from the rigid motion into ``guess`` on nfe = 12; a later one
+    from the previous count's solution carried to more elements
+    (:class:`~pyomo_ancf.multibody.RefinedStart`), on the mesh that solution was computed
+    on, as in ``case_studies/flexible_scara_time_optimal.py``.  ``carry_nfe``: the solution
+    handed to the next count is the one on the first mesh of at least ``carry_nfe``
+    elements (default 12, the coarsest: every count runs the whole chain of meshes; with
+    192, the eight-element count starts on nfe 192 from the four-element optimum there,
+    the route of docs/flexible_scara.md's mesh-converged table).
     """
+    if int(carry_nfe) != carry_nfe or carry_nfe < 1:
+        raise ValueError(f"flexible_scara_element_count: carry_nfe must be a positive integer, got {carry_nfe!r}")
     from pyomo_ancf.models.flexible_scara import branch_of, flexible_scara, time_optimal_problem
     from pyomo_ancf.multibody import RefinedStart, RigidMotion
     from pyomo_ancf.transcription import refine_mesh
@@ -335,11 +341,15 @@ def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-righ
     else:
         previous = int(start.info["study_parameters"]["elements_per_arm"])
         first = RefinedStart(start, flexible_scara(elements_per_arm=previous).system)
-    chain = refine_mesh(problem, first, coarsest=min(12, int(nfe)), min_nfe=int(nfe), max_nfe=int(max_nfe),
+    coarsest = min(12, int(nfe)) if start is None else int(start.info.get("mesh_nfe", 12))
+    chain = refine_mesh(problem, first, coarsest=coarsest, min_nfe=int(nfe), max_nfe=max(int(max_nfe), coarsest),
                         rtol=float(rtol), ncp=int(ncp), options=_flexible_options(max_iter))
     sol = chain.solution
     meshes = [st.as_dict() for st in chain.steps]  # the store's JSON keeps the first mesh's NaN change
-    return Outcome(solution=sol, carry=chain.solutions[0], record={
+    at = next((i for i, st in enumerate(chain.steps) if st.nfe >= int(carry_nfe)), len(chain.steps) - 1)
+    carry = chain.solutions[at]
+    carry.info["mesh_nfe"] = int(chain.steps[at].nfe)
+    return Outcome(solution=sol, carry=carry, record={
         "states": scara.system.n_states, "branch": branch_of(scara, sol.states[-1]), "nfe": chain.nfe,
         "mesh_converged": chain.converged, "iterations_per_mesh": "/".join(str(s.iterations) for s in chain.steps),
         "solve_seconds_all_meshes": float(sum(s.solve_seconds for s in chain.steps)),
