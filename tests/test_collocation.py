@@ -337,7 +337,6 @@ def test_flexible_settings_are_pord_below_the_huge_size_and_reach_solve_pyomo():
     assert "mumps_scaling" not in system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS - 1)
     long = system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS)
     assert long == {**FLEXIBLE_MULTIBODY, **FLEXIBLE_MULTIBODY_LARGE} and long["mumps_scaling"] == 8
-    assert long["constr_mult_init_max"] == 0.0  # no least-squares multiplier estimate on long meshes
     assert long["mumps_pivtol"] == 0.01 and long["mumps_pivot_order"] == 4
 
     import pyomo.environ as pyo

@@ -25,12 +25,12 @@ FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0
 #: iterative row and column scaling instead of its automatic one, which on long meshes
 #: gives a factorization with the wrong inertia and, longer still, runs out of workspace;
 #: the better scaling allows the lower pivot tolerance, which cuts the fill.
-#: ``constr_mult_init_max = 0``: the constraint multipliers start at zero instead of
-#: Ipopt's least-squares estimate, which costs one factorization of a system larger than
-#: the Newton system (flexible SCARA, 8 elements per arm, nfe 384: 397 s of 1,383 s CPU;
-#: 4 elements at nfe 192: 76 s, and without it the same optimum in 18 iterations instead
-#: of 17 and 10 % less CPU in all).
-FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.01, "constr_mult_init_max": 0.0})
+#: Ipopt's least-squares estimate of the first multipliers stays, although it costs one
+#: factorization of a system larger than the Newton system (8 elements per arm, nfe 384:
+#: 397 s of 1,383 s CPU): starting them at zero (``constr_mult_init_max = 0``) saved 10 % CPU
+#: with 4 elements at nfe 192 (18 iterations instead of 17) but took 2 elements at nfe 384
+#: from 18 iterations (109 s) to 55 (366 s).
+FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.01})
 
 #: Time points from which a collocation counts as a long mesh (Radau ncp = 3: nfe 96 has
 #: 289 points and factors well with the automatic scaling, nfe 192 with 577 does not).
