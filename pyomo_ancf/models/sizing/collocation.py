@@ -149,6 +149,15 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
         pass, the heights [m], the fixed-height solve's status and iterations, and the largest
         stress ratio per segment.  A fixed-height solve that is not optimal is returned as the
         result (its status says so).
+
+    Notes
+    -----
+    Measured on the sizing robot, 2 -> 4 elements per arm, ``nfe = 100``, ``ncp = 2``
+    (docs/sizing.md): the fixed-height solves converge (9, 7, 20 iterations), where the
+    carried states diverge or stall, but the passes do not lower the stress (largest ratio
+    4.40, 2.43, 2.73: the fixed-height solve has no objective, and heavier arms get stronger
+    torques), and the sizing solve from the last pass stalled (primal infeasibility 0.07 after
+    22 iterations).  This start is not yet one from which the 4-element sizing converges.
     """
     import dataclasses
 
