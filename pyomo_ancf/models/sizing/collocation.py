@@ -127,6 +127,9 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
                                      scara_kwargs: dict | None = None, options=None):
     """The sizing collocation on finer arms, from a start built for them; then the sizing solve.
 
+    ``options`` (:class:`~pyomo_ancf.solver.IpoptOptions`) are those of the sizing solve; the
+    fixed-height solves take them with the equilibrated Jacobian and at most 200 iterations.
+
     Started from the coarse optimum's states carried onto more elements, the sizing
     collocation stalls (4 elements per arm: primal infeasibility 0.2-30 for as long as it was
     run, with every scaling tried): the carried states violate the finer robot's fast
@@ -171,6 +174,8 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
         raise ValueError(f"fully_stressed_collocation_start: passes must be an integer >= 0, got {passes!r}")
     if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
         raise ValueError(f"fully_stressed_collocation_start: dt must be a positive number [s], got {dt!r}")
+    if options is None:  # the settings solve_sizing_collocation passes
+        options = IpoptOptions(tol=1e-6, max_iter=500, progress=True, extra={"mu_strategy": "adaptive"})
     h = np.asarray(start.xi, dtype=float).reshape(-1).copy()
     nodes = np.asarray(start.node_values, dtype=float)
     lo, hi = case.problem.xi_bounds
