@@ -114,12 +114,9 @@ def _segment_ratios(cm, system, n_segments):
 
     design_of = marker_segments(system)
     worst = np.zeros(n_segments)
-    per_marker = np.zeros(len(design_of))
     for (_, _, k), row in cm.model.path_outputs.items():
-        r = float(np.sqrt(max(0.0, 1.0 + pyo.value(row.body))))
-        per_marker[k] = max(per_marker[k], r)
-        worst[design_of[k]] = max(worst[design_of[k]], r)
-    return worst, per_marker
+        worst[design_of[k]] = max(worst[design_of[k]], float(np.sqrt(max(0.0, 1.0 + pyo.value(row.body)))))
+    return worst
 
 
 def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_per_arm: int, segments_per_arm: int,
@@ -166,6 +163,7 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
 
     from pyomo_ancf.discrete import ImplicitEuler
     from pyomo_ancf.models.flexible_scara import sizing_scara
+    from pyomo_ancf.models.sizing.resolved import fully_stressed_update
     from pyomo_ancf.outputs import add_path_outputs
     from pyomo_ancf.transcription import SimulationGuess
     from pyomo_ancf.transcription.collocation import Collocation
@@ -196,7 +194,7 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
         # the fixed-height solve is a pure feasibility problem of the stiff finer robot: the
         # equilibrated Jacobian is what made it converge (9 iterations on 4 elements per arm)
         fixed = cm.solve(dataclasses.replace(options, nlp_scaling=Equilibration(), max_iter=200))
-        ratio, _ = _segment_ratios(cm, fine.system, h.size)
+        ratio = _segment_ratios(cm, fine.system, h.size)
         record.append({"heights": h.tolist(), "status": fixed.status, "iterations": fixed.iterations,
                        "stress_ratio_per_segment": ratio.tolist()})
         if fixed.status != "optimal":
@@ -204,7 +202,7 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
             return cm, fixed, build, fcase
         nodes = np.asarray(fixed.node_values, dtype=float)
         if p < passes:
-            h = np.clip(h * np.sqrt(ratio), lo, hi)
+            h = fully_stressed_update(h, ratio, (lo, hi))
     cm.model.xi.unfix()
     cm.model.path_outputs.activate()
     sol = cm.solve(options)

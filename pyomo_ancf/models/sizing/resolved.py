@@ -78,11 +78,19 @@ def fully_stressed_heights(nlp, stress, nodes, heights, h_bounds=H_BOUNDS, passe
     for _ in range(passes):
         _, c = nlp.values(nlp.join(nodes, h))
         worst = 1.0 + c[q:].reshape(-1, len(labels)).max(axis=0)
-        for s in range(h.size):
-            ratio = max(worst[i] for i in range(len(labels)) if segment[i] == s)
-            h[s] *= np.sqrt(max(ratio, 1e-6) / target)
-        h = np.clip(h, h_bounds[0], h_bounds[1])
+        ratio = np.array([max(worst[i] for i in range(len(labels)) if segment[i] == s) for s in range(h.size)])
+        h = fully_stressed_update(h, ratio, h_bounds, target)
     return h
+
+
+def fully_stressed_update(heights, ratio, h_bounds, target: float = 1.0) -> np.ndarray:
+    """One fully-stressed-design step ``h_s <- h_s sqrt(ratio_s / target)``, clipped to ``h_bounds``.
+
+    ``ratio (2 s,)``: the largest ``sigma / sigma_max`` of each height segment (bending stress
+    scales as ``M / h^2``).
+    """
+    ratio = np.maximum(np.asarray(ratio, dtype=float), 1e-6)
+    return np.clip(np.asarray(heights, dtype=float) * np.sqrt(ratio / target), h_bounds[0], h_bounds[1])
 
 
 @dataclass(frozen=True)
