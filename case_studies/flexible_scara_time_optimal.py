@@ -71,13 +71,13 @@ def element_chains(counts, args, out):
     ``OUT/study``, so a rerun after a crash continues where it stopped.
     """
     from pyomo_ancf.study import run_study, serial_without_dask
-    from pyomo_ancf.study.shipped import flexible_scara_elements
+    from pyomo_ancf.study.shipped import COARSEST_NFE, flexible_scara_elements
 
     workers = serial_without_dask(args.workers, args.scheduler, say)
     for name in args.guesses:
         say(f"  start {name!r}: {GUESSES[name]}")
     # carry_nfe only when asked for: the default keeps the keys of stores written before it existed
-    carry = {} if args.carry_nfe == 12 else {"carry_nfe": args.carry_nfe}
+    carry = {} if args.carry_nfe == COARSEST_NFE else {"carry_nfe": args.carry_nfe}
     study = flexible_scara_elements(counts=counts, guesses=args.guesses, nfe=args.nfe, max_nfe=args.max_nfe,
                                     k=args.k, rtol=args.rtol, ncp=args.ncp, max_iter=args.max_iter, **carry)
     results = run_study(study, out / "study", workers=workers, scheduler=args.scheduler, progress=args.progress)

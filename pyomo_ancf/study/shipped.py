@@ -37,6 +37,8 @@ from pyomo_ancf.study.api import Outcome, Study
 from pyomo_ancf.study.parameters import Chain, ListOf, RandomStarts, settled
 from pyomo_ancf.study.plain_data import StudyError
 
+#: The coarsest mesh (nfe) of the flexible SCARA's chains: every chain starts there unless carried on a finer one.
+COARSEST_NFE = 12
 #: Publication II, Sect. 4.2: the k of the table.
 TABLE_KS = (5, 10, 20, 30, 40, 50)
 
@@ -201,7 +203,7 @@ def flexible_scara_start(elbow: str, bend: float = 0.0, tf_guess: float = 5.0, s
     if perturb:
         guess = PerturbedNodes(guess, int(seed or 0), float(perturb))
     nfe = int(nfe)
-    chain = refine_mesh(problem, guess, coarsest=min(12, nfe), min_nfe=nfe, max_nfe=nfe, rtol=1e-4,
+    chain = refine_mesh(problem, guess, coarsest=min(COARSEST_NFE, nfe), min_nfe=nfe, max_nfe=nfe, rtol=1e-4,
                         options=IpoptOptions(max_iter=int(max_iter), max_cpu_time=float(max_seconds),
                                              extra={"mu_strategy": "adaptive"}))
     sol = chain.solution
@@ -312,7 +314,7 @@ def _flexible_options(max_iter):
 
 def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-right", k: int = 10, nfe: int = 96,
                                  max_nfe: int = 768, rtol: float = 1e-4, ncp: int = 3, max_iter: int = 1000,
-                                 start=None, carry_nfe: int = 12):
+                                 start=None, carry_nfe: int = COARSEST_NFE):
     """One element count of the convergence chain, mesh-refined until tf settles.
 
     The first count starts from the rigid motion into ``guess`` on nfe = 12; a later one
@@ -341,7 +343,7 @@ def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-righ
     else:
         previous = int(start.info["study_parameters"]["elements_per_arm"])
         first = RefinedStart(start, flexible_scara(elements_per_arm=previous).system)
-    coarsest = min(12, int(nfe)) if start is None else int(start.info.get("mesh_nfe", 12))
+    coarsest = min(COARSEST_NFE, int(nfe)) if start is None else int(start.info.get("mesh_nfe", COARSEST_NFE))
     chain = refine_mesh(problem, first, coarsest=coarsest, min_nfe=int(nfe), max_nfe=max(int(max_nfe), coarsest),
                         rtol=float(rtol), ncp=int(ncp), options=_flexible_options(max_iter))
     sol = chain.solution

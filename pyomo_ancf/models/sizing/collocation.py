@@ -57,7 +57,6 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
     -------
     (CollocationModel, Solution, build_seconds, SizingCase)
     """
-    from pyomo_ancf.models.flexible_scara import sizing_scara
     from pyomo_ancf.outputs import add_path_outputs
     from pyomo_ancf.transcription.collocation import Collocation
 
@@ -79,13 +78,9 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
         from pyomo_ancf.multibody.starts import RefinedStart
 
         coarse = coarse_system if coarse_system is not None else case.scara.system
-        fine = sizing_scara(
-            heights=np.asarray(coarse.parameter_values, dtype=float),
-            elements_per_arm=int(elements_per_arm),
-            segments_per_arm=coarse.n_parameters // 2,  # design heights (the guess carries their values)
-            **(scara_kwargs or {}),
-        )
-        case = sizing_problem(fine, k=case.problem.control.k)
+        # the same design heights on finer arms (the guess carries their values)
+        case = _finer_case(np.asarray(coarse.parameter_values, dtype=float), elements_per_arm,
+                           coarse.n_parameters // 2, case.problem.control.k, scara_kwargs)
         guess = RefinedStart(start, coarse)
     cm = Collocation(nfe=nfe, ncp=ncp).transcribe(case.problem, guess)
     add_path_outputs(cm, where=where)
@@ -94,6 +89,15 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
     # pivoting and ordering come from the model (FlexibleMultibodySystem.ipopt_settings)
     sol = cm.solve(options)
     return cm, sol, build, case
+
+
+def _finer_case(heights, elements_per_arm, segments_per_arm, k, scara_kwargs):
+    """The sizing problem of the robot with ``elements_per_arm`` elements per arm at ``heights``."""
+    from pyomo_ancf.models.flexible_scara import sizing_scara
+
+    fine = sizing_scara(heights=heights, elements_per_arm=int(elements_per_arm), segments_per_arm=int(segments_per_arm),
+                        **(scara_kwargs or {}))
+    return sizing_problem(fine, k=k)
 
 
 def marker_segments(system) -> list[int]:
@@ -162,7 +166,6 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
     import dataclasses
 
     from pyomo_ancf.discrete import ImplicitEuler
-    from pyomo_ancf.models.flexible_scara import sizing_scara
     from pyomo_ancf.models.sizing.resolved import fully_stressed_update
     from pyomo_ancf.outputs import add_path_outputs
     from pyomo_ancf.transcription import SimulationGuess
@@ -181,9 +184,8 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
     record, build = [], 0.0
     for p in range(int(passes) + 1):
         t0 = time.perf_counter()
-        fine = sizing_scara(heights=h, elements_per_arm=int(elements_per_arm), segments_per_arm=int(segments_per_arm),
-                            **(scara_kwargs or {}))
-        fcase = sizing_problem(fine, k=k)
+        fcase = _finer_case(h, elements_per_arm, segments_per_arm, k, scara_kwargs)
+        fine = fcase.scara
         guess = SimulationGuess(control=nodes, integrator=ImplicitEuler(newton="modified"), dt=dt,
                                 tf=float(fcase.problem.tf), xi=h)
         cm = Collocation(nfe=nfe, ncp=ncp).transcribe(fcase.problem, guess)
