@@ -8,6 +8,7 @@ from pyomo_ancf.transcription.initial_guess import (
     SimulationGuess,
     WarmStart,
 )
+from pyomo_ancf.transcription.proximal import ProximalPoint
 from pyomo_ancf.transcription.refinement import MeshRefinement, refine_mesh
 from pyomo_ancf.transcription.shooting import Shooting
 
@@ -20,6 +21,7 @@ __all__ = [
     "SimulationGuess",
     "WarmStart",
     "MeshRefinement",
+    "ProximalPoint",
     "refine_mesh",
     "continuation",
 ]

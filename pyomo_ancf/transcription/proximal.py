@@ -1,0 +1,134 @@
+"""Proximal-point iterations for collocations whose objective is nearly flat in the controls.
+
+On the Omar–Shabana sizing robot the Hessian of the Lagrangian, reduced to the free spline
+nodes, has eigenvalues from 1e-5 to 20 (docs/sizing.md): near a solution Ipopt's Newton
+steps are then of order 100 in the nodes, far outside the region where the stiff elastic
+rows are linear, and the iterates never settle.  Adding ``eps/2 |s (z - c)|^2`` for chosen
+unknowns ``z`` (centre ``c``, scale ``s``) bounds those steps; after each solve the centre
+moves to the solution, and ``eps`` shrinks towards ``eps_min``.  A last solve without the
+term starts from the last centre.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["ProximalPoint"]
+
+
+@dataclass(frozen=True)
+class ProximalPoint:
+    """Solve a :class:`~pyomo_ancf.transcription.CollocationModel` by proximal-point iterations.
+
+    Parameters
+    ----------
+    eps : float
+        Weight of the first proximal term (objective units per squared scaled unknown).
+    shrink : float
+        Factor on ``eps`` after each solve, in ``(0, 1]``.
+    eps_min : float
+        Smallest weight.  Keep it above the objective's own curvature in the flat directions:
+        on the 2-element sizing stage 1, ``1e-4`` converged, ``1e-5`` let the steps grow again.
+    tol : float
+        Stop when no scaled unknown moves by more than this between two solves.
+    max_outer : int
+        Proximal solves at most.
+    scales : dict
+        Model Var name -> scale ``s`` of its proximal term (default ``{"u_nodes": 1.0}``;
+        e.g. ``{"u_nodes": 1.0, "xi": 1e3}`` for heights in m weighed in mm).  Fixed entries
+        are left out.
+    final : bool
+        End with a solve of the problem itself from the last proximal solution.
+    """
+
+    eps: float = 1e-2
+    shrink: float = 0.1
+    eps_min: float = 1e-4
+    tol: float = 1e-5
+    max_outer: int = 20
+    scales: dict = field(default_factory=lambda: {"u_nodes": 1.0})
+    final: bool = True
+
+    def __post_init__(self):
+        for name in ("eps", "eps_min", "tol"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"ProximalPoint.{name} must be a positive number, got {v!r}")
+        if not (isinstance(self.shrink, (int, float)) and 0 < self.shrink <= 1):
+            raise ValueError(f"ProximalPoint.shrink must be in (0, 1], got {self.shrink!r}")
+        if not (isinstance(self.max_outer, (int, np.integer)) and self.max_outer >= 1):
+            raise ValueError(f"ProximalPoint.max_outer must be a positive integer, got {self.max_outer!r}")
+        if not self.scales:
+            raise ValueError("ProximalPoint.scales must name at least one Var of the model")
+        for name, s in self.scales.items():
+            if not (isinstance(s, (int, float)) and np.isfinite(s) and s > 0):
+                raise ValueError(f"ProximalPoint.scales[{name!r}] must be a positive number, got {s!r}")
+
+    def _terms(self, m):
+        import pyomo.environ as pyo
+
+        terms = []
+        for name, s in self.scales.items():
+            comp = m.component(name)
+            if not isinstance(comp, pyo.Var):
+                raise ValueError(f"ProximalPoint.scales: the model has no Var named {name!r}")
+            terms += [(v, float(s)) for v in comp.values() if not v.fixed]
+        if not terms:
+            raise ValueError(f"ProximalPoint.scales: every entry of {sorted(self.scales)} is fixed")
+        return terms
+
+    def solve(self, cm, options=None):
+        """Proximal solves of ``cm`` (then one without the term); returns the last :class:`Solution`.
+
+        ``Solution.info["proximal"]`` lists per proximal solve its ``eps``, status,
+        iterations, objective (without the term), the largest scaled move and whether the
+        NLP interface of the previous solve was reused (the centres and the weight are fixed
+        Vars, so after the first solve it is).  A proximal
+        solve that is not optimal ends the iterations and is returned as it is (its status
+        says so); the model's own objective is active again either way.
+        """
+        import pyomo.environ as pyo
+
+        m = cm.model
+        terms = self._terms(m)
+        n = len(terms)
+        # centres and weight are fixed Vars, not Params: the NLP interface is reused between solves
+        m.proximal_centre = pyo.Var(range(n), initialize={i: float(v.value or 0.0) for i, (v, _) in enumerate(terms)})
+        m.proximal_eps = pyo.Var(initialize=float(self.eps))
+        m.proximal_centre.fix()
+        m.proximal_eps.fix()
+        own = m.obj
+        m.proximal_objective = pyo.Objective(
+            expr=own.expr + 0.5 * m.proximal_eps * sum((s * (v - m.proximal_centre[i])) ** 2
+                                                        for i, (v, s) in enumerate(terms))
+        )
+        own.deactivate()
+        record, eps, sol = [], float(self.eps), None
+        try:
+            for _ in range(int(self.max_outer)):
+                m.proximal_eps.fix(eps)
+                sol = cm.solve(options)
+                z = np.array([float(v.value) for v, _ in terms])
+                c = np.array([float(m.proximal_centre[i].value) for i in range(n)])
+                move = float(np.max(np.abs(np.array([s for _, s in terms]) * (z - c))))
+                record.append({"eps": eps, "status": sol.status, "iterations": sol.iterations,
+                               "objective": float(pyo.value(own.expr)), "move": move,
+                               "nlp_reused": bool(sol.info.get("nlp_reused"))})
+                if sol.status != "optimal":
+                    break
+                for i in range(n):
+                    m.proximal_centre[i].fix(z[i])
+                if move < self.tol:
+                    break
+                eps = max(eps * self.shrink, float(self.eps_min))
+        finally:
+            m.del_component("proximal_objective")
+            own.activate()
+        if sol.status == "optimal" and self.final:
+            sol = cm.solve(options)
+        m.del_component("proximal_centre")
+        m.del_component("proximal_eps")
+        sol.info["proximal"] = record
+        return sol
