@@ -124,11 +124,11 @@ class ProximalPoint:
                     break
                 eps = max(eps * self.shrink, float(self.eps_min))
         finally:
-            m.del_component("proximal_objective")
+            # the model is the user's again, also after a failed evaluation
+            for name in ("proximal_objective", "proximal_centre", "proximal_eps"):
+                m.del_component(name)
             own.activate()
         if sol.status == "optimal" and self.final:
             sol = cm.solve(options)
-        m.del_component("proximal_centre")
-        m.del_component("proximal_eps")
         sol.info["proximal"] = record
         return sol
