@@ -106,18 +106,20 @@ class ProximalPoint:
         )
         own.deactivate()
         record, eps, sol = [], float(self.eps), None
+        scale = np.array([s for _, s in terms])
+        centre = np.array([float(m.proximal_centre[i].value) for i in range(n)])
         try:
             for _ in range(int(self.max_outer)):
                 m.proximal_eps.fix(eps)
                 sol = cm.solve(options)
                 z = np.array([float(v.value) for v, _ in terms])
-                c = np.array([float(m.proximal_centre[i].value) for i in range(n)])
-                move = float(np.max(np.abs(np.array([s for _, s in terms]) * (z - c))))
+                move = float(np.max(np.abs(scale * (z - centre))))
                 record.append({"eps": eps, "status": sol.status, "iterations": sol.iterations,
                                "objective": float(pyo.value(own.expr)), "move": move,
                                "nlp_reused": bool(sol.info.get("nlp_reused"))})
                 if sol.status != "optimal":
                     break
+                centre = z
                 for i in range(n):
                     m.proximal_centre[i].fix(z[i])
                 if move < self.tol:

@@ -64,9 +64,8 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
         raise ValueError(f"solve_sizing_collocation: fine_start must be one of {FINE_STARTS}, got {fine_start!r}")
     if fine_start == "fully_stressed" and elements_per_arm is None:
         raise ValueError("solve_sizing_collocation: fine_start='fully_stressed' needs elements_per_arm")
-    options = IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=progress_every,
-                           print_level=print_level, nlp_scaling=nlp_scaling,
-                           extra={"mu_strategy": "adaptive", **(ipopt_extra or {})})
+    options = _collocation_options(max_iter, progress_every=progress_every, print_level=print_level,
+                                   nlp_scaling=nlp_scaling, ipopt_extra=ipopt_extra)
     if fine_start == "fully_stressed":
         coarse = coarse_system if coarse_system is not None else case.scara.system
         return fully_stressed_collocation_start(
@@ -89,6 +88,13 @@ def solve_sizing_collocation(case, start, nfe: int, ncp: int = 3, max_iter: int 
     # pivoting and ordering come from the model (FlexibleMultibodySystem.ipopt_settings)
     sol = cm.solve(options)
     return cm, sol, build, case
+
+
+def _collocation_options(max_iter, progress_every=10, print_level=0, nlp_scaling="model", ipopt_extra=None):
+    """The sizing collocation's Ipopt settings: tol 1e-6, an adaptive barrier, progress lines."""
+    return IpoptOptions(tol=1e-6, max_iter=max_iter, progress=True, progress_every=progress_every,
+                        print_level=print_level, nlp_scaling=nlp_scaling,
+                        extra={"mu_strategy": "adaptive", **(ipopt_extra or {})})
 
 
 def _finer_case(heights, elements_per_arm, segments_per_arm, k, scara_kwargs):
@@ -176,7 +182,7 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
     if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
         raise ValueError(f"fully_stressed_collocation_start: dt must be a positive number [s], got {dt!r}")
     if options is None:  # the settings solve_sizing_collocation passes
-        options = IpoptOptions(tol=1e-6, max_iter=500, progress=True, extra={"mu_strategy": "adaptive"})
+        options = _collocation_options(500)
     h = np.asarray(start.xi, dtype=float).reshape(-1).copy()
     nodes = np.asarray(start.node_values, dtype=float)
     lo, hi = case.problem.xi_bounds
