@@ -127,3 +127,29 @@ def test_verifier_returns_its_trajectory_and_the_library_draws_both_results(tmp_
     files = plot_sizing_stress(tmp_path, [e, dict(e, label="b")], 1.1e7)
     assert set(files) == {"stress_resolved", "heights"}
     assert all(Path(f).stat().st_size > 10_000 for f in files.values())
+
+
+def test_stress_rows_aggregated_over_time_on_the_resolved_robot(resolved_short):
+    """ResolvedSizing(time_rho=...): one KS row per element over the macro instants, exact gradients."""
+    from pyomo_ancf.models.sizing import ResolvedSizing
+
+    case, sampled, z = resolved_short
+    shooting = ResolvedSizing(time_rho=30.0, macro=2, dt=0.002).shooting()
+    nlp = DiscreteShooting(
+        Trapezoidal(tol=1e-12, max_newton=40, newton="modified"), dt=0.002, macro_intervals=2,
+        path_aggregation=shooting.path_aggregation,
+    ).transcribe(case.problem)
+    assert nlp.nc == 4 + 8
+    _, c_s = sampled.values(z)
+    _, c = nlp.values(z)
+    H = c_s[4:].reshape(3, 8)
+    # between the sampled maximum and ln(3) / rho above it
+    assert np.all(c[4:] >= H.max(axis=0)) and np.all(c[4:] <= H.max(axis=0) + np.log(3) / 30.0 + 1e-14)
+    _, A = nlp.derivatives(z, Adjoint())
+    _, F = nlp.derivatives(z, Forward())
+    _, D = nlp.derivatives(z, FiniteDifference(central=True, step=1e-6))
+    scale = np.max(np.abs(F))
+    assert np.max(np.abs(A - F)) <= 1e-10 * scale
+    assert np.max(np.abs(D - F)) <= 1e-5 * scale
+    with pytest.raises(ValueError, match=r"ResolvedSizing.time_rho must be None or a positive number, got 0"):
+        ResolvedSizing(time_rho=0)

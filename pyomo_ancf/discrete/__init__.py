@@ -15,6 +15,7 @@ direct differentiation of the same map.
 """
 
 from pyomo_ancf.compiled_dynamics import CompiledDynamics
+from pyomo_ancf.discrete.aggregation import KSInTime
 from pyomo_ancf.discrete.grid import MeshError, TimeGrid
 from pyomo_ancf.discrete.integrators import SCHEMES, ExplicitEuler, ImplicitEuler, StepSensitivities, Trapezoidal
 from pyomo_ancf.discrete.modes import Adjoint, Auto, FiniteDifference, Forward, gradient_mode
@@ -39,6 +40,7 @@ __all__ = [
     "DesignOutOfBounds",
     "DiscreteShooting",
     "DiscreteShootingNLP",
+    "KSInTime",
     "StepTrajectory",
     "Trajectory",
 ]

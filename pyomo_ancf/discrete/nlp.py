@@ -82,6 +82,12 @@ class DiscreteShooting:
         ``dt sum_{i>0}`` for implicit Euler, trapezoid for the trapezoidal rule.
         The others impose that rule whatever the scheme; every gradient mode
         differentiates the chosen sum exactly.
+    path_aggregation : None or a time aggregate such as :class:`~pyomo_ancf.discrete.KSInTime`
+        ``None`` (default): one row per path function and macro instant, ``c = (g_N, h_0, ..., h_M)``.
+        An aggregate (an object with ``values(H)``, ``weights(H)`` and ``bound(n)`` over
+        ``H (M+1, r)``) replaces the ``M + 1`` samples of each path function by one row,
+        ``c = (g_N, A(h))``; every gradient mode differentiates the aggregate exactly (the
+        adjoint carries one row per aggregated function).
     """
 
     scheme: Any = field(default_factory=ExplicitEuler)
@@ -89,6 +95,7 @@ class DiscreteShooting:
     macro_intervals: int = 1
     gradient: Any = field(default_factory=Auto)
     quadrature: str = "scheme"
+    path_aggregation: Any = None
 
     def __post_init__(self):
         if not isinstance(self.scheme, _SCHEME_TYPES):
@@ -99,6 +106,12 @@ class DiscreteShooting:
         if self.quadrature not in QUADRATURES:
             raise ValueError(f"DiscreteShooting.quadrature: expected one of {QUADRATURES}, got {self.quadrature!r}")
         object.__setattr__(self, "gradient", gradient_mode(self.gradient))
+        agg = self.path_aggregation
+        if agg is not None and not all(callable(getattr(agg, a, None)) for a in ("values", "weights", "bound")):
+            raise ValueError(
+                "DiscreteShooting.path_aggregation: expected None or a time aggregate with values(H), weights(H) "
+                f"and bound(n) (e.g. KSInTime(rho)), got {agg!r}"
+            )
 
     def quadrature_weights(self, N: int, dt: float) -> np.ndarray:
         """Weights ``w`` of shape ``(N+1,)`` of the running-cost sum (see ``quadrature``)."""
@@ -150,7 +163,8 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
     C : ndarray, shape (N+1, k)
         Spline weights at the integration points.
     nz, nc : int
-        Numbers of variables and constraints; ``nc = q + r (M+1)``.
+        Numbers of variables and constraints; ``nc = q + r (M+1)``, or ``q + r`` with a
+        ``path_aggregation``.
     n_equality : int
         ``q``, the final constraints (the first ``q`` entries of ``c``).
     timers : dict
@@ -189,7 +203,9 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
         self.w = settings.quadrature_weights(self.grid.steps, self.grid.dt)
         self._compile_terms()
         self.n_equality = self.q
-        self.nc = self.q + self.r * (self.grid.macro_intervals + 1)
+        self.aggregation = settings.path_aggregation if self.r else None
+        self.n_path_samples = self.r * (self.grid.macro_intervals + 1)
+        self.nc = self.q + (self.r if self.aggregation is not None else self.n_path_samples)
         self.timers = {key: [0, 0.0] for key in ("simulate", "sensitivity", "adjoint", "forward", "fd")}
         self._cache_key = None
         self._cache = {}
@@ -329,6 +345,17 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
         return StepTrajectory(X, U, xi, nodes)
 
     def _values_of(self, tr: StepTrajectory) -> tuple[float, np.ndarray]:
+        J, g, H = self._evaluate(tr)
+        return J, np.concatenate([g, self._path_rows(H)])
+
+    def _path_rows(self, H) -> np.ndarray:
+        """The inequality rows of ``c`` from the path samples ``H (M+1, r)``."""
+        if self.aggregation is None:
+            return H.reshape(-1)
+        return np.asarray(self.aggregation.values(H), dtype=float).reshape(self.r)
+
+    def _evaluate(self, tr: StepTrajectory):
+        """``(J, g_N (q,), H (M+1, r))``: objective, final constraints and the path samples."""
         X, U, xi = tr.X, tr.U, tr.xi
         K = X.shape[0]
         a = (*X.T, *U.T, *xi)
@@ -338,15 +365,37 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
         idx = self.grid.macro_indices
         g = self._phi.point(*X[-1], *xi)[:, 0]
         Xm, Um = X[idx], U[idx]
-        h = self._g.batch(idx.size, *Xm.T, *Um.T, *xi)[:, :, 0].reshape(-1)
-        return J, np.concatenate([g, h])
+        H = self._g.batch(idx.size, *Xm.T, *Um.T, *xi)[:, :, 0]
+        return J, g, H
 
     def values(self, z, check: bool = True) -> tuple[float, np.ndarray]:
-        """``(J, c)`` at ``z``; ``c`` has shape ``(nc,)`` ordered ``(g_N, h_0, ..., h_M)``."""
+        """``(J, c)`` at ``z``; ``c`` has shape ``(nc,)`` ordered ``(g_N, h_0, ..., h_M)`` (or ``(g_N, A(h))``)."""
         cache = self.point_cache(z)
         if "values" not in cache:
-            cache["values"] = self._values_of(self.simulate(z, check))
+            J, g, H = self._evaluate(self.simulate(z, check))
+            cache["path"] = H
+            cache["values"] = (J, np.concatenate([g, self._path_rows(H)]))
         return cache["values"]
+
+    def path_samples(self, z) -> np.ndarray:
+        """The path functions at the macro instants, ``H (M+1, r)`` (``h_j = H[j]``), whatever the aggregation."""
+        self.values(z, check=False)
+        return self.point_cache(z)["path"]
+
+    def path_weights(self, z) -> np.ndarray | None:
+        """``d A_l / d H_jl`` of the path aggregation at ``z``, shape ``(M+1, r)`` (``None`` without one)."""
+        if self.aggregation is None:
+            return None
+        return np.asarray(self.aggregation.weights(self.path_samples(z)), dtype=float)
+
+    def aggregate_rows(self, z, D) -> np.ndarray:
+        """Rows ``(q + r (M+1), ...)`` in the sampled layout -> the layout of ``c`` at ``z`` (chain rule)."""
+        W = self.path_weights(z)
+        if W is None:
+            return D
+        q, r, M1 = self.q, self.r, self.grid.macro_intervals + 1
+        tail = np.einsum("jr,jr...->r...", W, D[q:].reshape(M1, r, *D.shape[1:]))
+        return np.concatenate([D[:q], tail])
 
     def objective(self, z) -> float:
         return self.values(z)[0]
@@ -400,6 +449,8 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
 
     def adjoint_rows(self) -> float:
         """Average number of adjoint rows carried per step (see :class:`~pyomo_ancf.gradients.Auto`)."""
+        if self.aggregation is not None:
+            return float(self.objective_depends_on_state) + self.q + self.r
         return float(self.objective_depends_on_state) + self.q + 0.5 * self.r * (self.grid.macro_intervals + 1)
 
     def resolve_auto(self, z, auto: Auto):

@@ -34,7 +34,10 @@ class DiscreteSweeps:
         return cache["sens"]
 
     def explicit_partials(self, tr):
-        """Terms of ``dJ/dz (nz,)`` and ``dc/dz (nc, nz)`` that do not go through the states."""
+        """Terms of ``dJ/dz (nz,)`` and ``dc/dz`` that do not go through the states.
+
+        ``dc`` is in the sampled layout, ``(q + r (M+1), nz)``, whatever the path aggregation.
+        """
         X, U, xi = tr.X, tr.U, tr.xi
         K, nxi, m, k = X.shape[0], self.n_xi, self.m, self.k
         a = (*X.T, *U.T, *xi)
@@ -43,7 +46,7 @@ class DiscreteSweeps:
         dJ[nxi:] = np.einsum("im,ik->mk", self.w[:, None] * Lu, self.C).reshape(-1)
         if nxi:
             dJ[:nxi] = self.w @ self._Lp.batch(K, *a)[:, 0, :] + self._Ep.point(*X[-1], self.grid.tf, *xi)[0]
-        dc = np.zeros((self.nc, self.nz))
+        dc = np.zeros((self.q + self.n_path_samples, self.nz))
         q, r = self.q, self.r
         idx = self.grid.macro_indices
         Xm, Um = X[idx], U[idx]
@@ -105,6 +108,7 @@ class DiscreteSweeps:
         dc[: self.q] += gx @ S
         if self.r:
             dc[self.q :] += np.einsum("jrn,jnz->jrz", hx, Sm).reshape(-1, nz)
+        dc = self.aggregate_rows(z, dc)
         self.record_time("forward", t0)
         return dJ, dc
 
@@ -114,6 +118,8 @@ class DiscreteSweeps:
         Rows are kept internally as ``[J | g_N | h_M | h_{M-1} | ... | h_0]``: the rows of
         ``h_j`` enter at step ``e j`` and are zero before (later in time), so the
         active rows are always a leading block and never-touched rows cost nothing.
+        With a path aggregation the rows are ``[J | g_N | A]``: ``A_l`` collects the
+        source ``w_jl dh_jl/dx`` at every macro step (``w``: the aggregate's weights).
         """
         sens = self.step_sensitivities(tr, self.point_cache(z))
         t0 = time.perf_counter()
@@ -121,7 +127,8 @@ class DiscreteSweeps:
         e, M, q, r = self.grid.steps_per_macro, self.grid.macro_intervals, self.q, self.r
         hx, gx, wLx, Ex = self.state_sources(tr)
         nJ = 1 if wLx is not None else 0
-        nr = nJ + q + r * (M + 1)
+        Wagg = self.path_weights(z)
+        nr = nJ + q + (r if Wagg is not None else r * (M + 1))
         blocks = [sens.Phi]
         has0, has1 = sens.G0 is not None, sens.G1 is not None
         if has0:
@@ -136,7 +143,10 @@ class DiscreteSweeps:
         if nJ:
             mu[0] = wLx[N] + Ex
         mu[nJ : nJ + q] = gx
-        mu[nJ + q : nJ + q + r] = hx[M]
+        if Wagg is None:
+            mu[nJ + q : nJ + q + r] = hx[M]
+        else:
+            mu[nJ + q :] = Wagg[M][:, None] * hx[M]
         act = nJ + q + r
         MU = np.zeros((N + 1, nr, n)) if record else None
         if record:
@@ -156,8 +166,11 @@ class DiscreteSweeps:
                 mu[0] += wLx[i]
             if i % e == 0 and r:
                 j = i // e
-                mu[act : act + r] = hx[j]
-                act += r
+                if Wagg is None:
+                    mu[act : act + r] = hx[j]
+                    act += r
+                else:
+                    mu[nJ + q :] += Wagg[j][:, None] * hx[j]
             if record:
                 MU[i] = mu
             if b == B - 1 or i == 0:
@@ -179,12 +192,16 @@ class DiscreteSweeps:
                 if nxi:
                     gXi += Wb.sum(axis=0).reshape(nr, ncol)[:, col : col + p]
                 hi = i - 1
-        # internal row order -> c = (g_N, h_0, ..., h_M)
-        order = np.concatenate(
-            [np.arange(nJ, nJ + q)]
-            + [nJ + q + r * (M - j) + np.arange(r) for j in range(M + 1)]
-        ).astype(int)
+        # internal row order -> c = (g_N, h_0, ..., h_M), or (g_N, A)
+        if Wagg is None:
+            order = np.concatenate(
+                [np.arange(nJ, nJ + q)]
+                + [nJ + q + r * (M - j) + np.arange(r) for j in range(M + 1)]
+            ).astype(int)
+        else:
+            order = np.arange(nJ, nr)
         dJ, dc = self.explicit_partials(tr)
+        dc = self.aggregate_rows(z, dc)
         grad = np.concatenate([gXi, gU.reshape(nr, m * k)], axis=1)
         dc += grad[order]
         if nJ:

@@ -74,10 +74,9 @@ def fully_stressed_heights(nlp, stress, nodes, heights, h_bounds=H_BOUNDS, passe
     per_body = len(labels) // len(bodies)
     segs = h.size // len(bodies)
     segment = [bodies.index(b) * segs + e // (per_body // segs) for b, e in labels]
-    q = nlp.n_equality
     for _ in range(passes):
-        _, c = nlp.values(nlp.join(nodes, h))
-        worst = 1.0 + c[q:].reshape(-1, len(labels)).max(axis=0)
+        # the sampled rows (not a time aggregate, which lies above their maximum)
+        worst = 1.0 + nlp.path_samples(nlp.join(nodes, h)).max(axis=0)
         ratio = np.array([max(worst[i] for i in range(len(labels)) if segment[i] == s) for s in range(h.size)])
         h = fully_stressed_update(h, ratio, h_bounds, target)
     return h
@@ -120,6 +119,11 @@ class ResolvedSizing:
         Iterations of the control stage on the resolved robot before the sizing (0: skip).
     fully_stressed_passes : int
         Passes of :func:`fully_stressed_heights` for the start heights (0: keep them).
+    time_rho : float or None
+        ``None``: one stress row per element and macro instant (``8 (M + 1)`` rows on four elements
+        per arm).  A number: each element's rows aggregated over the macro instants as well
+        (:class:`~pyomo_ancf.discrete.KSInTime` with this ``rho``; one row per element, at most
+        ``ln(M + 1) / time_rho`` above the sampled maximum).
     """
 
     elements_per_arm: int = 4
@@ -133,6 +137,7 @@ class ResolvedSizing:
     hold_ends: bool = True
     control_stage_iter: int = 100
     fully_stressed_passes: int = 2
+    time_rho: float | None = None
 
     def __post_init__(self):
         for name in ("elements_per_arm", "macro", "points"):
@@ -152,6 +157,10 @@ class ResolvedSizing:
                 raise ValueError(f"ResolvedSizing.{name} must be a positive number, got {v!r}")
         if not (np.isfinite(self.margin) and self.margin >= 0):
             raise ValueError(f"ResolvedSizing.margin must be a number >= 0, got {self.margin!r}")
+        t = self.time_rho
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating))
+                              or not (np.isfinite(t) and t > 0)):
+            raise ValueError(f"ResolvedSizing.time_rho must be None or a positive number, got {t!r}")
         if self.h_max <= H_BOUNDS[0]:
             raise ValueError(f"ResolvedSizing.h_max must exceed the lower height bound {H_BOUNDS[0]} m, "
                              f"got {self.h_max!r}")
@@ -164,6 +173,14 @@ class ResolvedSizing:
 
         kind = Trapezoidal if self.scheme == "trapezoidal" else ImplicitEuler
         return kind(tol=1e-10, max_newton=30, newton="modified")
+
+    def shooting(self):
+        """The discrete shooting settings (scheme, step, macro mesh, time aggregation of the stress rows)."""
+        from pyomo_ancf.discrete import DiscreteShooting, KSInTime
+
+        agg = KSInTime(self.time_rho) if self.time_rho is not None else None
+        return DiscreteShooting(self.integrator(), dt=self.dt, macro_intervals=self.macro, gradient="auto",
+                                path_aggregation=agg)
 
     def replace(self, **changes) -> "ResolvedSizing":
         """A copy with ``changes`` (``None`` values keep the current setting)."""
@@ -215,7 +232,6 @@ def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None =
     log : callable(str)
         Progress lines.
     """
-    from pyomo_ancf.discrete import DiscreteShooting
     from pyomo_ancf.models.flexible_scara import sizing_scara
 
     cfg = settings if settings is not None else ResolvedSizing()
@@ -234,7 +250,7 @@ def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None =
         h_bounds=(H_BOUNDS[0], cfg.h_max),
         sigma_max=SIGMA_MAX / (1.0 + cfg.margin),
     )
-    shooting = DiscreteShooting(cfg.integrator(), dt=cfg.dt, macro_intervals=cfg.macro, gradient="auto")
+    shooting = cfg.shooting()
 
     def transcribe(problem):
         return held_ends_nlp(shooting, problem, gravity=gravity) if cfg.hold_ends else shooting.transcribe(problem)
@@ -259,7 +275,8 @@ def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None =
             f"{sol_c.solve_seconds:.0f} s, final defect {sol_c.info['final_defect']:.2e}")
         nodes0 = sol_c.node_values
     log(f"resolved: {cfg.elements_per_arm} elements per arm, {cfg.scheme} dt = {cfg.dt:g} s, M = {cfg.macro}, "
-        f"KS rho = {cfg.rho:g} over {cfg.points} points x 2 fibres per element, margin {cfg.margin:g}: "
+        f"KS rho = {cfg.rho:g} over {cfg.points} points x 2 fibres per element"
+        f"{'' if cfg.time_rho is None else f', rho = {cfg.time_rho:g} over time'}, margin {cfg.margin:g}: "
         f"{nlp.nz} variables, {nlp.nc} constraints")
     sol = nlp.solve(nlp.join(nodes0, h0), sizing_ipopt_options(max_iter, tol))
     sol.info["resolved_settings"] = cfg.as_dict()
