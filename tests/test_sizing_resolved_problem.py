@@ -123,6 +123,11 @@ def test_verifier_returns_its_trajectory_and_the_library_draws_both_results(tmp_
     assert rep["max_stress_ratio"] == pytest.approx(
         ResolvedStress(sc.system, points=11).ratio(X, h, 1.1e7).max(), rel=1e-12
     )
+    assert rep["max_arm_deflection"] == pytest.approx(np.abs(sc.arm_deflection(X)).max(axis=0).tolist(), rel=1e-12)
+    assert "arm_deflection" not in " ".join(rep["reasons"])
+    tight = verify_design(h, nodes, dt=0.01, verify_dt=0.005, tf=0.02, gravity=0.0,
+                          thresholds={"arm_deflection": 0.5 * max(rep["max_arm_deflection"])})
+    assert tight["verdict"] == "infeasible" and any("arm deflection" in r for r in tight["reasons"])
     e = dict(label="a", scara=sc, t=t, X=X, heights=h)
     files = plot_sizing_stress(tmp_path, [e, dict(e, label="b")], 1.1e7)
     assert set(files) == {"stress_resolved", "heights"}
@@ -153,3 +158,31 @@ def test_stress_rows_aggregated_over_time_on_the_resolved_robot(resolved_short):
     assert np.max(np.abs(D - F)) <= 1e-5 * scale
     with pytest.raises(ValueError, match=r"ResolvedSizing.time_rho must be None or a positive number, got 0"):
         ResolvedSizing(time_rho=0)
+
+
+def test_arm_deflection_is_the_tip_offset_from_the_root_tangent():
+    """Hanging straight down, both arms have zero deflection; moving arm 1's tip node 5 cm sideways
+    (root slope unchanged) gives 5 cm for arm 1; sympy and numeric forms agree."""
+    import sympy as sp
+
+    sc = sizing_scara(heights=0.01, gravity=0.0, elements_per_arm=4, segments_per_arm=2)
+    x = sc.x0.copy()
+    assert np.allclose(sc.arm_deflection(x), 0.0, atol=1e-15)
+    tip_x = sc.system.coordinate_index("arm1", -1, "rx")
+    x[tip_x] += 0.05
+    d = sc.arm_deflection(x)
+    assert abs(d[0]) == pytest.approx(0.05, rel=1e-12)
+    f = sp.lambdify(sc.system.state_symbols, sc.arm_deflection_expressions())
+    X = x + 0.01 * np.random.default_rng(4).standard_normal(x.size)
+    assert np.allclose(f(*X), sc.arm_deflection(X), rtol=1e-12, atol=1e-15)
+
+
+def test_sizing_problem_with_a_deflection_limit():
+    sc = sizing_scara(heights=0.02, gravity=0.0)
+    case = sizing_problem(sc, k=4, deflection_limit=0.1)
+    assert len(case.problem.path_constraints) == 2  # one per arm, before the stress rows
+    nlp = DiscreteShooting(Trapezoidal(), dt=0.01, macro_intervals=2).transcribe(case.problem)
+    assert nlp.r == 2 + 4
+    for bad in (0.0, -0.1, float("nan"), "0.1"):
+        with pytest.raises(ValueError, match="sizing_problem: deflection_limit must be None or a positive length"):
+            sizing_problem(sc, k=4, deflection_limit=bad)

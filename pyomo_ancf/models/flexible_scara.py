@@ -15,9 +15,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import sympy as sp
 
 from pyomo_ancf.ancf import BerzeriShabanaBeam, OmarShabanaBeam
 from pyomo_ancf.multibody import FlexibleMultibodySystem, MultibodyModel
+
+#: The two arms of the SCARA, shoulder side first.
+ARMS = ("arm1", "arm2")
 
 
 @dataclass
@@ -50,6 +54,46 @@ class FlexibleScara:
     def tcp_dot(self, x):
         """Numeric TCP velocity [m/s], shape (2,) or (N, 2)."""
         return self.system.node_velocity(x, self.tcp_body, self.tcp_node)
+
+    def _arm_frames(self, value, slope):
+        out = []
+        for arm in ARMS:
+            p0, p1, s = value(arm, 0), value(arm, -1), slope(arm)
+            out.append((p0, p1, s))
+        return out
+
+    def arm_deflection_expressions(self):
+        """Lateral tip deflection of each arm [m] from the tangent at its root, sympy ``(d_arm1, d_arm2)``.
+
+        ``d = s x (r_tip - r_root) / |s|`` with the root slope ``s = r_x`` (the joint's direction): zero
+        for a straight arm, about ``L`` times the angle between the root tangent and the chord.
+        """
+        sysm = self.system
+
+        def slope(arm):
+            entry = sysm.layout.node_entry(arm, 0)
+            coords = sysm.model.bodies[arm].element.node_coordinates
+            return tuple(sysm.state_symbols[v] if k == "idx" else sp.Float(v)
+                         for k, v in (entry[coords.index("sx")], entry[coords.index("sy")]))
+
+        out = []
+        for p0, p1, s in self._arm_frames(sysm.node_position_expressions, slope):
+            out.append((s[0] * (p1[1] - p0[1]) - s[1] * (p1[0] - p0[0])) / sp.sqrt(s[0] ** 2 + s[1] ** 2))
+        return tuple(out)
+
+    def arm_deflection(self, x):
+        """Numeric lateral tip deflections [m] (see :meth:`arm_deflection_expressions`), shape (2,) or (N, 2)."""
+        sysm = self.system
+        X = np.asarray(x, dtype=float)
+
+        def slope(arm):
+            return np.stack([X[..., sysm.coordinate_index(arm, 0, c)] for c in ("sx", "sy")], axis=-1)
+
+        out = []
+        for p0, p1, s in self._arm_frames(lambda arm, node: sysm.node_position(X, arm, node), slope):
+            d = p1 - p0
+            out.append((s[..., 0] * d[..., 1] - s[..., 1] * d[..., 0]) / np.hypot(s[..., 0], s[..., 1]))
+        return np.stack(out, axis=-1)
 
 
 def _finish(mb: MultibodyModel) -> FlexibleScara:

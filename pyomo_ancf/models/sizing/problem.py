@@ -150,6 +150,7 @@ def sizing_problem(
     gravity: float = GRAVITY,
     stress="marker",
     stress_options: dict | None = None,
+    deflection_limit: float | None = None,
 ) -> SizingCase:
     """Stage 2: the combined problem, eqs. 62-67 (design ``h1..h4`` and 2 x ``k`` nodes).
 
@@ -171,14 +172,28 @@ def sizing_problem(
         every element and both outer fibres (``stress_options``: ``rho`` (default 100),
         ``group``, ``points`` (default 5), ``fibres``, ``measure``, ``recovery``); discrete
         shooting only.  Or any :class:`~pyomo_ancf.outputs.PathOutput` of ``scara.system``.
+    deflection_limit : float, optional
+        A stiffness requirement (not in the paper): each arm's lateral tip deflection from its
+        root tangent (:meth:`~pyomo_ancf.models.flexible_scara.FlexibleScara.arm_deflection`)
+        stays within this value [m] along the motion, as the path constraints
+        ``(d / limit)^2 - 1 <= 0`` (before the stress rows).
     """
+    if deflection_limit is not None and (isinstance(deflection_limit, bool) or not isinstance(
+            deflection_limit, (int, float, np.integer, np.floating)) or not (np.isfinite(deflection_limit)
+                                                                             and deflection_limit > 0)):
+        raise ValueError(f"sizing_problem: deflection_limit must be None or a positive length [m], "
+                         f"got {deflection_limit!r}")
     scara = scara or sizing_scara(heights=heights, gravity=gravity)
     sysm = scara.system
     stress = stress_output(sysm, stress, sigma_max, stress_options)
+    stiff = ()
+    if deflection_limit is not None:
+        stiff = tuple((d / sp.Float(deflection_limit)) ** 2 - 1 for d in scara.arm_deflection_expressions())
     p = sysm.n_parameters
     pb = _rest_to_rest(
         scara, k, tf, target, u_max,
         mayer=sp.Float(mass_scale) * _mass_expression(scara),
+        path_constraints=stiff,
         path_outputs=[stress],
         design=True,
         xi_bounds=(np.full(p, h_bounds[0]), np.full(p, h_bounds[1])),

@@ -75,8 +75,8 @@ def fully_stressed_heights(nlp, stress, nodes, heights, h_bounds=H_BOUNDS, passe
     segs = h.size // len(bodies)
     segment = [bodies.index(b) * segs + e // (per_body // segs) for b, e in labels]
     for _ in range(passes):
-        # the sampled rows (not a time aggregate, which lies above their maximum)
-        worst = 1.0 + nlp.path_samples(nlp.join(nodes, h)).max(axis=0)
+        # the sampled stress rows (the last ones; not a time aggregate, which lies above their maximum)
+        worst = 1.0 + nlp.path_samples(nlp.join(nodes, h))[:, -len(labels):].max(axis=0)
         ratio = np.array([max(worst[i] for i in range(len(labels)) if segment[i] == s) for s in range(h.size)])
         h = fully_stressed_update(h, ratio, h_bounds, target)
     return h
@@ -124,6 +124,9 @@ class ResolvedSizing:
         per arm).  A number: each element's rows aggregated over the macro instants as well
         (:class:`~pyomo_ancf.discrete.KSInTime` with this ``rho``; one row per element, at most
         ``ln(M + 1) / time_rho`` above the sampled maximum).
+    deflection_limit : float or None
+        A stiffness requirement [m] on each arm's tip deflection from its root tangent
+        (``sizing_problem(deflection_limit=...)``); ``None``: none (the paper's problem).
     """
 
     elements_per_arm: int = 4
@@ -138,6 +141,7 @@ class ResolvedSizing:
     control_stage_iter: int = 100
     fully_stressed_passes: int = 2
     time_rho: float | None = None
+    deflection_limit: float | None = None
 
     def __post_init__(self):
         for name in ("elements_per_arm", "macro", "points"):
@@ -161,6 +165,10 @@ class ResolvedSizing:
         if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating))
                               or not (np.isfinite(t) and t > 0)):
             raise ValueError(f"ResolvedSizing.time_rho must be None or a positive number, got {t!r}")
+        d = self.deflection_limit
+        if d is not None and (isinstance(d, bool) or not isinstance(d, (int, float, np.integer, np.floating))
+                              or not (np.isfinite(d) and d > 0)):
+            raise ValueError(f"ResolvedSizing.deflection_limit must be None or a positive length [m], got {d!r}")
         if self.h_max <= H_BOUNDS[0]:
             raise ValueError(f"ResolvedSizing.h_max must exceed the lower height bound {H_BOUNDS[0]} m, "
                              f"got {self.h_max!r}")
@@ -249,6 +257,7 @@ def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None =
         stress_options=dict(rho=cfg.rho, points=cfg.points, group="element"),
         h_bounds=(H_BOUNDS[0], cfg.h_max),
         sigma_max=SIGMA_MAX / (1.0 + cfg.margin),
+        deflection_limit=cfg.deflection_limit,
     )
     shooting = cfg.shooting()
 
@@ -276,7 +285,8 @@ def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None =
         nodes0 = sol_c.node_values
     log(f"resolved: {cfg.elements_per_arm} elements per arm, {cfg.scheme} dt = {cfg.dt:g} s, M = {cfg.macro}, "
         f"KS rho = {cfg.rho:g} over {cfg.points} points x 2 fibres per element"
-        f"{'' if cfg.time_rho is None else f', rho = {cfg.time_rho:g} over time'}, margin {cfg.margin:g}: "
+        f"{'' if cfg.time_rho is None else f', rho = {cfg.time_rho:g} over time'}, margin {cfg.margin:g}"
+        f"{'' if cfg.deflection_limit is None else f', arm deflection <= {cfg.deflection_limit:g} m'}: "
         f"{nlp.nz} variables, {nlp.nc} constraints")
     sol = nlp.solve(nlp.join(nodes0, h0), sizing_ipopt_options(max_iter, tol))
     sol.info["resolved_settings"] = cfg.as_dict()

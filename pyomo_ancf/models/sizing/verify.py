@@ -47,8 +47,11 @@ def verify_design(
     * ``max_marker_ratio``: the optimized marker constraint on the refined simulation,
       ``max_von_mises_ratio``: the model's own von Mises value at the same points and fibres
       (includes its transverse and shear stress, which do not vanish at the fibres);
+    * ``max_arm_deflection``: each arm's largest tip deflection [m] from its root tangent
+      (:meth:`~pyomo_ancf.models.flexible_scara.FlexibleScara.arm_deflection`);
     * ``verdict``: ``"feasible"`` when the position defect <= 1 mm, the velocity defect
-      <= 1 cm/s and the stress ratio <= 1.001 (:data:`VERIFY_THRESHOLDS`), else
+      <= 1 cm/s and the stress ratio <= 1.001 (:data:`VERIFY_THRESHOLDS`), and the
+      deflection is within ``thresholds["arm_deflection"]`` [m] when that is given, else
       ``"infeasible"`` with ``reasons``.
 
     With ``return_trajectory`` the result is ``(report, (scara, t, X))``: the refined robot,
@@ -117,6 +120,7 @@ def verify_design(
             for b in rs.fibres:
                 vm = max(vm, float(np.max(d["element"].evaluate("stress", d["q"], d["p"], np.array([a, b]))["vm"][0])))
     per_element = np.max(rs.ratio(X, h, sigma_max), axis=(0, 2, 3))
+    deflection = np.max(np.abs(scara.arm_deflection(X)), axis=0)
     reasons = []
     if defect["position"] > limits["tcp_position"]:
         reasons.append(f"TCP position defect {defect['position']:.3g} m > {limits['tcp_position']:g} m")
@@ -128,6 +132,8 @@ def verify_design(
             f"({peak['body']} element {peak['element']}, a = {peak['a']:g}, fibre {peak['fibre']:+g}, "
             f"t = {peak['t']:.3f} s)"
         )
+    if limits.get("arm_deflection") is not None and deflection.max() > limits["arm_deflection"]:
+        reasons.append(f"arm deflection {deflection.max():.3g} m > {limits['arm_deflection']:g} m")
     report = {
         "verdict": "feasible" if not reasons else "infeasible",
         "reasons": reasons,
@@ -138,6 +144,7 @@ def verify_design(
         "max_stress_ratio_per_element": per_element.tolist(),
         "max_marker_ratio": marker,
         "max_von_mises_ratio": vm / sigma_max,
+        "max_arm_deflection": deflection.tolist(),
         "thresholds": limits,
         "elements_per_arm": int(nv),
         "design_elements_per_arm": int(elements_per_arm),
