@@ -213,6 +213,11 @@ def main(argv=None) -> int:
                     help="resolved: leave the first and last spline nodes free (default: held at the holding torque)")
     ap.add_argument("--resolved-control-iter", type=int_at_least(0), default=None,
                     help="resolved: iterations of the control stage on the resolved robot (0: skip; default 100)")
+    ap.add_argument("--resolved-time-rho", type=positive_float, default=None, metavar="RHO",
+                    help="resolved: aggregate each element's stress rows over the macro instants too (KS, RHO)")
+    ap.add_argument("--resolved-deflection", type=positive_float, default=None, metavar="D",
+                    help="resolved: limit each arm's tip deflection from its root tangent to D [m] (a stiffness "
+                    "requirement, not in the paper)")
     ap.add_argument("--no-figures", action="store_true")
     args = ap.parse_args(argv)
     cfg = settings(args.quick, args)
@@ -236,6 +241,8 @@ def main(argv=None) -> int:
             margin=args.resolved_margin,
             hold_ends=False if args.resolved_free_ends else None,
             control_stage_iter=args.resolved_control_iter,
+            time_rho=args.resolved_time_rho,
+            deflection_limit=args.resolved_deflection,
         )
     except ValueError as err:
         ap.error(str(err))
@@ -393,7 +400,8 @@ def main(argv=None) -> int:
         rcase, rnlp, solr, rbuild = res.case, res.nlp, res.solution, res.build_seconds
         hr = np.asarray(solr.xi, dtype=float)
         rcfg = solr.info["resolved_settings"]
-        _, cr = rnlp.values(rnlp.join(solr.node_values, hr))
+        # the sampled stress rows (KS over points and fibres per element and instant), after any deflection rows
+        ks = 1.0 + rnlp.path_samples(rnlp.join(solr.node_values, hr))[:, -len(rcase.stress.stress.labels):]
         resolved_ok = solr.status == "optimal"
         summary["resolved"] = {
             "settings": rcfg,
@@ -406,8 +414,9 @@ def main(argv=None) -> int:
             "n_constraints": rnlp.nc,
             "heights": hr.tolist(),
             "mass_final": beam_mass(rcase.scara, hr),
-            "max_ks": 1.0 + float(cr[4:].max()),
-            "max_ks_vs_sigma_max": (1.0 + float(cr[4:].max())) / (1.0 + rcfg["margin"]),
+            "max_ks": float(ks.max()),
+            "max_ks_vs_sigma_max": float(ks.max()) / (1.0 + rcfg["margin"]),
+            "max_arm_deflection": np.abs(rcase.scara.arm_deflection(solr.states)).max(axis=0).tolist(),
             "control_stage": solr.info.get("control_stage"),
             "final_defect": solr.info.get("final_defect"),
             "gradient_mode": solr.info.get("gradient"),
@@ -421,6 +430,8 @@ def main(argv=None) -> int:
         ver_r, traj = verify_design(hr, solr.node_values, elements_per_arm=rcfg["elements_per_arm"], dt=rcfg["dt"],
                                     verify_elements_per_arm=2 * rcfg["elements_per_arm"], verify_dt=rcfg["dt"] / 2,
                                     scheme=rcfg["scheme"], gravity=args.gravity, return_trajectory=True,
+                                    thresholds=({"arm_deflection": rcfg["deflection_limit"]}
+                                                if rcfg["deflection_limit"] is not None else None),
                                     scara_kwargs={k: v for k, v in scara_kwargs.items() if k != "gravity"})
         summary["resolved"]["verification"] = ver_r
         summary["resolved"]["verified_vs_constrained_stress"] = (

@@ -159,3 +159,35 @@ def test_aggregated_optimum_is_feasible_and_tends_to_the_sampled_one(require_ipo
         costs.append(J)
     assert J_sampled < costs[2] < costs[1] < costs[0]
     assert costs[2] - J_sampled < 0.1 * (costs[0] - J_sampled)
+
+
+def test_design_scale_changes_what_ipopt_sees_not_the_optimum(require_ipopt):
+    """min 0.1 (m + d) + (c - 2)^2 over the oscillator's (m, d, c), x = 1 at rest, force c x + d v <= 1.1:
+    the stiffness is held at the force limit (an interior optimum in c), the same whether Ipopt works in
+    xi, 10 xi or (xi_m, 100 xi_d, 0.1 xi_c)."""
+    pb = sensitivity_problem(design=True, f_max=1.1, k=6)
+    x, v = pb.dynamics.state_symbols
+    m, d, c = pb.dynamics.parameter_symbols
+    pb = pb.replace(final_constraints=[x - 1, v], mayer=0.1 * m + 0.1 * d + (c - 2) ** 2)
+    results = []
+    for scale in (None, 10.0, [1.0, 100.0, 0.1]):
+        shooting = DiscreteShooting(Trapezoidal(), dt=1e-2, macro_intervals=20, design_scale=scale, gradient="adjoint")
+        nlp = shooting.transcribe(pb)
+        if scale is None:
+            assert nlp.variable_scaling() is None
+        else:
+            s = nlp.variable_scaling()
+            assert s.shape == (nlp.nz,) and np.all(s[3:] == 1.0) and np.allclose(s[:3], np.broadcast_to(scale, 3))
+        sol = nlp.solve(None, IpoptOptions(tol=1e-10, progress=False))
+        assert sol.status == "optimal"
+        results.append((sol.objective, sol.xi))
+    assert 1.0 < results[0][1][2] <= 1.1 + 1e-7  # the stiffness at the force limit (to the solver tolerance)
+    for J, xi in results[1:]:
+        assert J == pytest.approx(results[0][0], rel=1e-9)
+        assert np.allclose(xi, results[0][1], rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), "100", [[1.0]], [1.0, -2.0]])
+def test_bad_design_scale_is_refused(bad):
+    with pytest.raises(ValueError, match="DiscreteShooting.design_scale"):
+        DiscreteShooting(ExplicitEuler(), dt=1e-2, macro_intervals=4, design_scale=bad)

@@ -88,6 +88,10 @@ class DiscreteShooting:
         ``H (M+1, r)``) replaces the ``M + 1`` samples of each path function by one row,
         ``c = (g_N, A(h))``; every gradient mode differentiates the aggregate exactly (the
         adjoint carries one row per aggregated function).
+    design_scale : None, float or (p,) array
+        Ipopt works in ``design_scale * xi`` instead of ``xi`` (e.g. ``100`` for heights of
+        order 1e-2 m next to spline nodes of order 1 N m); ``None`` (default): Ipopt's own
+        scaling only.
     """
 
     scheme: Any = field(default_factory=ExplicitEuler)
@@ -96,6 +100,7 @@ class DiscreteShooting:
     gradient: Any = field(default_factory=Auto)
     quadrature: str = "scheme"
     path_aggregation: Any = None
+    design_scale: Any = None
 
     def __post_init__(self):
         if not isinstance(self.scheme, _SCHEME_TYPES):
@@ -112,6 +117,13 @@ class DiscreteShooting:
                 "DiscreteShooting.path_aggregation: expected None or a time aggregate with values(H), weights(H) "
                 f"and bound(n) (e.g. KSInTime(rho)), got {agg!r}"
             )
+        if self.design_scale is not None:
+            ds = np.asarray(self.design_scale, dtype=float) if not isinstance(self.design_scale, (str, bool)) else None
+            if ds is None or ds.ndim > 1 or not np.all(np.isfinite(ds) & (ds > 0)):
+                raise ValueError(
+                    "DiscreteShooting.design_scale: expected None or positive finite factors, got "
+                    f"{self.design_scale!r}"
+                )
 
     def quadrature_weights(self, N: int, dt: float) -> np.ndarray:
         """Weights ``w`` of shape ``(N+1,)`` of the running-cost sum (see ``quadrature``)."""
@@ -285,6 +297,15 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
             lo.append(np.full(self.m * self.k, -np.inf))
             hi.append(np.full(self.m * self.k, np.inf))
         return np.concatenate(lo), np.concatenate(hi)
+
+    def variable_scaling(self):
+        """Ipopt's factors of ``z``: ``design_scale`` on ``xi``, one on the nodes (``None`` without a design scale)."""
+        ds = self.settings.design_scale
+        if ds is None or not self.n_xi:
+            return None
+        s = np.ones(self.nz)
+        s[: self.n_xi] = np.broadcast_to(np.asarray(ds, dtype=float), (self.n_xi,))
+        return s
 
     def constraint_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """``(c_min, c_max)``: ``g_N = 0``, ``h_j <= 0``."""

@@ -42,7 +42,12 @@ class CallbackNLP:
       at an iterate of Ipopt,
     * ``variable_bounds() -> (z_lower, z_upper)`` and ``constraint_bounds() -> (c_lower, c_upper)``,
     * ``evaluation_errors``: the exception types that mean "the functions cannot be evaluated
-      here" (a simulation that fails at a trial point).
+      here" (a simulation that fails at a trial point),
+    * optionally ``variable_scaling() -> (nz,)`` or ``None``: factors ``s`` with which Ipopt
+      works in ``s * z`` (e.g. heights [m] of order 1e-2 next to torques of order 1).  Ipopt's
+      own ``gradient-based`` scaling then gives way to the same rule computed here at the
+      start in the scaled variables (objective and each constraint scaled down so that their
+      largest gradient entry is at most 100).
 
     :meth:`run_ipopt` hands the objective, gradient, constraints, dense Jacobian and its
     structure, and the intermediate (progress) callback to cyipopt, counts the calls,
@@ -64,6 +69,32 @@ class CallbackNLP:
 
     def constraint_bounds(self):
         raise NotImplementedError
+
+    def variable_scaling(self):
+        """``None`` (Ipopt scales the problem itself) or the factors ``s (nz,)`` of the variables Ipopt sees."""
+        return None
+
+    def _user_scaling(self, z0, nz, nc):
+        """``(obj_scaling, x_scaling, g_scaling)`` or ``None``: gradient-based factors in the scaled variables."""
+        import numpy as np
+
+        xs = self.variable_scaling()
+        if xs is None:
+            return None
+        xs = np.asarray(xs, dtype=float).reshape(-1)
+        if xs.size != nz or not np.all(np.isfinite(xs) & (xs > 0)):
+            raise ValueError(f"variable_scaling: expected {nz} positive finite factors, got {xs!r}")
+        dJ, dc = self._safe_derivatives(z0, nz, nc)
+        top = 100.0  # Ipopt's nlp_scaling_max_gradient
+
+        def factor(g):
+            m = np.max(np.abs(g), axis=-1) if np.size(g) else np.zeros(np.shape(g)[:-1])
+            m = np.where(np.isfinite(m), m, 0.0)
+            return np.where(m > top, top / np.maximum(m, 1e-300), 1.0)
+
+        obj = float(factor(np.asarray(dJ, dtype=float) / xs))
+        g = factor(np.asarray(dc, dtype=float).reshape(nc, nz) / xs) if nc else np.zeros(0)
+        return obj, xs, g
 
     def _safe_values(self, z, nc):
         try:
@@ -138,6 +169,11 @@ class CallbackNLP:
         nlp = cyipopt.Problem(n=nz, m=nc, problem_obj=_Problem(), lb=z_lower, ub=z_upper, cl=c_lower, cu=c_upper)
         for key, value in options.as_ipopt().items():
             nlp.add_option(key, value)
+        scaling = self._user_scaling(z0, nz, nc)
+        if scaling is not None:
+            obj_s, x_s, g_s = scaling
+            nlp.set_problem_scaling(obj_scaling=obj_s, x_scaling=x_s, g_scaling=g_s if nc else None)
+            nlp.add_option("nlp_scaling_method", "user-scaling")
         t0 = time.perf_counter()
         z, info = nlp.solve(z0)
         seconds = time.perf_counter() - t0

@@ -127,6 +127,8 @@ class ResolvedSizing:
     deflection_limit : float or None
         A stiffness requirement [m] on each arm's tip deflection from its root tangent
         (``sizing_problem(deflection_limit=...)``); ``None``: none (the paper's problem).
+    design_scale : float or None
+        Ipopt works in ``design_scale * h`` (``DiscreteShooting(design_scale=...)``); ``None``: in metres.
     """
 
     elements_per_arm: int = 4
@@ -142,6 +144,7 @@ class ResolvedSizing:
     fully_stressed_passes: int = 2
     time_rho: float | None = None
     deflection_limit: float | None = None
+    design_scale: float | None = None
 
     def __post_init__(self):
         for name in ("elements_per_arm", "macro", "points"):
@@ -161,14 +164,11 @@ class ResolvedSizing:
                 raise ValueError(f"ResolvedSizing.{name} must be a positive number, got {v!r}")
         if not (np.isfinite(self.margin) and self.margin >= 0):
             raise ValueError(f"ResolvedSizing.margin must be a number >= 0, got {self.margin!r}")
-        t = self.time_rho
-        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating))
-                              or not (np.isfinite(t) and t > 0)):
-            raise ValueError(f"ResolvedSizing.time_rho must be None or a positive number, got {t!r}")
-        d = self.deflection_limit
-        if d is not None and (isinstance(d, bool) or not isinstance(d, (int, float, np.integer, np.floating))
-                              or not (np.isfinite(d) and d > 0)):
-            raise ValueError(f"ResolvedSizing.deflection_limit must be None or a positive length [m], got {d!r}")
+        for name in ("time_rho", "deflection_limit", "design_scale"):
+            d = getattr(self, name)
+            if d is not None and (isinstance(d, bool) or not isinstance(d, (int, float, np.integer, np.floating))
+                                  or not (np.isfinite(d) and d > 0)):
+                raise ValueError(f"ResolvedSizing.{name} must be None or a positive number, got {d!r}")
         if self.h_max <= H_BOUNDS[0]:
             raise ValueError(f"ResolvedSizing.h_max must exceed the lower height bound {H_BOUNDS[0]} m, "
                              f"got {self.h_max!r}")
@@ -188,7 +188,7 @@ class ResolvedSizing:
 
         agg = KSInTime(self.time_rho) if self.time_rho is not None else None
         return DiscreteShooting(self.integrator(), dt=self.dt, macro_intervals=self.macro, gradient="auto",
-                                path_aggregation=agg)
+                                path_aggregation=agg, design_scale=self.design_scale)
 
     def replace(self, **changes) -> "ResolvedSizing":
         """A copy with ``changes`` (``None`` values keep the current setting)."""
