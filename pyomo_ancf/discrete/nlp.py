@@ -513,6 +513,9 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
     def solve(self, initial_guess=None, options: IpoptOptions | None = None) -> Solution:
         """Solve with Ipopt (limited-memory Hessian) from ``initial_guess``; returns a :class:`Solution`.
 
+        ``options``: :class:`~pyomo_ancf.solver.IpoptOptions` (default) or another NLP solver
+        with ``run_callback(nlp, z0)``, such as :class:`~pyomo_ancf.solver.SLSQP`.
+
         Design parameters of the start outside their bounds are refused before anything is simulated.
         """
         z0 = self.initial_z(initial_guess)
@@ -528,7 +531,7 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
         info["gradient"] = self._mode.name
         for key in self.timers:
             self.timers[key] = [0, 0.0]
-        z, report, counts, mult = self.run_ipopt(z0, options)
+        z, report, counts, mult = (options if options is not None else IpoptOptions()).run_callback(self, z0)
         failed = self.evaluation_failures
         sol = self.to_solution(z, check=False)
         sol.status = report.status

@@ -16,6 +16,8 @@ Every name is importable from ``pyomo_ancf.solver``; the modules:
 * :mod:`~pyomo_ancf.solver.pyomo_solve`: :func:`solve_pyomo`, :func:`model_ipopt_settings`, :func:`model_nlp_scaling`;
 * :mod:`~pyomo_ancf.solver.scaling`: :class:`Equilibration`, :func:`equilibrate` (Ipopt's user scaling);
 * :mod:`~pyomo_ancf.solver.callback`: :class:`CallbackNLP`, :class:`NLPCounts`, :func:`solve_nlp` (shooting);
+* :mod:`~pyomo_ancf.solver.slsqp`: :class:`SLSQP` (SciPy's dense SQP for small shooting NLPs, passed as
+  ``options=`` instead of :class:`IpoptOptions`), :func:`kkt_residual`;
 * :mod:`~pyomo_ancf.solver.scipy_hook`: Pyomo's scipy hook without scipy.stats, swapped on import.
 """
 
@@ -35,6 +37,7 @@ from pyomo_ancf.solver.pyomo_solve import model_ipopt_settings, model_nlp_scalin
 from pyomo_ancf.solver.report import SolveReport, status_word
 from pyomo_ancf.solver.scaling import Equilibration, equilibrate
 from pyomo_ancf.solver.scipy_hook import lighten_pyomo_scipy_hook
+from pyomo_ancf.solver.slsqp import SLSQP, kkt_residual
 
 # before anything imports scipy (the modules above import neither scipy nor cyipopt yet)
 lighten_pyomo_scipy_hook()
@@ -59,6 +62,8 @@ __all__ = [
     "NLPCounts",
     "CallbackNLP",
     "solve_nlp",
+    "SLSQP",
+    "kkt_residual",
 ]
 
 _MOVED_TO_MULTIBODY = ("FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS",

@@ -179,6 +179,10 @@ class IpoptOptions:
         for key, value in self.extra.items():
             _check_ipopt_option(key, value)
 
+    def run_callback(self, nlp, z0):
+        """Solve the :class:`~pyomo_ancf.solver.CallbackNLP` ``nlp`` from ``z0`` with Ipopt (``nlp.run_ipopt``)."""
+        return nlp.run_ipopt(z0, self)
+
     def replace(self, **changes) -> "IpoptOptions":
         """A copy with some fields changed (unknown names raise ``TypeError``)."""
         return dataclasses.replace(self, **changes)

@@ -57,6 +57,8 @@ class SolveReport:
     reused_interface: bool = False
     #: Ipopt's user scaling and where it came from (``None``: Ipopt's own gradient-based scaling)
     nlp_scaling: str | None = None
+    #: first-order optimality residual checked after the solve (:class:`~pyomo_ancf.solver.SLSQP`)
+    kkt_residual: float | None = None
 
 
 class IterationProgress:

@@ -273,7 +273,7 @@ class ShootingNLP(CallbackNLP):
         choice = {}
         self.method = self.requested_method.resolve(self.functions, z0, choice)
         t0 = time.perf_counter()
-        z, report, counts, mult = self.run_ipopt(z0, options)
+        z, report, counts, mult = (options if options is not None else IpoptOptions()).run_callback(self, z0)
         wall = time.perf_counter() - t0
         sol = self.to_solution(z, mult)
         sol.status = report.status
