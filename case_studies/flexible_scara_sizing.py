@@ -215,6 +215,10 @@ def main(argv=None) -> int:
                     help="resolved: iterations of the control stage on the resolved robot (0: skip; default 100)")
     ap.add_argument("--resolved-time-rho", type=positive_float, default=None, metavar="RHO",
                     help="resolved: aggregate each element's stress rows over the macro instants too (KS, RHO)")
+    ap.add_argument("--resolved-optimizer", choices=("ipopt", "slsqp"), default=None,
+                    help="resolved: the sizing solve's NLP solver (default ipopt; slsqp: dense SQP with a KKT check)")
+    ap.add_argument("--resolved-design-scale", type=positive_float, default=None, metavar="S",
+                    help="resolved: the optimizer works in S * h (e.g. 100: heights in units of 1 cm)")
     ap.add_argument("--resolved-deflection", type=positive_float, default=None, metavar="D",
                     help="resolved: limit each arm's tip deflection from its root tangent to D [m] (a stiffness "
                     "requirement, not in the paper)")
@@ -243,6 +247,8 @@ def main(argv=None) -> int:
             control_stage_iter=args.resolved_control_iter,
             time_rho=args.resolved_time_rho,
             deflection_limit=args.resolved_deflection,
+            optimizer=args.resolved_optimizer,
+            design_scale=args.resolved_design_scale,
         )
     except ValueError as err:
         ap.error(str(err))

@@ -119,6 +119,10 @@ def test_fully_stressed_heights_bring_each_segment_to_the_limit():
         ({"margin": -0.1}, r"ResolvedSizing.margin must be a number >= 0, got -0.1"),
         ({"scheme": "rk4"}, r"ResolvedSizing.scheme must be 'trapezoidal' or 'implicit_euler', got 'rk4'"),
         ({"control_stage_iter": -1}, r"ResolvedSizing.control_stage_iter must be an integer >= 0, got -1"),
+        ({"time_rho": 0.0}, r"ResolvedSizing.time_rho must be None or a positive number, got 0.0"),
+        ({"deflection_limit": -0.1}, r"ResolvedSizing.deflection_limit must be None or a positive number, got -0.1"),
+        ({"design_scale": "100"}, r"ResolvedSizing.design_scale must be None or a positive number, got '100'"),
+        ({"optimizer": "snopt"}, r"ResolvedSizing.optimizer must be 'ipopt' or 'slsqp', got 'snopt'"),
     ],
 )
 def test_resolved_settings_refuse_bad_values(changes, message):
@@ -165,6 +169,24 @@ def test_solve_resolved_builds_starts_and_reports_a_small_resolved_problem(requi
     assert any("fully-stressed start heights" in line for line in lines)
     # the stress is limited with the margin: sigma_max / (1 + margin)
     assert res.case.stress.sigma_max == pytest.approx(1.1e7 / (1 + settings.margin))
+
+
+@pytest.mark.slow
+def test_solve_resolved_with_time_aggregate_deflection_limit_and_slsqp(require_ipopt):
+    """The same coarse configuration with the stress aggregated over time, a deflection limit and SLSQP."""
+    from pyomo_ancf.models.sizing import ResolvedSizing, solve_resolved
+    from pyomo_ancf.solver import SLSQP  # noqa: F401  (the solver the settings name)
+
+    settings = ResolvedSizing(elements_per_arm=2, dt=0.01, macro=10, points=3, h_max=0.05, control_stage_iter=3,
+                              fully_stressed_passes=1, time_rho=50.0, deflection_limit=0.5, design_scale=100.0,
+                              optimizer="slsqp")
+    res = solve_resolved(np.zeros((2, 4)), np.full(4, 0.02), settings, k=4, max_iter=2, log=lambda _: None)
+    sol, nlp = res.solution, res.nlp
+    # 4 TCP rows, one deflection row per arm, one stress row per element: all aggregated over time
+    assert nlp.nc == 4 + 2 + 4 and nlp.aggregation.rho == 50.0
+    assert np.all(nlp.variable_scaling()[:4] == 100.0) and np.all(nlp.variable_scaling()[4:] == 1.0)
+    assert "SLSQP" in sol.message and sol.status == "max_iterations"
+    assert sol.info["resolved_settings"]["optimizer"] == "slsqp"
 
 
 def test_markers_map_to_the_height_segment_of_their_element():

@@ -543,6 +543,7 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
             evaluation_errors=len(failed),
             last_evaluation_error=failed[-1] if failed else None,
             constraint_violation=report.constraint_violation,
+            kkt_residual=report.kkt_residual,
             ipopt_return_code=report.return_code,
             evaluations={
                 "objective": counts.objective,

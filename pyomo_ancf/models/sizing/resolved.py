@@ -128,7 +128,12 @@ class ResolvedSizing:
         A stiffness requirement [m] on each arm's tip deflection from its root tangent
         (``sizing_problem(deflection_limit=...)``); ``None``: none (the paper's problem).
     design_scale : float or None
-        Ipopt works in ``design_scale * h`` (``DiscreteShooting(design_scale=...)``); ``None``: in metres.
+        The optimizer works in ``design_scale * h`` (``DiscreteShooting(design_scale=...)``); ``None``: in metres.
+    optimizer : {"ipopt", "slsqp"}
+        The sizing solve's NLP solver: Ipopt with a limited-memory Hessian
+        (:func:`~pyomo_ancf.models.sizing.sizing_ipopt_options`) or dense SQP
+        (:class:`~pyomo_ancf.solver.SLSQP`, which checks the KKT conditions itself).  The control
+        stage is solved by Ipopt either way.
     """
 
     elements_per_arm: int = 4
@@ -145,6 +150,7 @@ class ResolvedSizing:
     time_rho: float | None = None
     deflection_limit: float | None = None
     design_scale: float | None = None
+    optimizer: str = "ipopt"
 
     def __post_init__(self):
         for name in ("elements_per_arm", "macro", "points"):
@@ -172,6 +178,8 @@ class ResolvedSizing:
         if self.h_max <= H_BOUNDS[0]:
             raise ValueError(f"ResolvedSizing.h_max must exceed the lower height bound {H_BOUNDS[0]} m, "
                              f"got {self.h_max!r}")
+        if self.optimizer not in ("ipopt", "slsqp"):
+            raise ValueError(f"ResolvedSizing.optimizer must be 'ipopt' or 'slsqp', got {self.optimizer!r}")
         if self.scheme not in ("trapezoidal", "implicit_euler"):
             raise ValueError(f"ResolvedSizing.scheme must be 'trapezoidal' or 'implicit_euler', got {self.scheme!r}")
 
@@ -232,7 +240,8 @@ def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None =
         ``settings.fully_stressed_passes > 0``).
     settings : ResolvedSizing
     k, max_iter, tol
-        Spline nodes per control; Ipopt iterations and tolerance of the sizing solve.
+        Spline nodes per control; iterations of the sizing solve and Ipopt's tolerance (of the
+        control stage, and of the sizing solve with ``optimizer="ipopt"``).
     gravity : float
         In-plane gravity [m/s^2] along ``-y``.
     scara_kwargs : dict, optional
@@ -288,7 +297,13 @@ def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None =
         f"{'' if cfg.time_rho is None else f', rho = {cfg.time_rho:g} over time'}, margin {cfg.margin:g}"
         f"{'' if cfg.deflection_limit is None else f', arm deflection <= {cfg.deflection_limit:g} m'}: "
         f"{nlp.nz} variables, {nlp.nc} constraints")
-    sol = nlp.solve(nlp.join(nodes0, h0), sizing_ipopt_options(max_iter, tol))
+    if cfg.optimizer == "slsqp":
+        from pyomo_ancf.solver import SLSQP
+
+        options = SLSQP(max_iter=max_iter, progress=True, progress_every=10)
+    else:
+        options = sizing_ipopt_options(max_iter, tol)
+    sol = nlp.solve(nlp.join(nodes0, h0), options)
     sol.info["resolved_settings"] = cfg.as_dict()
     sol.info["control_stage"] = stage
     sol.info["start_heights"] = h0.tolist()
