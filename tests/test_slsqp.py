@@ -83,3 +83,9 @@ def test_slsqp_reaches_ipopts_optimum_on_the_spring_pendulum_and_a_design_proble
 def test_bad_slsqp_settings_are_refused(kw, field):
     with pytest.raises(ValueError, match=rf"SLSQP\.{field}"):
         SLSQP(**kw)
+
+
+def test_slsqp_progress_counts_its_iterations(capsys):
+    z, report, _, _ = SLSQP(progress=True, progress_every=1).run_callback(quadratic_nlp(), np.array([1.0, 0.0, 0.0]))
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.strip().startswith("iter")]
+    assert len(lines) == report.iterations and lines[-1].split()[1] == str(report.iterations)

@@ -122,8 +122,8 @@ class SLSQP:
 
         def callback(y):
             J, c = values(y)
-            progress(progress.iterations, float(J), _violation(np.asarray(c, dtype=float), c_lo, c_hi), float("nan"),
-                     float("nan"))
+            progress(progress.iterations + 1, float(J), _violation(np.asarray(c, dtype=float), c_lo, c_hi),
+                     float("nan"), float("nan"))
 
         y0 = (z_start * s)[free]
         bounds = list(zip((z_lo * s)[free], (z_hi * s)[free]))
