@@ -21,8 +21,11 @@ resolved problem of issue 14 (4 elements per arm, trapezoidal rule at 1 ms, a KS
 per element of the axial stress at 5 points and both fibres on M = 400, limited to
 ``sigma_max / 1.05``, torques that start and end at the holding torque (no step at ``t = 0``),
 started from fully-stressed heights and the control stage re-solved on the resolved robot),
-verifies it on 8 elements per arm at 0.5 ms and draws both results' stresses over time and
-along the arms and their heights (``stress_resolved.png``, ``heights.png``; drawn by
+verifies it on 8 elements per arm at 0.5 ms (``--resolved-time-rho``, ``--resolved-deflection``,
+``--resolved-design-scale`` and ``--resolved-optimizer slsqp`` select the fourth attempt of
+docs/sizing.md: stress rows aggregated over time, a stiffness requirement, dense SQP) and
+draws both results' stresses over time and along the arms and their heights
+(``stress_resolved.png``, ``heights.png``; drawn by
 :func:`pyomo_ancf.models.sizing.figures.plot_sizing_stress`, the other figures by
 :func:`pyomo_ancf.models.sizing.figures.plot_sizing`; gradient timings by
 :func:`pyomo_ancf.discrete.timing.time_gradients`).
