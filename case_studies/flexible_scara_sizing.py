@@ -222,6 +222,8 @@ def main(argv=None) -> int:
                     help="resolved: the sizing solve's NLP solver (default ipopt; slsqp: dense SQP with a KKT check)")
     ap.add_argument("--resolved-design-scale", type=positive_float, default=None, metavar="S",
                     help="resolved: the optimizer works in S * h (e.g. 100: heights in units of 1 cm)")
+    ap.add_argument("--resolved-coarse", type=int_at_least(2), default=None, metavar="N",
+                    help="resolved: solve first on N elements per arm and start from that optimum")
     ap.add_argument("--resolved-deflection", type=positive_float, default=None, metavar="D",
                     help="resolved: limit each arm's tip deflection from its root tangent to D [m] (a stiffness "
                     "requirement, not in the paper)")
@@ -252,6 +254,7 @@ def main(argv=None) -> int:
             deflection_limit=args.resolved_deflection,
             optimizer=args.resolved_optimizer,
             design_scale=args.resolved_design_scale,
+            coarse_elements=args.resolved_coarse,
         )
     except ValueError as err:
         ap.error(str(err))
@@ -427,6 +430,8 @@ def main(argv=None) -> int:
             "max_ks_vs_sigma_max": float(ks.max()) / (1.0 + rcfg["margin"]),
             "max_arm_deflection": np.abs(rcase.scara.arm_deflection(solr.states)).max(axis=0).tolist(),
             "control_stage": solr.info.get("control_stage"),
+            "coarse_stage": solr.info.get("coarse_stage"),
+            "kkt_residual": solr.info.get("kkt_residual"),
             "final_defect": solr.info.get("final_defect"),
             "gradient_mode": solr.info.get("gradient"),
             "timers": solr.info.get("timers"),

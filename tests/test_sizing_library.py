@@ -123,6 +123,9 @@ def test_fully_stressed_heights_bring_each_segment_to_the_limit():
         ({"deflection_limit": -0.1}, r"ResolvedSizing.deflection_limit must be None or a positive number, got -0.1"),
         ({"design_scale": "100"}, r"ResolvedSizing.design_scale must be None or a positive number, got '100'"),
         ({"optimizer": "snopt"}, r"ResolvedSizing.optimizer must be 'ipopt' or 'slsqp', got 'snopt'"),
+        ({"coarse_elements": 4}, r"ResolvedSizing.coarse_elements must be None or an even integer >= 2 below "
+                                 r"elements_per_arm = 4, got 4"),
+        ({"coarse_elements": 3, "elements_per_arm": 8}, r"ResolvedSizing.coarse_elements .* got 3"),
     ],
 )
 def test_resolved_settings_refuse_bad_values(changes, message):
@@ -187,6 +190,26 @@ def test_solve_resolved_with_time_aggregate_deflection_limit_and_slsqp(require_i
     assert np.all(nlp.variable_scaling()[:4] == 100.0) and np.all(nlp.variable_scaling()[4:] == 1.0)
     assert "SLSQP" in sol.message and sol.status == "max_iterations"
     assert sol.info["resolved_settings"]["optimizer"] == "slsqp"
+    # the deflection is limited with the margin, like the stress: 0.1 m of tip offset on arm 1 gives
+    # (0.1 / (0.5 / 1.05))^2 - 1
+    import sympy as sp
+
+    sc = res.case.scara
+    x = sc.x0.copy()
+    x[sc.system.coordinate_index("arm1", -1, "rx")] += 0.1
+    row = sp.lambdify(sc.system.state_symbols, res.case.problem.path_constraints[0])(*x)
+    assert row == pytest.approx((0.1 * 1.05 / 0.5) ** 2 - 1, rel=1e-12)
+
+    # carried from a coarser solve: the fine solve starts at the coarse result, without its own start stages
+    chained = settings.replace(elements_per_arm=4, coarse_elements=2)
+    lines = []
+    res4 = solve_resolved(np.zeros((2, 4)), np.full(4, 0.02), chained, k=4, max_iter=2, log=lines.append)
+    coarse = res4.solution.info["coarse_stage"]
+    assert coarse["elements_per_arm"] == 2 and coarse["iterations"] == 2
+    np.testing.assert_allclose(res4.solution.info["start_heights"], coarse["heights"], rtol=1e-15)
+    assert res4.solution.info["control_stage"] is None and res4.nlp.nc == 4 + 2 + 8
+    assert res4.solution.info["resolved_settings"]["coarse_elements"] == 2
+    assert any("2-element solve" in line for line in lines)
 
 
 def test_markers_map_to_the_height_segment_of_their_element():

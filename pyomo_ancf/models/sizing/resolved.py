@@ -112,7 +112,8 @@ class ResolvedSizing:
     h_max : float
         Upper bound of the heights [m] (the paper's 0.02).
     margin : float
-        The stress is limited to ``sigma_max / (1 + margin)``.
+        The stress is limited to ``sigma_max / (1 + margin)`` (and the arm deflection to
+        ``deflection_limit / (1 + margin)``).
     hold_ends : bool
         First and last spline nodes fixed at the holding torque (:func:`held_ends_nlp`).
     control_stage_iter : int
@@ -126,7 +127,8 @@ class ResolvedSizing:
         ``ln(M + 1) / time_rho`` above the sampled maximum).
     deflection_limit : float or None
         A stiffness requirement [m] on each arm's tip deflection from its root tangent
-        (``sizing_problem(deflection_limit=...)``); ``None``: none (the paper's problem).
+        (``sizing_problem(deflection_limit=deflection_limit / (1 + margin))``); ``None``: none
+        (the paper's problem).
     design_scale : float or None
         The optimizer works in ``design_scale * h`` (``DiscreteShooting(design_scale=...)``); ``None``: in metres.
     optimizer : {"ipopt", "slsqp"}
@@ -134,6 +136,11 @@ class ResolvedSizing:
         (:func:`~pyomo_ancf.models.sizing.sizing_ipopt_options`) or dense SQP
         (:class:`~pyomo_ancf.solver.SLSQP`, which checks the KKT conditions itself).  The control
         stage is solved by Ipopt either way.
+    coarse_elements : int or None
+        Solve first on this many elements per arm (with every other setting the same), then
+        start the problem on ``elements_per_arm`` from that optimum (heights and spline nodes do
+        not depend on the element count; the fully-stressed start and the control stage are
+        then skipped).  ``None``: one solve.
     """
 
     elements_per_arm: int = 4
@@ -151,6 +158,7 @@ class ResolvedSizing:
     deflection_limit: float | None = None
     design_scale: float | None = None
     optimizer: str = "ipopt"
+    coarse_elements: int | None = None
 
     def __post_init__(self):
         for name in ("elements_per_arm", "macro", "points"):
@@ -178,6 +186,11 @@ class ResolvedSizing:
         if self.h_max <= H_BOUNDS[0]:
             raise ValueError(f"ResolvedSizing.h_max must exceed the lower height bound {H_BOUNDS[0]} m, "
                              f"got {self.h_max!r}")
+        c = self.coarse_elements
+        if c is not None and not (isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 2 and c % 2 == 0
+                                  and c < self.elements_per_arm):
+            raise ValueError(f"ResolvedSizing.coarse_elements must be None or an even integer >= 2 below "
+                             f"elements_per_arm = {self.elements_per_arm}, got {c!r}")
         if self.optimizer not in ("ipopt", "slsqp"):
             raise ValueError(f"ResolvedSizing.optimizer must be 'ipopt' or 'slsqp', got {self.optimizer!r}")
         if self.scheme not in ("trapezoidal", "implicit_euler"):
@@ -249,9 +262,32 @@ def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None =
     log : callable(str)
         Progress lines.
     """
+    cfg = settings if settings is not None else ResolvedSizing()
+    coarse = None
+    if cfg.coarse_elements is not None:
+        # the design space does not depend on the element count: the coarse optimum is a start
+        first = solve_resolved(start_nodes, start_heights,
+                               dataclasses.replace(cfg, elements_per_arm=cfg.coarse_elements, coarse_elements=None),
+                               k=k, max_iter=max_iter, tol=tol, gravity=gravity, scara_kwargs=scara_kwargs, log=log)
+        sc = first.solution
+        coarse = {"elements_per_arm": cfg.coarse_elements, "status": sc.status, "iterations": sc.iterations,
+                  "solve_seconds": sc.solve_seconds, "heights": np.asarray(sc.xi).tolist(),
+                  "control_stage": sc.info.get("control_stage")}
+        log(f"resolved: {cfg.coarse_elements}-element solve {sc.status} after {sc.iterations} iterations; "
+            f"carried to {cfg.elements_per_arm} elements per arm")
+        start_nodes, start_heights = sc.node_values, np.asarray(sc.xi)
+        cfg_fine = dataclasses.replace(cfg, control_stage_iter=0, fully_stressed_passes=0)
+    else:
+        cfg_fine = cfg
+    result = _solve_resolved_once(start_nodes, start_heights, cfg_fine, k, max_iter, tol, gravity, scara_kwargs, log)
+    result.solution.info["resolved_settings"] = cfg.as_dict()
+    result.solution.info["coarse_stage"] = coarse
+    return result
+
+
+def _solve_resolved_once(start_nodes, start_heights, cfg, k, max_iter, tol, gravity, scara_kwargs, log):
     from pyomo_ancf.models.flexible_scara import sizing_scara
 
-    cfg = settings if settings is not None else ResolvedSizing()
     kwargs = {key: v for key, v in dict(scara_kwargs or {}).items() if key != "gravity"}
     t0 = time.perf_counter()
 
@@ -266,7 +302,8 @@ def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None =
         stress_options=dict(rho=cfg.rho, points=cfg.points, group="element"),
         h_bounds=(H_BOUNDS[0], cfg.h_max),
         sigma_max=SIGMA_MAX / (1.0 + cfg.margin),
-        deflection_limit=cfg.deflection_limit,
+        # the margin covers the deflection as it covers the stress: the verifier samples every step on finer arms
+        deflection_limit=None if cfg.deflection_limit is None else cfg.deflection_limit / (1.0 + cfg.margin),
     )
     shooting = cfg.shooting()
 
