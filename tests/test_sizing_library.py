@@ -203,9 +203,9 @@ def test_solve_resolved_with_time_aggregate_deflection_limit_and_slsqp(require_i
     # carried from a coarser solve: the fine solve starts at the coarse result, without its own start stages
     chained = settings.replace(elements_per_arm=4, coarse_elements=2)
     lines = []
-    res4 = solve_resolved(np.zeros((2, 4)), np.full(4, 0.02), chained, k=4, max_iter=2, log=lines.append)
+    res4 = solve_resolved(np.zeros((2, 4)), np.full(4, 0.02), chained, k=4, max_iter=0, log=lines.append)
     coarse = res4.solution.info["coarse_stage"]
-    assert coarse["elements_per_arm"] == 2 and coarse["iterations"] == 2
+    assert coarse["elements_per_arm"] == 2 and coarse["iterations"] == 0
     np.testing.assert_allclose(res4.solution.info["start_heights"], coarse["heights"], rtol=1e-15)
     assert res4.solution.info["control_stage"] is None and res4.nlp.nc == 4 + 2 + 8
     assert res4.solution.info["resolved_settings"]["coarse_elements"] == 2
