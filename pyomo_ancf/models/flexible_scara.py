@@ -55,12 +55,11 @@ class FlexibleScara:
         """Numeric TCP velocity [m/s], shape (2,) or (N, 2)."""
         return self.system.node_velocity(x, self.tcp_body, self.tcp_node)
 
-    def _arm_frames(self, value, slope):
-        out = []
-        for arm in ARMS:
-            p0, p1, s = value(arm, 0), value(arm, -1), slope(arm)
-            out.append((p0, p1, s))
-        return out
+    def _root_slope(self, arm):
+        """The entries ``(kind, value)`` of the slope ``r_x = (sx, sy)`` at an arm's first node."""
+        entry = self.system.layout.node_entry(arm, 0)
+        coords = self.system.model.bodies[arm].element.node_coordinates
+        return entry[coords.index("sx")], entry[coords.index("sy")]
 
     def arm_deflection_expressions(self):
         """Lateral tip deflection of each arm [m] from the tangent at its root, sympy ``(d_arm1, d_arm2)``.
@@ -69,15 +68,10 @@ class FlexibleScara:
         for a straight arm, about ``L`` times the angle between the root tangent and the chord.
         """
         sysm = self.system
-
-        def slope(arm):
-            entry = sysm.layout.node_entry(arm, 0)
-            coords = sysm.model.bodies[arm].element.node_coordinates
-            return tuple(sysm.state_symbols[v] if k == "idx" else sp.Float(v)
-                         for k, v in (entry[coords.index("sx")], entry[coords.index("sy")]))
-
         out = []
-        for p0, p1, s in self._arm_frames(sysm.node_position_expressions, slope):
+        for arm in ARMS:
+            p0, p1 = sysm.node_position_expressions(arm, 0), sysm.node_position_expressions(arm, -1)
+            s = [sysm.state_symbols[v] if k == "idx" else sp.Float(v) for k, v in self._root_slope(arm)]
             out.append((s[0] * (p1[1] - p0[1]) - s[1] * (p1[0] - p0[0])) / sp.sqrt(s[0] ** 2 + s[1] ** 2))
         return tuple(out)
 
@@ -85,14 +79,11 @@ class FlexibleScara:
         """Numeric lateral tip deflections [m] (see :meth:`arm_deflection_expressions`), shape (2,) or (N, 2)."""
         sysm = self.system
         X = np.asarray(x, dtype=float)
-
-        def slope(arm):
-            return np.stack([X[..., sysm.coordinate_index(arm, 0, c)] for c in ("sx", "sy")], axis=-1)
-
         out = []
-        for p0, p1, s in self._arm_frames(lambda arm, node: sysm.node_position(X, arm, node), slope):
-            d = p1 - p0
-            out.append((s[..., 0] * d[..., 1] - s[..., 1] * d[..., 0]) / np.hypot(s[..., 0], s[..., 1]))
+        for arm in ARMS:
+            d = sysm.node_position(X, arm, -1) - sysm.node_position(X, arm, 0)
+            sx, sy = (X[..., v] if k == "idx" else np.full(X.shape[:-1], v) for k, v in self._root_slope(arm))
+            out.append((sx * d[..., 1] - sy * d[..., 0]) / np.hypot(sx, sy))
         return np.stack(out, axis=-1)
 
 
