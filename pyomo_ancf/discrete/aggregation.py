@@ -38,11 +38,9 @@ class KSInTime:
     rho: float = 200.0
 
     def __post_init__(self):
-        rho = self.rho
-        if isinstance(rho, bool) or not isinstance(rho, (int, float, np.integer, np.floating)) or not (
-            np.isfinite(rho) and rho > 0
-        ):
-            raise ValueError(f"KSInTime.rho must be a positive number, got {rho!r}")
+        from pyomo_ancf.problem import positive_number
+
+        positive_number("KSInTime.rho", self.rho)
 
     def bound(self, instants: int) -> float:
         """The largest excess of the aggregate over the true maximum of ``instants`` samples, ``ln(n) / rho``."""
@@ -50,12 +48,12 @@ class KSInTime:
 
     def values(self, h) -> np.ndarray:
         """``KS`` of ``h (M+1, r)`` over its first axis, shape ``(r,)`` (shifted by the maximum: no overflow)."""
-        h = np.asarray(h, dtype=float)
-        top = h.max(axis=0)
-        return top + np.log(np.exp(self.rho * (h - top)).sum(axis=0)) / self.rho
+        from pyomo_ancf.outputs import ks_aggregate
+
+        return ks_aggregate(h, self.rho, axis=0)[0]
 
     def weights(self, h) -> np.ndarray:
         """``dKS_l / dh_jl``, shape ``(M+1, r)``: the soft-max weights (each column sums to one)."""
-        h = np.asarray(h, dtype=float)
-        e = np.exp(self.rho * (h - h.max(axis=0)))
-        return e / e.sum(axis=0)
+        from pyomo_ancf.outputs import ks_aggregate
+
+        return ks_aggregate(h, self.rho, axis=0)[1]

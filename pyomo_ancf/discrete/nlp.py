@@ -367,13 +367,12 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
 
     def _values_of(self, tr: StepTrajectory) -> tuple[float, np.ndarray]:
         J, g, H = self._evaluate(tr)
-        return J, np.concatenate([g, self._path_rows(H)])
+        return J, self._constraints(g, H)
 
-    def _path_rows(self, H) -> np.ndarray:
-        """The inequality rows of ``c`` from the path samples ``H (M+1, r)``."""
-        if self.aggregation is None:
-            return H.reshape(-1)
-        return np.asarray(self.aggregation.values(H), dtype=float).reshape(self.r)
+    def _constraints(self, g, H) -> np.ndarray:
+        """``c`` from the final rows ``g (q,)`` and the path samples ``H (M+1, r)``."""
+        h = H.reshape(-1) if self.aggregation is None else np.asarray(self.aggregation.values(H), float).reshape(-1)
+        return np.concatenate([g, h])
 
     def _evaluate(self, tr: StepTrajectory):
         """``(J, g_N (q,), H (M+1, r))``: objective, final constraints and the path samples."""
@@ -395,7 +394,7 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
         if "values" not in cache:
             J, g, H = self._evaluate(self.simulate(z, check))
             cache["path"] = H
-            cache["values"] = (J, np.concatenate([g, self._path_rows(H)]))
+            cache["values"] = (J, self._constraints(g, H))
         return cache["values"]
 
     def path_samples(self, z) -> np.ndarray:
@@ -407,7 +406,10 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
         """``d A_l / d H_jl`` of the path aggregation at ``z``, shape ``(M+1, r)`` (``None`` without one)."""
         if self.aggregation is None:
             return None
-        return np.asarray(self.aggregation.weights(self.path_samples(z)), dtype=float)
+        cache = self.point_cache(z)
+        if "path_weights" not in cache:  # the adjoint and its explicit partials both ask
+            cache["path_weights"] = np.asarray(self.aggregation.weights(self.path_samples(z)), dtype=float)
+        return cache["path_weights"]
 
     def aggregate_rows(self, z, D) -> np.ndarray:
         """Rows ``(q + r (M+1), ...)`` in the sampled layout -> the layout of ``c`` at ``z`` (chain rule)."""

@@ -21,13 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pyomo_ancf.solver.options import _is_number
 from pyomo_ancf.solver.report import IterationProgress, SolveReport
 
 __all__ = ["SLSQP", "kkt_residual"]
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
 
 
 @dataclass(frozen=True)
@@ -95,27 +92,28 @@ class SLSQP:
             z[free] = y / s[free]
             return z
 
-        def values(y):
-            counts.objective += 1
+        def values(y, counter="objective"):
+            setattr(counts, counter, getattr(counts, counter) + 1)
             return nlp._safe_values(full(y), nc)
 
-        def derivs(y):
-            counts.gradient += 1
+        def derivs(y, counter="gradient"):
+            setattr(counts, counter, getattr(counts, counter) + 1)
             dJ, dc = nlp._safe_derivatives(full(y), nz, nc)
             return np.asarray(dJ, dtype=float), np.asarray(dc, dtype=float).reshape(nc, nz)
 
         def rows(y):  # SLSQP's inequalities are fun(y) >= 0
-            c = np.asarray(values(y)[1], dtype=float)
+            c = np.asarray(values(y, "constraints")[1], dtype=float)
             return np.concatenate([c_hi[up] - c[up], c[dn] - c_lo[dn]])
 
         def rows_jac(y):
-            dc = derivs(y)[1][:, free] / s[free]
+            dc = derivs(y, "jacobian")[1][:, free] / s[free]
             return np.vstack([-dc[up], dc[dn]])
 
         cons = []
         if eq.size:
-            cons.append({"type": "eq", "fun": lambda y: np.asarray(values(y)[1], dtype=float)[eq] - c_lo[eq],
-                         "jac": lambda y: derivs(y)[1][eq][:, free] / s[free]})
+            cons.append({"type": "eq",
+                         "fun": lambda y: np.asarray(values(y, "constraints")[1], dtype=float)[eq] - c_lo[eq],
+                         "jac": lambda y: derivs(y, "jacobian")[1][eq][:, free] / s[free]})
         if up.size or dn.size:
             cons.append({"type": "ineq", "fun": rows, "jac": rows_jac})
         progress = IterationProgress(self.progress, self.progress_every)
