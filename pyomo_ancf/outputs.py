@@ -321,6 +321,55 @@ class ResolvedStress:
                                        - (Nt.T / h**2 + 4.0 * bb * Mt.T / h**3)[:, :, None] * hgrad[i][None, None, :])
         return (sig, dx, dxi) if gradients else sig
 
+    def pyomo_expressions(self, block, times, x, xi, entries=None) -> dict:
+        """The stresses as Pyomo expressions ``{(t, i, j, k): sigma}`` [Pa] (element ``i``, point ``j``, fibre ``k``).
+
+        ``x`` is indexed ``(t, state)``, ``xi`` by the design index; ``entries`` limits the
+        result to some ``(i, j, k)`` (default all).  Only ``measure="model"`` has an expression
+        form (the beam measure divides by ``|r'|^3``).  Subexpressions (the model stress at the
+        element middles and their resultants) are entries of one indexed ``Expression`` on
+        ``block``.
+        """
+        from pyomo_ancf.multibody.pyomo_backend import element_q, pyomo_context
+
+        if self.measure != "model":
+            raise ValueError(f"ResolvedStress.pyomo_expressions: measure={self.measure!r} has no Pyomo form; "
+                             "use measure='model'")
+        sysm = self.system
+        wrap, params = pyomo_context(block, xi, sysm.n_parameters)
+        located = [sysm.layout.element_of[label] for label in self.labels]
+        if entries is None:
+            entries = [(i, j, k) for i in range(self.n_elements) for j in range(self.points.size)
+                       for k in range(self.fibres.size)]
+        out = {}
+        for t in times:
+            q = [element_q(g, e, x, t) for g, e in located]
+            p = [params(g, e) for g, e in located]
+            if self.recovery == "pointwise":
+                for i, j, k in entries:
+                    g, _ = located[i]
+                    out[t, i, j, k] = wrap(g.element.axial_stress_expression(q[i], p[i], self.points[j],
+                                                                             self.fibres[k]))
+                continue
+            res = {}
+
+            def resultants(i):
+                if i not in res:
+                    el = located[i][0].element
+                    sp_ = el.axial_stress_expression(q[i], p[i], 0.5, 0.5)
+                    sm_ = el.axial_stress_expression(q[i], p[i], 0.5, -0.5)
+                    h = p[i][1]
+                    res[i] = (wrap(0.5 * h * (sp_ + sm_)), wrap(0.5 * h * h * (sp_ - sm_)))
+                return res[i]
+
+            for i, j, k in entries:
+                mem, W, h = self._body_of[i], self._weights[i], p[i][1]
+                terms = [(float(W[j, c]), resultants(m)) for c, m in enumerate(mem) if W[j, c] != 0.0]
+                n_t = sum(w * r[0] for w, r in terms)
+                m_t = sum(w * r[1] for w, r in terms)
+                out[t, i, j, k] = n_t / h + 2.0 * float(self.fibres[k]) * m_t / (h * h)
+        return out
+
     def ratio(self, X, xi=None, sigma_max: float = 1.0):
         """``|sigma| / sigma_max`` (N, E, P, F)."""
         return np.abs(self.evaluate(X, xi)) / positive_number("sigma_max", sigma_max)
@@ -340,6 +389,88 @@ class ResolvedStress:
         }
         if t is not None:
             out["t"] = float(np.asarray(t)[i[0]])
+        return out
+
+
+class ResolvedStressRatio(PathOutput):
+    """The resolved stress limit, unaggregated: ``+-sigma / sigma_max - 1 <= 0`` where its maximum can lie.
+
+    With the midpoint recovery of :class:`ResolvedStress` the section resultants are linear
+    between the element middles, so along a stretch of constant height ``|sigma|`` is piecewise
+    linear with kinks at the middles only, and its largest value over the body and both outer
+    fibres is taken at a *station*: an element middle, a body end, or either side of a change of
+    height (design segment).  One row per station, outer fibre and sign: the exact maximum of the
+    recovered field with ``4 S`` smooth rows (``S`` stations), where sampling needs many points and an
+    aggregate (:class:`AggregatedStressRatio`) overestimates.  Numeric rows and Pyomo expressions
+    (``measure="model"``), so the same limit serves shooting and collocation.
+
+    Parameters
+    ----------
+    system : FlexibleMultibodySystem
+        Of :class:`~pyomo_ancf.ancf.OmarShabanaBeam` elements.
+    sigma_max : float
+        Admissible stress [Pa].
+
+    Attributes
+    ----------
+    stations : list of (element, a)
+        Element index (body order, as :attr:`ResolvedStress.labels`) and unit coordinate of each station.
+    """
+
+    def __init__(self, system, sigma_max: float):
+        self.sigma_max = positive_number("ResolvedStressRatio: sigma_max [Pa]", sigma_max)
+        self.stress = ResolvedStress(system, points=(0.0, 0.5, 1.0), fibres=(-0.5, 0.5), measure="model",
+                                     recovery="midpoint")
+        self.system = system
+        data = system.element_data(system.x0)
+
+        def height_of(d):
+            design = [l for k, l in d["design"] if k == 1]
+            return ("design", design[0]) if design else ("fixed", float(d["p"][1]))
+
+        labels, stations = self.stress.labels, []
+        for i, (body, e) in enumerate(labels):
+            n_body = len(self.stress._body_of[i])
+            first = e == 0 or height_of(data[i]) != height_of(data[i - 1])
+            last = e == n_body - 1 or height_of(data[i]) != height_of(data[i + 1])
+            if n_body > 1 and first:
+                stations.append((i, 0))
+            stations.append((i, 1))
+            if n_body > 1 and last:
+                stations.append((i, 2))
+        self._stations = stations
+        self.stations = [(i, float(self.stress.points[j])) for i, j in stations]
+        self.names = tuple(
+            f"{sign}sigma/sigma_max {labels[i][0]}[{labels[i][1]}] a={self.stress.points[j]:g} b={b:+g} - 1"
+            for i, j in stations for b in self.stress.fibres for sign in "+-"
+        )
+
+    def _pick(self, arr):
+        """``(N, E, 3, 2, ...)`` -> rows ``(N, 4 S, ...)`` in the order of :attr:`names`."""
+        st = np.stack([arr[:, i, j] for i, j in self._stations], axis=1)  # (N, S, 2, ...)
+        both = np.stack([st, -st], axis=3)  # (N, S, 2, sign, ...)
+        return both.reshape(arr.shape[0], -1, *arr.shape[4:])
+
+    def values(self, X, U, xi):
+        return self._pick(self.stress.evaluate(X, xi)) / self.sigma_max - 1.0
+
+    def jacobians(self, X, U, xi):
+        sig, dx, dxi = self.stress.evaluate(X, xi, gradients=True)
+        s = 1.0 / self.sigma_max
+        v = self._pick(sig) * s - 1.0
+        du = np.zeros((v.shape[0], v.shape[1], np.atleast_2d(U).shape[1]))
+        return v, self._pick(dx) * s, du, self._pick(dxi) * s
+
+    def add_to_pyomo(self, block, points, x, u, xi):
+        entries = [(i, j, k) for i, j in self._stations for k in range(2)]
+        sig = self.stress.pyomo_expressions(block, points, x, xi, entries)
+        out = {}
+        for t in points:
+            r = 0
+            for i, j, k in entries:
+                e = sig[t, i, j, k] / self.sigma_max
+                out[t, r], out[t, r + 1] = e - 1.0, -e - 1.0
+                r += 2
         return out
 
 

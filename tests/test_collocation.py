@@ -140,6 +140,56 @@ def test_a_simulation_guess_from_a_solution_takes_its_controls_final_time_and_de
     np.testing.assert_allclose(g.states, sol.state_at(tau), atol=2e-3)
 
 
+def _stiff_oscillator():
+    """x'' = -k x - c x' + u with a 160 Hz mode (k = 1e6, c = 20) on a 1 s mesh of 10 elements."""
+    x, v, u = sp.symbols("x v u")
+    dyn = SymbolicDynamics([x, v], [u], [v, -1e6 * x - 20.0 * v + u])
+    return OptimalControlProblem(dyn, x0=[0.0, 0.0], u_lower=-1e7, u_upper=1e7, control=CubicSpline(4),
+                                 tf=1.0, lagrange=u**2, final_constraints=[x - 1e-6])
+
+
+def _largest_dynamics_residual(cm):
+    import pyomo.environ as pyo
+
+    return max(abs(pyo.value(c.body) - pyo.value(c.upper))
+               for c in cm.model.ode.component_data_objects(pyo.Constraint, active=True))
+
+
+@pytest.mark.parametrize("ncp", [2, 3])
+def test_a_collocation_simulation_satisfies_the_collocation_rows_where_a_fine_simulation_does_not(ncp):
+    """A coarse collocation element cannot represent a fast mode: a fine-step simulation leaves its
+    rows violated, the collocation's own Radau IIA steps do not."""
+    from pyomo_ancf.discrete import ImplicitEuler
+    from pyomo_ancf.transcription import CollocationSimulation
+
+    pb = _stiff_oscillator()
+    nodes = np.array([[1e6, -2e6, 3e6, 0.0]])
+    own = Collocation(nfe=10, ncp=ncp).transcribe(pb, CollocationSimulation(nodes, ncp=ncp))
+    fine = Collocation(nfe=10, ncp=ncp).transcribe(
+        pb, SimulationGuess(nodes, integrator=ImplicitEuler(), dt=1e-4))
+    x_max = max(abs(own.model.x[t, 0].value) for t in own.model.tau)
+    # the spring force k x is the largest term of the rows: round-off of it, nothing more
+    assert _largest_dynamics_residual(own) <= 1e-7 * 1e6 * x_max
+    assert _largest_dynamics_residual(fine) >= 1e5 * _largest_dynamics_residual(own)
+
+
+def test_a_collocation_simulation_is_exact_on_a_polynomial_motion():
+    from pyomo_ancf.transcription import CollocationSimulation
+
+    pb = double_integrator(CubicSpline(3))
+    tau = np.concatenate([[0.0], (np.linspace(0, 1, 5)[:-1, None] + 0.25 * np.array([(4 - 6**0.5) / 10,
+                                                                                      (4 + 6**0.5) / 10, 1.0])).ravel()])
+    g = CollocationSimulation(np.array([[1.0, 1.0, 1.0]]), ncp=3).trajectory(pb, tau)
+    t = pb.tf * tau
+    np.testing.assert_allclose(g.states, np.column_stack([0.5 * t**2, t]), rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match=r"13 time points are not 1 \+ nfe \* ncp with ncp = 5"):
+        CollocationSimulation(1.0, ncp=5).trajectory(pb, tau)
+    with pytest.raises(ValueError, match=r"not 2 collocation points per element ending at the element's end"):
+        CollocationSimulation(1.0, ncp=2).trajectory(pb, tau)
+    with pytest.raises(ValueError, match="CollocationSimulation.ncp must be a positive integer, got 0"):
+        CollocationSimulation(1.0, ncp=0)
+
+
 @pytest.mark.parametrize("field, value, message", [
     ("dt", 0.0, "SimulationGuess.dt must be a positive number, got 0.0"),
     ("tf", float("nan"), "SimulationGuess.tf must be a positive number, got nan"),

@@ -13,7 +13,7 @@ from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import verify_design
 from pyomo_ancf.multibody.model import MultibodyModel
 from pyomo_ancf.multibody.statics import solve_static
-from pyomo_ancf.outputs import AggregatedStressRatio, ResolvedStress, ks_aggregate
+from pyomo_ancf.outputs import AggregatedStressRatio, ResolvedStress, ResolvedStressRatio, ks_aggregate
 
 P_EL = np.array([0.5, 0.01, 0.002, 1300.0, 3e9, 0.3])  # l, h, w, rho, E, nu
 
@@ -145,6 +145,57 @@ def test_aggregate_jacobians_taylor_test_and_bound(robot4):
     for row, members in enumerate(([0, 1, 2, 3], [4, 5, 6, 7])):
         mx = true[:, members].reshape(2, -1).max(axis=1)
         assert np.all(mx <= v[:, row] + 1 + 1e-12) and np.all(v[:, row] + 1 <= mx + ag.bound()[row] + 1e-12)
+
+
+@pytest.mark.parametrize("poisson", ["centerline", "plane_stress"])
+def test_axial_stress_expression_is_the_numeric_axial_stress(poisson):
+    import pyomo.environ as pyo
+
+    el = OmarShabanaBeam(poisson=poisson)
+    q = _deformed(el, seed=3)
+    m = pyo.ConcreteModel()
+    m.q = pyo.Var(range(12), initialize=dict(enumerate(q)))
+    m.h = pyo.Var(initialize=P_EL[1])
+    p = [P_EL[0], m.h, *P_EL[2:]]
+    for a, b in [(0.0, 0.5), (0.3, -0.5), (1.0, 0.2)]:
+        ref = el.axial_stress(q, P_EL, a, b)
+        assert abs(el.axial_stress_expression(list(q), list(P_EL), a, b) - ref) <= 1e-12 * abs(ref)
+        assert abs(pyo.value(el.axial_stress_expression([m.q[i] for i in range(12)], p, a, b)) - ref) <= 1e-9 * abs(ref)
+    with pytest.raises(ValueError, match="only the height h may be a design variable"):
+        el.axial_stress_expression(list(q), [m.h, *P_EL[1:]], 0.5, 0.5)
+
+
+def test_station_rows_are_the_maximum_of_the_recovered_stress(robot4):
+    """Between the stations the recovered stress is linear: 64 rows give the maximum that 41 points
+    per element sample, with exact derivatives, and Pyomo writes the same rows."""
+    import pyomo.environ as pyo
+
+    sc, X, xi = robot4
+    X = X.copy()
+    X[:, : sc.system.n_coordinates] += 2e-2 * np.random.default_rng(7).standard_normal((2, sc.system.n_coordinates))
+    out = ResolvedStressRatio(sc.system, 1.1e7)
+    # per arm: root, four middles, both sides of the change of height, tip
+    assert len(out.stations) == 16 and len(out.names) == 64
+    assert out.stations[:4] == [(0, 0.0), (0, 0.5), (1, 0.5), (1, 1.0)]
+    v, dx, du, dp = out.jacobians(X, np.zeros((2, 2)), xi)
+    fine = np.abs(ResolvedStress(sc.system, points=41).evaluate(X, xi)).max(axis=(1, 2, 3)) / 1.1e7 - 1.0
+    np.testing.assert_allclose(v.max(axis=1), fine, rtol=0, atol=1e-12)
+    fdx = np.stack([(out.values(X + 1e-7 * e, None, xi) - out.values(X - 1e-7 * e, None, xi)) / 2e-7
+                    for e in np.eye(X.shape[1])], -1)
+    fdp = np.stack([(out.values(X, None, xi + 1e-8 * e) - out.values(X, None, xi - 1e-8 * e)) / 2e-8
+                    for e in np.eye(4)], -1)
+    assert np.max(np.abs(fdx - dx)) <= 1e-6 * np.max(np.abs(dx))
+    assert np.max(np.abs(fdp - dp)) <= 1e-5 * np.max(np.abs(dp))
+    d = np.zeros(X.shape[1])
+    d[: sc.system.n_coordinates] = np.random.default_rng(8).standard_normal(sc.system.n_coordinates)
+    rem = _taylor(lambda x: out.values(x[None], None, xi)[0, 5], dx[0, 5], X[0], 1e-2 * d)
+    assert np.all(rem[:-1] / rem[1:] > 3.5), rem
+    m = pyo.ConcreteModel()
+    m.x = pyo.Var([0, 1], range(X.shape[1]), initialize=lambda _m, t, i: X[t, i])
+    m.xi = pyo.Var(range(4), initialize=dict(enumerate(xi)))
+    rows = out.add_to_pyomo(m, [0, 1], m.x, None, m.xi)
+    pv = np.array([[pyo.value(rows[t, r]) for r in range(64)] for t in (0, 1)])
+    np.testing.assert_allclose(pv, v, rtol=0, atol=1e-12)
 
 
 def test_ks_bound_on_the_maximum():

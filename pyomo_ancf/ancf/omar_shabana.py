@@ -390,6 +390,37 @@ class OmarShabanaBeam(PlanarElement):
             return S[0], dq[:, 0], dp[:, 0]
         return S, dq, dp
 
+    def axial_stress_expression(self, q, p, a, b):
+        """:meth:`axial_stress` written with ``+ - *`` only, for coordinates that are expressions [Pa].
+
+        ``q`` is a sequence of 12 numbers or Pyomo (or sympy) expressions, ``p`` the parameters
+        ``(l, h, w, rho, E, nu)`` of which only the height ``h`` may be an expression (a design
+        variable); ``l``, ``E`` and ``nu`` must be numbers.  ``S_xx`` is a quadratic polynomial in
+        ``q``, so the expression is exact; with numbers it equals :meth:`axial_stress`.
+        """
+        a, b = self.check_stress_point(a, b)
+        if len(q) != 12 or len(p) != 6:
+            raise ValueError(f"axial_stress_expression: expected 12 coordinates and 6 parameters, "
+                             f"got {len(q)} and {len(p)}")
+        try:
+            l, E, nu = float(p[0]), float(p[4]), float(p[5])
+        except TypeError:
+            raise ValueError("axial_stress_expression: the length l, E and nu must be numbers "
+                             "(only the height h may be a design variable)") from None
+        h = p[1]
+        A1 = self._centerline_rows(a, l)[0]
+        s0 = [sum(float(A1[c, k]) * q[k] for k in range(12) if A1[c, k] != 0.0) for c in range(2)]
+        g = [(q[10 + c] - q[4 + c]) / l for c in range(2)]
+        t = [(1.0 - a) * q[4 + c] + a * q[10 + c] for c in range(2)]
+        eyy = 0.5 * (t[0] * t[0] + t[1] * t[1] - 1.0)
+        sb = [s0[c] + b * h * g[c] for c in range(2)]
+        exx_b = 0.5 * (sb[0] * sb[0] + sb[1] * sb[1] - 1.0)
+        c_ps = E / (1.0 - nu**2)
+        if self.options["poisson"] == "centerline":
+            exx_c = 0.5 * (s0[0] * s0[0] + s0[1] * s0[1] - 1.0)
+            return E * exx_b + (c_ps - E) * exx_c + c_ps * nu * eyy
+        return c_ps * (exx_b + nu * eyy)
+
     def node_interpolation(self, a, l):
         """Matrix ``T`` (6, 12): node coordinates ``(r, r_xi, r_eta)`` of the element field at ``a = xi/l``.
 

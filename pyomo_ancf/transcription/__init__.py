@@ -3,6 +3,7 @@
 from pyomo_ancf.transcription.collocation import Collocation, CollocationModel
 from pyomo_ancf.transcription.continuation import continuation
 from pyomo_ancf.transcription.initial_guess import (
+    CollocationSimulation,
     ConstantGuess,
     LinearGuess,
     SimulationGuess,
@@ -16,6 +17,7 @@ __all__ = [
     "Collocation",
     "CollocationModel",
     "Shooting",
+    "CollocationSimulation",
     "ConstantGuess",
     "LinearGuess",
     "SimulationGuess",

@@ -182,6 +182,126 @@ class SimulationGuess:
         return Guess(x, u, tf, xi, nodes)
 
 
+def radau_matrix(c) -> np.ndarray:
+    """Runge–Kutta matrix ``A (s, s)`` of collocation at the points ``c`` (in ``(0, 1]``):
+    ``a_ij = int_0^{c_i} l_j``, ``l_j`` the Lagrange basis on ``c`` (Radau IIA for Radau's points)."""
+    c = np.asarray(c, dtype=float)
+    A = np.empty((c.size, c.size))
+    for j in range(c.size):
+        others = np.delete(c, j)
+        basis = np.poly1d(np.poly(others)) / np.prod(c[j] - others)
+        integral = np.polyint(basis)
+        A[:, j] = integral(c) - integral(0.0)
+    return A
+
+
+@dataclass(frozen=True)
+class CollocationSimulation:
+    """States that satisfy the collocation equations of the mesh they are asked on.
+
+    The control is stepped through the mesh's finite elements by the collocation's own
+    one-step method (Radau IIA at the mesh's points: the stage equations
+    ``X_i = x_e + h sum_j a_ij f(X_j, u_j, xi)`` of each element solved by Newton), so the
+    dynamics rows of the transcription hold at the start to the Newton tolerance and only the
+    end conditions and path constraints are violated.  A fine-step simulation
+    (:class:`SimulationGuess`) resolves the fast elastic modes of a flexible robot, which a
+    coarse collocation element cannot represent: on the 4-element sizing robot such a start
+    violates the collocation rows by 2.7e3 (``nfe = 100``), and Ipopt's steps from it were cut
+    to ``alpha ~ 1e-4``.
+
+    Parameters
+    ----------
+    control : callable, array or float
+        As for :class:`SimulationGuess` (``u(tau)``, spline node values ``(m, k)``, a constant).
+    ncp : int
+        Collocation points per element of the transcription (``Collocation(ncp=...)``).
+    tf : float, optional
+        Final time [s] (default the problem's).
+    xi : array (p,), optional
+        Design parameters (default the problem's).
+    tol : float
+        Newton stops when the correction is at most ``tol (1 + |X|)`` in every stage value.
+    max_newton : int
+        Newton iterations per element before the simulation is refused.
+    """
+
+    control: Any = 0.0
+    ncp: int = 3
+    tf: Optional[float] = None
+    xi: Any = None
+    tol: float = 1e-10
+    max_newton: int = 30
+
+    def __post_init__(self):
+        if isinstance(self.ncp, bool) or not isinstance(self.ncp, (int, np.integer)) or self.ncp < 1:
+            raise ValueError(f"CollocationSimulation.ncp must be a positive integer, got {self.ncp!r}")
+        if self.tf is not None and not (isinstance(self.tf, (int, float, np.floating)) and np.isfinite(self.tf)
+                                        and self.tf > 0):
+            raise ValueError(f"CollocationSimulation.tf must be a positive number [s], got {self.tf!r}")
+        if not (isinstance(self.tol, (int, float)) and self.tol > 0):
+            raise ValueError(f"CollocationSimulation.tol must be a positive number, got {self.tol!r}")
+        if isinstance(self.max_newton, bool) or not isinstance(self.max_newton, (int, np.integer)) \
+                or self.max_newton < 1:
+            raise ValueError(f"CollocationSimulation.max_newton must be a positive integer, got {self.max_newton!r}")
+
+    @classmethod
+    def from_solution(cls, solution, ncp: int = 3, **kwargs) -> "CollocationSimulation":
+        """The controls, final time and design parameters of ``solution``."""
+        return cls(control=solution.control_at, ncp=ncp, tf=float(solution.tf),
+                   xi=np.asarray(solution.xi, dtype=float).copy(), **kwargs)
+
+    def _elements(self, tau):
+        s = int(self.ncp)
+        tau = np.asarray(tau, dtype=float)
+        if tau.size < s + 1 or (tau.size - 1) % s:
+            raise ValueError(f"CollocationSimulation: {tau.size} time points are not 1 + nfe * ncp with "
+                             f"ncp = {s}; give the transcription's ncp")
+        starts, ends = tau[0:-1:s], tau[s::s]
+        c = (tau[1:].reshape(-1, s) - starts[:, None]) / (ends - starts)[:, None]
+        if not np.allclose(c, c[0], rtol=0, atol=1e-9) or abs(c[0, -1] - 1.0) > 1e-9:
+            raise ValueError(f"CollocationSimulation: the time points are not {s} collocation points per element "
+                             f"ending at the element's end (ncp = {s}); give the transcription's ncp")
+        return starts, ends - starts, c[0]
+
+    def trajectory(self, problem, tau) -> Guess:
+        from pyomo_ancf.compiled_dynamics import CompiledDynamics
+
+        tau = np.asarray(tau, dtype=float)
+        starts, widths, c = self._elements(tau)
+        sim = SimulationGuess(control=self.control, tf=self.tf, xi=self.xi)
+        ufn, xi = sim._control_fn(problem), sim._xi(problem)
+        tf = float(self.tf) if self.tf is not None else float(problem.tf)
+        cd = CompiledDynamics(problem.dynamics)
+        rhs, jac = cd.rhs_function(xi), cd.jacobian_x_function(xi)
+        A, s, n = radau_matrix(c), int(self.ncp), problem.n_states
+        X = np.empty((tau.size, n))
+        X[0] = problem.x0
+        u = np.array([ufn(v) for v in tau]).reshape(tau.size, problem.n_controls)
+        for e, (t0, w) in enumerate(zip(starts, widths)):
+            x0, h = X[e * s], tf * w
+            rows = [u[e * s + 1 + i].tolist() for i in range(s)]
+            Y = np.tile(x0, (s, 1))
+            for it in range(int(self.max_newton)):
+                F = np.array([rhs(Y[i], rows[i]) for i in range(s)])
+                R = (Y - x0 - h * A @ F).reshape(-1)
+                J = np.eye(s * n)
+                for j in range(s):
+                    fx = jac(Y[j], rows[j])
+                    for i in range(s):
+                        J[i * n:(i + 1) * n, j * n:(j + 1) * n] -= h * A[i, j] * fx
+                dY = np.linalg.solve(J, -R).reshape(s, n)
+                Y += dY
+                if np.all(np.abs(dY) <= self.tol * (1.0 + np.abs(Y))):
+                    break
+            else:
+                raise RuntimeError(f"CollocationSimulation: Newton did not converge on element {e} "
+                                   f"(t = {tf * t0:.4g} s) in {self.max_newton} iterations "
+                                   f"(last correction {np.max(np.abs(dY)):.3g})")
+            X[e * s + 1:(e + 1) * s + 1] = Y
+        nodes = _nodes_from_controls(problem, lambda v: np.array([ufn(w) for w in v]))
+        return Guess(X, u, tf, xi, nodes)
+
+
 @dataclass(frozen=True)
 class WarmStart:
     """Start from an earlier :class:`~pyomo_ancf.solution.Solution` (any grid, any control)."""

@@ -171,7 +171,10 @@ def sizing_problem(
         the axial stress recovered from the element middles at ``points`` points along
         every element and both outer fibres (``stress_options``: ``rho`` (default 100),
         ``group``, ``points`` (default 5), ``fibres``, ``measure``, ``recovery``); discrete
-        shooting only.  Or any :class:`~pyomo_ancf.outputs.PathOutput` of ``scara.system``.
+        shooting only.  ``"resolved"``: :class:`~pyomo_ancf.outputs.ResolvedStressRatio`, the
+        same recovered stress unaggregated at the stations where its maximum lies (an element
+        middle, a body end, either side of a change of height), for shooting and collocation.
+        Or any :class:`~pyomo_ancf.outputs.PathOutput` of ``scara.system``.
     deflection_limit : float, optional
         A stiffness requirement (not in the paper): each arm's lateral tip deflection from its
         root tangent (:meth:`~pyomo_ancf.models.flexible_scara.FlexibleScara.arm_deflection`)
@@ -204,7 +207,7 @@ def sizing_problem(
 
 def stress_output(system, stress="marker", sigma_max: float = SIGMA_MAX, options: dict | None = None):
     """The stress path output of :func:`sizing_problem`: ``"marker"``, ``"aggregate"`` or a given PathOutput."""
-    from pyomo_ancf.outputs import AggregatedStressRatio, PathOutput
+    from pyomo_ancf.outputs import AggregatedStressRatio, PathOutput, ResolvedStressRatio
 
     opts = dict(options or {})
     if isinstance(stress, PathOutput):
@@ -217,6 +220,10 @@ def stress_output(system, stress="marker", sigma_max: float = SIGMA_MAX, options
         if opts:
             raise ValueError(f"sizing_problem: stress='marker' takes no stress_options, got {sorted(opts)}")
         return MarkerStressRatio(system, sigma_max)
+    if stress == "resolved":
+        if opts:
+            raise ValueError(f"sizing_problem: stress='resolved' takes no stress_options, got {sorted(opts)}")
+        return ResolvedStressRatio(system, sigma_max)
     if stress == "aggregate":
         allowed = {"rho", "group", "points", "fibres", "measure", "recovery"}
         unknown = sorted(set(opts) - allowed)
@@ -227,7 +234,8 @@ def stress_output(system, stress="marker", sigma_max: float = SIGMA_MAX, options
         opts.setdefault("rho", 100.0)
         opts.setdefault("points", 5)
         return AggregatedStressRatio(system, sigma_max, **opts)
-    raise ValueError(f"sizing_problem: stress must be 'marker', 'aggregate' or a PathOutput, got {stress!r}")
+    raise ValueError(f"sizing_problem: stress must be 'marker', 'resolved', 'aggregate' or a PathOutput, "
+                     f"got {stress!r}")
 
 
 def sizing_ipopt_options(max_iter: int, tol: float = 1e-6, progress: bool = True):
