@@ -351,20 +351,18 @@ class ResolvedStress:
                     out[t, i, j, k] = wrap(g.element.axial_stress_expression(q[i], p[i], self.points[j],
                                                                              self.fibres[k]))
                 continue
-            res = {}
-
-            def resultants(i):
-                if i not in res:
-                    el = located[i][0].element
-                    sp_ = el.axial_stress_expression(q[i], p[i], 0.5, 0.5)
-                    sm_ = el.axial_stress_expression(q[i], p[i], 0.5, -0.5)
-                    h = p[i][1]
-                    res[i] = (wrap(0.5 * h * (sp_ + sm_)), wrap(0.5 * h * h * (sp_ - sm_)))
-                return res[i]
-
+            res = {}  # section resultants (N, M) at the middles of the elements used at this t
+            for i, j, _ in entries:
+                for c, e in enumerate(self._body_of[i]):
+                    if self._weights[i][j, c] != 0.0 and e not in res:
+                        el = located[e][0].element
+                        sp_ = el.axial_stress_expression(q[e], p[e], 0.5, 0.5)
+                        sm_ = el.axial_stress_expression(q[e], p[e], 0.5, -0.5)
+                        h = p[e][1]
+                        res[e] = (wrap(0.5 * h * (sp_ + sm_)), wrap(0.5 * h * h * (sp_ - sm_)))
             for i, j, k in entries:
                 mem, W, h = self._body_of[i], self._weights[i], p[i][1]
-                terms = [(float(W[j, c]), resultants(m)) for c, m in enumerate(mem) if W[j, c] != 0.0]
+                terms = [(float(W[j, c]), res[e]) for c, e in enumerate(mem) if W[j, c] != 0.0]
                 n_t = sum(w * r[0] for w, r in terms)
                 m_t = sum(w * r[1] for w, r in terms)
                 out[t, i, j, k] = n_t / h + 2.0 * float(self.fibres[k]) * m_t / (h * h)
@@ -429,7 +427,7 @@ class ResolvedStressRatio(PathOutput):
             return ("design", design[0]) if design else ("fixed", float(d["p"][1]))
 
         labels, stations = self.stress.labels, []
-        for i, (body, e) in enumerate(labels):
+        for i, (_, e) in enumerate(labels):
             n_body = len(self.stress._body_of[i])
             first = e == 0 or height_of(data[i]) != height_of(data[i - 1])
             last = e == n_body - 1 or height_of(data[i]) != height_of(data[i + 1])

@@ -177,8 +177,8 @@ def test_a_collocation_simulation_is_exact_on_a_polynomial_motion():
     from pyomo_ancf.transcription import CollocationSimulation
 
     pb = double_integrator(CubicSpline(3))
-    tau = np.concatenate([[0.0], (np.linspace(0, 1, 5)[:-1, None] + 0.25 * np.array([(4 - 6**0.5) / 10,
-                                                                                      (4 + 6**0.5) / 10, 1.0])).ravel()])
+    radau = np.array([(4 - 6**0.5) / 10, (4 + 6**0.5) / 10, 1.0])
+    tau = np.concatenate([[0.0], (np.linspace(0, 1, 5)[:-1, None] + 0.25 * radau).ravel()])
     g = CollocationSimulation(np.array([[1.0, 1.0, 1.0]]), ncp=3).trajectory(pb, tau)
     t = pb.tf * tau
     np.testing.assert_allclose(g.states, np.column_stack([0.5 * t**2, t]), rtol=1e-12, atol=1e-14)

@@ -85,7 +85,8 @@ def test_stress_choice_is_checked_by_name():
     assert isinstance(stress_output(sc.system, "marker"), MarkerStressRatio)
     ag = stress_output(sc.system, "aggregate", options=dict(rho=20.0))
     assert ag.rho == 20.0 and ag.stress.points.size == 5
-    with pytest.raises(ValueError, match=r"stress must be 'marker', 'resolved', 'aggregate' or a PathOutput, got 'vonmises'"):
+    with pytest.raises(ValueError,
+                       match=r"stress must be 'marker', 'resolved', 'aggregate' or a PathOutput, got 'vonmises'"):
         sizing_problem(sc, stress="vonmises")
     with pytest.raises(ValueError, match=r"unknown stress_options \['rh'\]"):
         sizing_problem(sc, stress="aggregate", stress_options={"rh": 10})

@@ -281,7 +281,7 @@ class CollocationSimulation:
             x0, h = X[e * s], tf * w
             rows = [u[e * s + 1 + i].tolist() for i in range(s)]
             Y = np.tile(x0, (s, 1))
-            for it in range(int(self.max_newton)):
+            for _ in range(int(self.max_newton)):
                 F = np.array([rhs(Y[i], rows[i]) for i in range(s)])
                 R = (Y - x0 - h * A @ F).reshape(-1)
                 J = np.eye(s * n)
