@@ -187,3 +187,24 @@ def test_sizing_problem_with_a_deflection_limit():
     for bad in (0.0, -0.1, float("nan"), "0.1"):
         with pytest.raises(ValueError, match="sizing_problem: deflection_limit must be None or a positive length"):
             sizing_problem(sc, k=4, deflection_limit=bad)
+
+
+def test_sizing_problem_with_a_control_energy_term():
+    """The energy term is the paper's stage-1 regularizer, added to the mass: ``w/2 int u^T u dt``."""
+    from pyomo_ancf.discrete import ImplicitEuler
+
+    sc = sizing_scara(heights=0.02, gravity=0.0)
+    plain = sizing_problem(sc, k=4)
+    weighed = sizing_problem(sc, k=4, control_weight=1e-3)
+    assert plain.problem.lagrange == 0
+    shooting = DiscreteShooting(ImplicitEuler(), dt=0.02, macro_intervals=2)
+    a, b = shooting.transcribe(plain.problem), shooting.transcribe(weighed.problem)
+    nodes = np.array([[0.0, 1.0, -1.0, 0.0], [0.0, 0.5, 0.5, 0.0]])
+    z = a.join(nodes, np.full(4, 0.02))
+    ja, jb = a.values(z)[0], b.values(z)[0]
+    # implicit Euler's right rectangle rule: the energy of the torques sampled at the 100 steps
+    U = weighed.problem.control.evaluate(np.linspace(0.0, 1.0, 101), nodes)
+    assert jb - ja == pytest.approx(0.5e-3 * 0.02 * np.sum(U[1:] ** 2), rel=1e-10)
+    for bad in (-1e-3, float("nan"), "1e-3", True):
+        with pytest.raises(ValueError, match="sizing_problem: control_weight must be a number >= 0"):
+            sizing_problem(sc, k=4, control_weight=bad)

@@ -216,3 +216,98 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
     sol = cm.solve(options)
     sol.info["start_passes"] = record
     return cm, sol, build, fcase
+
+
+def solve_resolved_collocation(start, settings=None, nfe: int = 100, ncp: int = 2, max_iter: int = 500,
+                               where: str = "elements", proximal=None, ipopt_extra: dict | None = None,
+                               k: int | None = None, gravity: float | None = None, scara_kwargs: dict | None = None,
+                               print_level: int = 0, progress_every: int = 10, log=print):
+    """The resolved sizing problem by Radau collocation, from a shooting solution of it.
+
+    The problem is that of :func:`~pyomo_ancf.models.sizing.solve_resolved` with the same
+    ``settings`` (elements per arm, height bound, margin, deflection limit), its stress limit
+    written without aggregation at the stations of the recovered stress
+    (:class:`~pyomo_ancf.outputs.ResolvedStressRatio`, on the element boundaries or every
+    collocation point, ``where``) and the torques held at the holding torque at both ends.
+    Three steps:
+
+    1. the start's controls and heights simulated by the collocation's own Radau IIA steps
+       (:class:`~pyomo_ancf.transcription.CollocationSimulation`): every dynamics row holds;
+    2. the heights fixed and the path rows off: the controls corrected until the TCP
+       conditions hold (a few iterations);
+    3. the sizing problem itself (by ``proximal`` iterations when given, a
+       :class:`~pyomo_ancf.transcription.ProximalPoint`).
+
+    Parameters
+    ----------
+    start : Solution
+        A solution of the resolved problem on the same robot (spline nodes, heights), e.g.
+        ``solve_resolved(...).solution``.
+    settings : ResolvedSizing
+    nfe, ncp : int
+        Collocation elements and Radau points per element.
+    ipopt_extra : dict, optional
+        Ipopt options of step 3 on top of the library's.
+
+    Returns
+    -------
+    (CollocationModel, Solution, build_seconds, SizingCase)
+        ``Solution.info["collocation_stages"]``: status, iterations and seconds of steps 2 and 3.
+    """
+    import dataclasses
+
+    import pyomo.environ as pyo
+
+    from pyomo_ancf.models.sizing.held_ends import holding_torques
+    from pyomo_ancf.models.sizing.problem import GRAVITY, K_NODES
+    from pyomo_ancf.models.sizing.resolved import ResolvedSizing, resolved_case
+    from pyomo_ancf.outputs import add_path_outputs
+    from pyomo_ancf.transcription import Collocation, CollocationSimulation
+
+    cfg = settings if settings is not None else ResolvedSizing()
+    gravity = GRAVITY if gravity is None else gravity
+    nodes = np.asarray(start.node_values, dtype=float)
+    h = np.asarray(start.xi, dtype=float).reshape(-1)
+    k = nodes.shape[1] if k is None else int(k)
+    t0 = time.perf_counter()
+    case = resolved_case(cfg, k=k, gravity=gravity, scara_kwargs=scara_kwargs, stress="resolved", heights=h)
+    if h.size != case.problem.n_parameters or nodes.shape != (case.problem.n_controls, k):
+        raise ValueError(f"solve_resolved_collocation: the start has {h.size} heights and nodes of shape "
+                         f"{nodes.shape}, the problem {case.problem.n_parameters} heights and "
+                         f"({case.problem.n_controls}, {k}) nodes")
+    guess = CollocationSimulation(control=nodes, ncp=ncp, xi=h)
+    cm = Collocation(nfe=nfe, ncp=ncp).transcribe(case.problem, guess)
+    add_path_outputs(cm, where=where)
+    m = cm.model
+    u_start, u_end = holding_torques(gravity)
+    for j in range(case.problem.n_controls):
+        m.u_nodes[j, 0].fix(float(u_start[j]))
+        m.u_nodes[j, k - 1].fix(float(u_end[j]))
+    build = time.perf_counter() - t0
+    log(f"resolved collocation: {cfg.elements_per_arm} elements per arm, nfe = {nfe}, ncp = {ncp}, "
+        f"{case.stress.n_outputs} stress rows per point on the {'element boundaries' if where == 'elements' else 'points'}"
+        f"; build {build:.0f} s")
+    options = _collocation_options(max_iter, progress_every=progress_every, print_level=print_level,
+                                   nlp_scaling=Equilibration(), ipopt_extra=ipopt_extra)
+    # step 2: the TCP conditions with the heights fixed (no stress or deflection rows)
+    paths = [c for c in (getattr(m, "path", None), m.path_outputs) if c is not None]
+    m.xi.fix()
+    for c in paths:
+        c.deactivate()
+    fixed = cm.solve(dataclasses.replace(options, max_iter=min(max_iter, 100), extra={"mu_strategy": "adaptive"}))
+    stages = {"fixed_heights": {"status": fixed.status, "iterations": fixed.iterations,
+                                "solve_seconds": fixed.solve_seconds}}
+    log(f"resolved collocation: heights fixed, {fixed.status} after {fixed.iterations} iterations "
+        f"({fixed.solve_seconds:.0f} s)")
+    for c in paths:
+        c.activate()
+    if fixed.status != "optimal":
+        fixed.info["collocation_stages"] = stages
+        return cm, fixed, build, case
+    m.xi.unfix()
+    sol = proximal.solve(cm, options) if proximal is not None else cm.solve(options)
+    stages["sizing"] = {"status": sol.status, "iterations": sol.iterations, "solve_seconds": sol.solve_seconds}
+    sol.info["collocation_stages"] = stages
+    sol.info["stress_rows"] = float(max(pyo.value(c.body) for c in m.path_outputs.values()))
+    log(f"resolved collocation: {sol.status} after {sol.iterations} iterations ({sol.solve_seconds:.0f} s)")
+    return cm, sol, build, case

@@ -151,6 +151,7 @@ def sizing_problem(
     stress="marker",
     stress_options: dict | None = None,
     deflection_limit: float | None = None,
+    control_weight: float = 0.0,
 ) -> SizingCase:
     """Stage 2: the combined problem, eqs. 62-67 (design ``h1..h4`` and 2 x ``k`` nodes).
 
@@ -180,6 +181,11 @@ def sizing_problem(
         root tangent (:meth:`~pyomo_ancf.models.flexible_scara.FlexibleScara.arm_deflection`)
         stays within this value [m] along the motion, as the path constraints
         ``(d / limit)^2 - 1 <= 0`` (before the stress rows).
+    control_weight : float
+        Weight ``w`` [1/(N m)^2 s] of a control-energy term ``w * 1/2 int u^T u dt`` added to the
+        objective (not in the paper; 0: none).  The mass does not depend on the controls, so
+        without it the optimal controls need not be unique: any motion that keeps the active
+        stress and deflection rows at their limits will do.
     """
     if deflection_limit is not None and (isinstance(deflection_limit, bool) or not isinstance(
             deflection_limit, (int, float, np.integer, np.floating)) or not (np.isfinite(deflection_limit)
@@ -192,10 +198,16 @@ def sizing_problem(
     stiff = ()
     if deflection_limit is not None:
         stiff = tuple((d / sp.Float(deflection_limit)) ** 2 - 1 for d in scara.arm_deflection_expressions())
+    if isinstance(control_weight, bool) or not isinstance(control_weight, (int, float, np.integer, np.floating)) \
+            or not (np.isfinite(control_weight) and control_weight >= 0):
+        raise ValueError(f"sizing_problem: control_weight must be a number >= 0, got {control_weight!r}")
     p = sysm.n_parameters
+    u1, u2 = sysm.control_symbols
+    energy = {"lagrange": sp.Float(0.5 * control_weight) * (u1**2 + u2**2)} if control_weight else {}
     pb = _rest_to_rest(
         scara, k, tf, target, u_max,
         mayer=sp.Float(mass_scale) * _mass_expression(scara),
+        **energy,
         path_constraints=stiff,
         path_outputs=[stress],
         design=True,

@@ -30,7 +30,8 @@ from pyomo_ancf.models.sizing.problem import (
     sizing_problem,
 )
 
-__all__ = ["ResolvedSizing", "ResolvedResult", "solve_resolved", "fully_stressed_heights"]
+__all__ = ["ResolvedSizing", "ResolvedResult", "solve_resolved", "fully_stressed_heights", "resolved_case",
+           "resolved_robot"]
 
 
 def fully_stressed_heights(nlp, stress, nodes, heights, h_bounds=H_BOUNDS, passes: int = 2, target: float = 1.0):
@@ -285,26 +286,44 @@ def solve_resolved(start_nodes, start_heights, settings: ResolvedSizing | None =
     return result
 
 
-def _solve_resolved_once(start_nodes, start_heights, cfg, k, max_iter, tol, gravity, scara_kwargs, log):
+def resolved_robot(cfg: ResolvedSizing, heights, gravity: float = GRAVITY, scara_kwargs: dict | None = None):
+    """The sizing SCARA of ``cfg.elements_per_arm`` elements per arm (two height segments per arm) at ``heights``."""
     from pyomo_ancf.models.flexible_scara import sizing_scara
 
     kwargs = {key: v for key, v in dict(scara_kwargs or {}).items() if key != "gravity"}
-    t0 = time.perf_counter()
+    return sizing_scara(heights=heights, elements_per_arm=cfg.elements_per_arm, segments_per_arm=2,
+                        gravity=gravity, **kwargs)
 
-    def robot(heights):
-        return sizing_scara(heights=heights, elements_per_arm=cfg.elements_per_arm, segments_per_arm=2,
-                            gravity=gravity, **kwargs)
 
-    case = sizing_problem(
-        robot(0.02),
+def resolved_case(cfg: ResolvedSizing, k: int = K_NODES, gravity: float = GRAVITY, scara_kwargs: dict | None = None,
+                  stress: str = "aggregate", heights=0.02):
+    """The resolved sizing problem of ``cfg`` (:class:`~pyomo_ancf.models.sizing.SizingCase`).
+
+    ``stress="aggregate"``: a KS aggregate per element over ``cfg.points`` points and both fibres
+    (discrete shooting); ``"resolved"``: the recovered stress at its stations, unaggregated
+    (:class:`~pyomo_ancf.outputs.ResolvedStressRatio`; collocation).  Both limit the stress to
+    ``sigma_max / (1 + margin)`` and the deflection to ``deflection_limit / (1 + margin)``.
+    """
+    options = dict(rho=cfg.rho, points=cfg.points, group="element") if stress == "aggregate" else None
+    return sizing_problem(
+        resolved_robot(cfg, heights, gravity, scara_kwargs),
         k=k,
-        stress="aggregate",
-        stress_options=dict(rho=cfg.rho, points=cfg.points, group="element"),
+        stress=stress,
+        stress_options=options,
         h_bounds=(H_BOUNDS[0], cfg.h_max),
         sigma_max=SIGMA_MAX / (1.0 + cfg.margin),
         # the margin covers the deflection as it covers the stress: the verifier samples every step on finer arms
         deflection_limit=None if cfg.deflection_limit is None else cfg.deflection_limit / (1.0 + cfg.margin),
     )
+
+
+def _solve_resolved_once(start_nodes, start_heights, cfg, k, max_iter, tol, gravity, scara_kwargs, log):
+    t0 = time.perf_counter()
+
+    def robot(heights):
+        return resolved_robot(cfg, heights, gravity, scara_kwargs)
+
+    case = resolved_case(cfg, k, gravity, scara_kwargs)
     shooting = cfg.shooting()
 
     def transcribe(problem):
