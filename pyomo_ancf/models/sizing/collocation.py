@@ -259,7 +259,7 @@ def solve_resolved_collocation(start, settings=None, nfe: int = 100, ncp: int = 
     import pyomo.environ as pyo
 
     from pyomo_ancf.models.sizing.held_ends import holding_torques
-    from pyomo_ancf.models.sizing.problem import GRAVITY, K_NODES
+    from pyomo_ancf.models.sizing.problem import GRAVITY
     from pyomo_ancf.models.sizing.resolved import ResolvedSizing, resolved_case
     from pyomo_ancf.outputs import add_path_outputs
     from pyomo_ancf.transcription import Collocation, CollocationSimulation
@@ -284,9 +284,9 @@ def solve_resolved_collocation(start, settings=None, nfe: int = 100, ncp: int = 
         m.u_nodes[j, 0].fix(float(u_start[j]))
         m.u_nodes[j, k - 1].fix(float(u_end[j]))
     build = time.perf_counter() - t0
+    on = "element boundaries" if where == "elements" else "collocation points"
     log(f"resolved collocation: {cfg.elements_per_arm} elements per arm, nfe = {nfe}, ncp = {ncp}, "
-        f"{case.stress.n_outputs} stress rows per point on the {'element boundaries' if where == 'elements' else 'points'}"
-        f"; build {build:.0f} s")
+        f"{case.stress.n_outputs} stress rows per point on the {on}; build {build:.0f} s")
     options = _collocation_options(max_iter, progress_every=progress_every, print_level=print_level,
                                    nlp_scaling=Equilibration(), ipopt_extra=ipopt_extra)
     # step 2: the TCP conditions with the heights fixed (no stress or deflection rows)
