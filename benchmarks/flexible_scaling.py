@@ -9,7 +9,7 @@ previous optimum carried to more elements), prints: states, build time, hand-ove
 (NL writer), Ipopt iterations, time per iteration, solve time and the objective, and the
 iteration and per-iteration ratios against the first count.
 
-    python benchmarks/flexible_scaling.py [--nfe 48] [--scara 1 2 4 8] [--link 1 2 4 8 16]
+    python benchmarks/flexible_scaling.py [--nfe 48] [--scara 1 2 4 8] [--link 1 2 4 8 16] [--mumps-ordering 5]
 """
 
 from __future__ import annotations
@@ -123,17 +123,20 @@ def main(argv=None):
                     help="run the SCARA chain once per MUMPS scaling option (e.g. 77 8) and print them side by side")
     ap.add_argument("--mumps-pivtol", type=float, default=None,
                     help="with --mumps-scaling: this MUMPS pivot tolerance instead of the library's")
+    ap.add_argument("--mumps-ordering", type=int, default=None, metavar="ICNTL7",
+                    help="MUMPS ordering instead of the library's (0 AMD, 2 AMF, 4 PORD, 5 METIS, 6 QAMD)")
     args = ap.parse_args(argv)
+    order = {} if args.mumps_ordering is None else {"mumps_pivot_order": args.mumps_ordering}
     if args.mumps_scaling:
         compare_scaling(args)
         return
     if args.link:
         run("single link", args.link, lambda n: (lambda s: (s, link_problem(s)))(flexible_link(n)),
-            RigidMotion(final=[1.0]), args.nfe, IpoptOptions())
+            RigidMotion(final=[1.0]), args.nfe, IpoptOptions(extra=order))
     if args.scara:
         run("flexible SCARA", args.scara,
             lambda n: (lambda sc: (sc.system, time_optimal_problem(sc)))(flexible_scara(elements_per_arm=n)),
-            RigidMotion(final=ELBOW_RIGHT, tf=5.0), args.nfe, IpoptOptions(extra={"mu_strategy": "adaptive"}))
+            RigidMotion(final=ELBOW_RIGHT, tf=5.0), args.nfe, IpoptOptions(extra={"mu_strategy": "adaptive", **order}))
 
 
 if __name__ == "__main__":

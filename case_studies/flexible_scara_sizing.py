@@ -77,6 +77,7 @@ from pyomo_ancf.models.sizing import (
     beam_mass,
     sizing_scheme,
     solve_resolved,
+    solve_resolved_collocation,
     solve_sizing_collocation,
     solve_two_stage,
     verify_design,
@@ -108,6 +109,49 @@ def settings(quick: bool, args) -> dict:
 
 def stress_ratio(scara, X, xi):
     return np.asarray(scara.system.marker_stress(X, xi)) / SIGMA_MAX
+
+
+def run_resolved_collocation(args, settings, start, cfg, scara_kwargs, out, summary, say) -> bool:
+    """The resolved problem by collocation from the resolved shooting solution; summary["resolved_collocation"]."""
+    from pyomo_ancf.transcription import Collocation
+
+    robot_kwargs = {k: v for k, v in scara_kwargs.items() if k != "gravity"}
+    col = Collocation(nfe=args.resolved_collocation, ncp=args.ncp, form="compact", lifted=True, spline_form="local")
+    cm, solc, build, ccase = solve_resolved_collocation(start, settings, collocation=col, max_iter=args.resolved_iter,
+                                                        k=cfg["k"], gravity=args.gravity, log=say,
+                                                        scara_kwargs=robot_kwargs)
+    hc = np.asarray(solc.xi, dtype=float)
+    entry = {
+        "nfe": args.resolved_collocation, "ncp": args.ncp, "form": "compact, lifted, local spline",
+        "status": solc.status, "iterations": solc.iterations, "solve_seconds": solc.solve_seconds,
+        "build_seconds": build, "stages": solc.info.get("collocation_stages"),
+        "heights": hc.tolist(), "mass_final": beam_mass(ccase.scara, hc),
+        "max_arm_deflection": np.abs(ccase.scara.arm_deflection(solc.states)).max(axis=0).tolist(),
+        "nl_variables": solc.info.get("nl_variables"), "nl_constraints": solc.info.get("nl_constraints"),
+    }
+    if "largest_stress_row" in solc.info:
+        # rows are sigma / (sigma_max / (1 + margin)) - 1 at the stations, on the element boundaries
+        entry["max_stress_ratio_vs_sigma_max"] = (1.0 + solc.info["largest_stress_row"]) / (1.0 + settings.margin)
+    summary["resolved_collocation"] = entry
+    solc.save(out / "resolved_collocation.json")
+    write_summary(out, summary)
+    say(f"resolved collocation: {solc.status}, mass {entry['mass_final']:.5f} kg, heights "
+        f"{np.round(1e3 * hc, 3).tolist()} mm, largest stress ratio "
+        f"{entry.get('max_stress_ratio_vs_sigma_max', float('nan')):.4f} on the element boundaries")
+    if solc.status != "optimal":
+        return False
+    ver = verify_design(hc, solc.node_values, elements_per_arm=settings.elements_per_arm, dt=settings.dt,
+                        verify_elements_per_arm=2 * settings.elements_per_arm, verify_dt=settings.dt / 2,
+                        scheme=settings.scheme, gravity=args.gravity,
+                        thresholds=({"arm_deflection": settings.deflection_limit}
+                                    if settings.deflection_limit is not None else None),
+                        scara_kwargs=robot_kwargs)
+    entry["verification"] = ver
+    write_summary(out, summary)
+    say(f"resolved collocation, verified ({ver['elements_per_arm']} el./arm, dt = {ver['dt']:g} s, {ver['scheme']}): "
+        f"{ver['verdict']}; TCP defect {ver['tcp_defect']['position']:.3g} m, max stress ratio "
+        f"{ver['max_stress_ratio']:.4g}" + "".join(f"\n  - {r}" for r in ver["reasons"]))
+    return True
 
 
 def main(argv=None) -> int:
@@ -227,6 +271,9 @@ def main(argv=None) -> int:
     ap.add_argument("--resolved-deflection", type=positive_float, default=None, metavar="D",
                     help="resolved: limit each arm's tip deflection from its root tangent to D [m] (a stiffness "
                     "requirement, not in the paper)")
+    ap.add_argument("--resolved-collocation", type=int_at_least(1), default=None, metavar="NFE",
+                    help="resolved: then the same problem by collocation (NFE elements, Radau --ncp points, compact "
+                    "form), from the resolved solution simulated by the collocation itself; verified like it")
     ap.add_argument("--no-figures", action="store_true")
     args = ap.parse_args(argv)
     cfg = settings(args.quick, args)
@@ -236,6 +283,8 @@ def main(argv=None) -> int:
         ap.error("--collocation-elements needs --collocation NFE")
     if args.collocation_start != "carried" and not args.collocation_elements:
         ap.error(f"--collocation-start {args.collocation_start} needs --collocation-elements N")
+    if args.resolved_collocation is not None and not args.resolved:
+        ap.error("--resolved-collocation needs --resolved")
     if args.verify_elements is not None and args.verify_elements < 2:
         ap.error(f"--verify-elements {args.verify_elements} is coarser than the design's 2 elements per arm")
     if args.verify_dt is not None and args.verify_dt > cfg["dt"]:
@@ -458,6 +507,9 @@ def main(argv=None) -> int:
             f"TCP defect {ver_r['tcp_defect']['position']:.3g} m / {ver_r['tcp_defect']['velocity']:.3g} m/s, "
             f"max stress ratio {ver_r['max_stress_ratio']:.4g}" + "".join(f"\n  - {r}" for r in ver_r["reasons"])
         )
+        if args.resolved_collocation:
+            resolved_ok = run_resolved_collocation(args, resolved_settings, solr, cfg, scara_kwargs, out, summary,
+                                                   say) and resolved_ok
         entries.append(
             dict(
                 label=f"resolved ({rcfg['elements_per_arm']} el./arm, {rcfg['scheme']} {rcfg['dt']:g} s, KS): "

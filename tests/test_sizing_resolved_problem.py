@@ -208,3 +208,13 @@ def test_sizing_problem_with_a_control_energy_term():
     for bad in (-1e-3, float("nan"), "1e-3", True):
         with pytest.raises(ValueError, match="sizing_problem: control_weight must be a number >= 0"):
             sizing_problem(sc, k=4, control_weight=bad)
+
+
+def test_resolved_collocation_refuses_a_start_of_another_problem():
+    from types import SimpleNamespace
+
+    from pyomo_ancf.models.sizing import ResolvedSizing, solve_resolved_collocation
+
+    start = SimpleNamespace(node_values=np.zeros((2, 5)), xi=np.full(3, 0.02))
+    with pytest.raises(ValueError, match=r"the start has 3 heights and nodes of shape \(2, 5\), the problem 4 heights"):
+        solve_resolved_collocation(start, ResolvedSizing(elements_per_arm=2), log=lambda _: None)

@@ -41,7 +41,11 @@ torque), :mod:`.resolved` (the resolved problem, its start and settings),
 case study's figures).
 """
 
-from pyomo_ancf.models.sizing.collocation import fully_stressed_collocation_start, solve_sizing_collocation
+from pyomo_ancf.models.sizing.collocation import (
+    fully_stressed_collocation_start,
+    solve_resolved_collocation,
+    solve_sizing_collocation,
+)
 from pyomo_ancf.models.sizing.held_ends import held_ends_nlp, holding_torques
 from pyomo_ancf.models.sizing.problem import (
     GRAVITY,
@@ -64,14 +68,22 @@ from pyomo_ancf.models.sizing.problem import (
     solve_two_stage,
     stress_output,
 )
-from pyomo_ancf.models.sizing.resolved import ResolvedResult, ResolvedSizing, fully_stressed_heights, solve_resolved
+from pyomo_ancf.models.sizing.resolved import (
+    ResolvedResult,
+    ResolvedSizing,
+    fully_stressed_heights,
+    resolved_case,
+    resolved_robot,
+    solve_resolved,
+)
 from pyomo_ancf.models.sizing.verify import VERIFY_THRESHOLDS, verify_design
 
 __all__ = [
     "GRAVITY", "H_BOUNDS", "H_INITIAL", "K_NODES", "SIGMA_MAX", "TARGET", "TF", "U_MAX", "VERIFY_THRESHOLDS",
     "SizingCase", "beam_mass", "control_stage", "fully_stressed_heights", "held_ends_nlp", "holding_torques",
     "sizing_problem", "stress_output", "verify_design", "sizing_ipopt_options", "ResolvedSizing", "ResolvedResult",
-    "solve_resolved", "solve_sizing_collocation", "fully_stressed_collocation_start", "solve_two_stage",
+    "solve_resolved", "resolved_case", "resolved_robot", "solve_resolved_collocation", "solve_sizing_collocation",
+    "fully_stressed_collocation_start", "solve_two_stage",
     "TwoStageResult",
     "PUBLISHED_SETTINGS", "QUICK_SETTINGS", "sizing_scheme",
 ]

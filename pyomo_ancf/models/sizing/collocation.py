@@ -8,8 +8,10 @@ import numpy as np
 
 from pyomo_ancf.models.sizing.problem import sizing_problem
 from pyomo_ancf.solver import Equilibration, IpoptOptions
+from pyomo_ancf.transcription.proximal import ProximalPoint
 
-__all__ = ["FINE_STARTS", "fully_stressed_collocation_start", "marker_segments", "solve_sizing_collocation"]
+__all__ = ["FINE_STARTS", "RESOLVED_IPOPT", "RESOLVED_PROXIMAL", "fully_stressed_collocation_start", "marker_segments",
+           "solve_resolved_collocation", "solve_sizing_collocation"]
 
 
 #: Starts of :func:`solve_sizing_collocation` on more elements per arm than the start's.
@@ -218,10 +220,17 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
     return cm, sol, build, fcase
 
 
-def solve_resolved_collocation(start, settings=None, nfe: int = 100, ncp: int = 2, max_iter: int = 500,
-                               where: str = "elements", proximal=None, ipopt_extra: dict | None = None,
-                               k: int | None = None, gravity: float | None = None, scara_kwargs: dict | None = None,
-                               print_level: int = 0, progress_every: int = 10, log=print):
+#: The proximal iterations of :func:`solve_resolved_collocation`'s sizing step (heights weighed in mm).
+RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=0.1, eps_min=1e-4, max_outer=6, scales={"u_nodes": 1.0, "xi": 1e3})
+
+#: Ipopt options of that step: a monotone barrier from ``mu = 1e-3`` (a warm start near a solution).
+RESOLVED_IPOPT = {"mu_strategy": "monotone", "mu_init": 1e-3}
+
+
+def solve_resolved_collocation(start, settings=None, collocation=None, max_iter: int = 300, where: str = "elements",
+                               proximal=RESOLVED_PROXIMAL, ipopt_extra: dict | None = None, k: int | None = None,
+                               gravity: float | None = None, scara_kwargs: dict | None = None, print_level: int = 0,
+                               progress_every: int = 10, log=print):
     """The resolved sizing problem by Radau collocation, from a shooting solution of it.
 
     The problem is that of :func:`~pyomo_ancf.models.sizing.solve_resolved` with the same
@@ -235,8 +244,9 @@ def solve_resolved_collocation(start, settings=None, nfe: int = 100, ncp: int = 
        (:class:`~pyomo_ancf.transcription.CollocationSimulation`): every dynamics row holds;
     2. the heights fixed and the path rows off: the controls corrected until the TCP
        conditions hold (a few iterations);
-    3. the sizing problem itself (by ``proximal`` iterations when given, a
-       :class:`~pyomo_ancf.transcription.ProximalPoint`).
+    3. the sizing problem itself by proximal-point iterations (``proximal``, a
+       :class:`~pyomo_ancf.transcription.ProximalPoint`; ``None``: one plain solve) with
+       ``RESOLVED_IPOPT`` under ``ipopt_extra``.
 
     Parameters
     ----------
@@ -244,15 +254,15 @@ def solve_resolved_collocation(start, settings=None, nfe: int = 100, ncp: int = 
         A solution of the resolved problem on the same robot (spline nodes, heights), e.g.
         ``solve_resolved(...).solution``.
     settings : ResolvedSizing
-    nfe, ncp : int
-        Collocation elements and Radau points per element.
-    ipopt_extra : dict, optional
-        Ipopt options of step 3 on top of the library's.
+    collocation : Collocation, optional
+        The transcription (default ``Collocation(nfe=100, ncp=2, form="compact", lifted=True,
+        spline_form="local")``: no derivative unknowns, one copy of the spline per element).
 
     Returns
     -------
     (CollocationModel, Solution, build_seconds, SizingCase)
-        ``Solution.info["collocation_stages"]``: status, iterations and seconds of steps 2 and 3.
+        ``Solution.info["collocation_stages"]``: status, iterations and seconds of steps 2 and 3
+        (and the proximal record); ``info["largest_stress_row"]``, ``info["largest_deflection_row"]``.
     """
     import dataclasses
 
@@ -265,18 +275,19 @@ def solve_resolved_collocation(start, settings=None, nfe: int = 100, ncp: int = 
     from pyomo_ancf.transcription import Collocation, CollocationSimulation
 
     cfg = settings if settings is not None else ResolvedSizing()
+    col = collocation if collocation is not None else Collocation(nfe=100, ncp=2, form="compact", lifted=True,
+                                                                  spline_form="local")
     gravity = GRAVITY if gravity is None else gravity
     nodes = np.asarray(start.node_values, dtype=float)
     h = np.asarray(start.xi, dtype=float).reshape(-1)
-    k = nodes.shape[1] if k is None else int(k)
+    k = (nodes.shape[1] if nodes.ndim == 2 else 0) if k is None else int(k)
+    # two height segments per arm and two torques: checked before anything is built
+    if h.size != 4 or nodes.shape != (2, k):
+        raise ValueError(f"solve_resolved_collocation: the start has {h.size} heights and nodes of shape "
+                         f"{nodes.shape}, the problem 4 heights and (2, {k}) nodes")
     t0 = time.perf_counter()
     case = resolved_case(cfg, k=k, gravity=gravity, scara_kwargs=scara_kwargs, stress="resolved", heights=h)
-    if h.size != case.problem.n_parameters or nodes.shape != (case.problem.n_controls, k):
-        raise ValueError(f"solve_resolved_collocation: the start has {h.size} heights and nodes of shape "
-                         f"{nodes.shape}, the problem {case.problem.n_parameters} heights and "
-                         f"({case.problem.n_controls}, {k}) nodes")
-    guess = CollocationSimulation(control=nodes, ncp=ncp, xi=h)
-    cm = Collocation(nfe=nfe, ncp=ncp).transcribe(case.problem, guess)
+    cm = col.transcribe(case.problem, CollocationSimulation(control=nodes, ncp=col.ncp, xi=h))
     add_path_outputs(cm, where=where)
     m = cm.model
     u_start, u_end = holding_torques(gravity)
@@ -285,10 +296,10 @@ def solve_resolved_collocation(start, settings=None, nfe: int = 100, ncp: int = 
         m.u_nodes[j, k - 1].fix(float(u_end[j]))
     build = time.perf_counter() - t0
     on = "element boundaries" if where == "elements" else "collocation points"
-    log(f"resolved collocation: {cfg.elements_per_arm} elements per arm, nfe = {nfe}, ncp = {ncp}, "
+    log(f"resolved collocation: {cfg.elements_per_arm} elements per arm, nfe = {col.nfe}, ncp = {col.ncp}, "
         f"{case.stress.n_outputs} stress rows per point on the {on}; build {build:.0f} s")
     options = _collocation_options(max_iter, progress_every=progress_every, print_level=print_level,
-                                   nlp_scaling=Equilibration(), ipopt_extra=ipopt_extra)
+                                   nlp_scaling=Equilibration(), ipopt_extra={**RESOLVED_IPOPT, **(ipopt_extra or {})})
     # step 2: the TCP conditions with the heights fixed (no stress or deflection rows)
     paths = [c for c in (getattr(m, "path", None), m.path_outputs) if c is not None]
     m.xi.fix()
@@ -306,8 +317,11 @@ def solve_resolved_collocation(start, settings=None, nfe: int = 100, ncp: int = 
         return cm, fixed, build, case
     m.xi.unfix()
     sol = proximal.solve(cm, options) if proximal is not None else cm.solve(options)
-    stages["sizing"] = {"status": sol.status, "iterations": sol.iterations, "solve_seconds": sol.solve_seconds}
+    stages["sizing"] = {"status": sol.status, "iterations": sol.iterations, "solve_seconds": sol.solve_seconds,
+                        "proximal": sol.info.get("proximal")}
     sol.info["collocation_stages"] = stages
-    sol.info["stress_rows"] = float(max(pyo.value(c.body) for c in m.path_outputs.values()))
+    sol.info["largest_stress_row"] = float(max(pyo.value(c.body) for c in m.path_outputs.values()))
+    if getattr(m, "path", None) is not None:
+        sol.info["largest_deflection_row"] = float(max(pyo.value(c.body) for c in m.path.values()))
     log(f"resolved collocation: {sol.status} after {sol.iterations} iterations ({sol.solve_seconds:.0f} s)")
     return cm, sol, build, case
