@@ -223,8 +223,11 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
 #: The proximal iterations of :func:`solve_resolved_collocation`'s sizing step (heights weighed in mm).
 RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=0.1, eps_min=1e-4, max_outer=6, scales={"u_nodes": 1.0, "xi": 1e3})
 
-#: Ipopt options of that step: a monotone barrier from ``mu = 1e-3`` (a warm start near a solution).
-RESOLVED_IPOPT = {"mu_strategy": "monotone", "mu_init": 1e-3}
+#: Ipopt options of that step: a monotone barrier from ``mu = 1e-3`` (a warm start near a solution) and
+#: the METIS ordering.  Two iterations on 4 elements per arm (``nfe = 100``, compact form, 26,642
+#: unknowns), CPU seconds: PORD (the library's choice below 150,000 unknowns) 196 with the NL file,
+#: AMD 40, AMF 74, QAMD 44, METIS 22; the iterates were the same with PORD and METIS.
+RESOLVED_IPOPT = {"mu_strategy": "monotone", "mu_init": 1e-3, "mumps_pivot_order": 5}
 
 
 def solve_resolved_collocation(start, settings=None, collocation=None, max_iter: int = 300, where: str = "elements",
@@ -305,7 +308,8 @@ def solve_resolved_collocation(start, settings=None, collocation=None, max_iter:
     m.xi.fix()
     for c in paths:
         c.deactivate()
-    fixed = cm.solve(dataclasses.replace(options, max_iter=min(max_iter, 100), extra={"mu_strategy": "adaptive"}))
+    fixed = cm.solve(dataclasses.replace(options, max_iter=min(max_iter, 100),
+                                         extra={"mu_strategy": "adaptive", "mumps_pivot_order": 5}))
     stages = {"fixed_heights": {"status": fixed.status, "iterations": fixed.iterations,
                                 "solve_seconds": fixed.solve_seconds}}
     log(f"resolved collocation: heights fixed, {fixed.status} after {fixed.iterations} iterations "
