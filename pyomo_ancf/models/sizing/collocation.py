@@ -220,8 +220,12 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
     return cm, sol, build, fcase
 
 
-#: The proximal iterations of :func:`solve_resolved_collocation`'s sizing step (heights weighed in mm).
-RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=0.1, eps_min=1e-4, max_outer=6, scales={"u_nodes": 1.0, "xi": 1e3})
+#: The proximal iterations of :func:`solve_resolved_collocation`'s sizing step: nodes in N m, heights in
+#: mm, a fixed weight.  On 4 elements per arm (``nfe = 100``) every solve with ``eps = 1`` converged
+#: (8 of 8, 13-26 iterations) and so did one with ``eps = 0.3``; with ``eps = 0.1`` and ``0.09`` the
+#: solves stalled (primal infeasibility flat at 0.15 after 51 iterations).
+RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=1.0, eps_min=1.0, tol=1e-3, max_outer=20,
+                                  scales={"u_nodes": 1.0, "xi": 1e3})
 
 #: Ipopt options of that step: a monotone barrier from ``mu = 1e-3`` (a warm start near a solution) and
 #: the METIS ordering.  Two iterations on 4 elements per arm (``nfe = 100``, compact form, 26,642
@@ -250,6 +254,12 @@ def solve_resolved_collocation(start, settings=None, collocation=None, max_iter:
     3. the sizing problem itself by proximal-point iterations (``proximal``, a
        :class:`~pyomo_ancf.transcription.ProximalPoint`; ``None``: one plain solve) with
        ``RESOLVED_IPOPT`` under ``ipopt_extra``.
+
+    Measured on 4 elements per arm (``nfe = 100``, ``ncp = 2``, from a 4-element shooting solution;
+    ``docs/sizing.md``): steps 1 and 2 converge (4 iterations) and so does every proximal solve at
+    the weight of :data:`RESOLVED_PROXIMAL`, but the sequence moves by 1.5e-5 kg per solve and the
+    last solve without the term did not converge: the result is then reported with its status
+    (not ``optimal``).
 
     Parameters
     ----------
