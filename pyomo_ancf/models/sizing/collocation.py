@@ -222,7 +222,7 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
 
 #: The proximal iterations of :func:`solve_resolved_collocation`'s sizing step: nodes in N m, heights in
 #: mm, a fixed weight.  On 4 elements per arm (``nfe = 100``) every solve with ``eps = 1`` converged
-#: (8 of 8, 13-26 iterations) and so did one with ``eps = 0.3``; with ``eps = 0.1`` and ``0.09`` the
+#: (10 of 10, 13-26 iterations) and so did one with ``eps = 0.3``; with ``eps = 0.1`` and ``0.09`` the
 #: solves stalled (primal infeasibility flat at 0.15 after 51 iterations).
 RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=1.0, eps_min=1.0, tol=1e-3, max_outer=20,
                                   scales={"u_nodes": 1.0, "xi": 1e3})
