@@ -331,11 +331,15 @@ def solve_resolved_collocation(start, settings=None, collocation=None, max_iter:
         return cm, fixed, build, case
     m.xi.unfix()
     sol = proximal.solve(cm, options) if proximal is not None else cm.solve(options)
-    stages["sizing"] = {"status": sol.status, "iterations": sol.iterations, "solve_seconds": sol.solve_seconds,
-                        "proximal": sol.info.get("proximal")}
+    record = sol.info.get("proximal") or []
+    # the proximal solves and the last one without the term (when it ran) are all the sizing step's
+    final_ran = proximal is None or (proximal.final and all(r["status"] == "optimal" for r in record))
+    stages["sizing"] = {"status": sol.status, "solve_seconds": sol.solve_seconds, "proximal": record,
+                        "iterations": sum(r["iterations"] for r in record) + (sol.iterations if final_ran else 0)}
     sol.info["collocation_stages"] = stages
     sol.info["largest_stress_row"] = float(max(pyo.value(c.body) for c in m.path_outputs.values()))
     if getattr(m, "path", None) is not None:
         sol.info["largest_deflection_row"] = float(max(pyo.value(c.body) for c in m.path.values()))
-    log(f"resolved collocation: {sol.status} after {sol.iterations} iterations ({sol.solve_seconds:.0f} s)")
+    log(f"resolved collocation: {sol.status} after {stages['sizing']['iterations']} iterations in "
+        f"{len(record)} proximal solves{' and one without the term' if record and final_ran else ''}")
     return cm, sol, build, case
