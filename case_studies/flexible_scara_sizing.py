@@ -119,7 +119,7 @@ def run_resolved_collocation(args, settings, start, cfg, scara_kwargs, out, summ
     col = Collocation(nfe=args.resolved_collocation, ncp=args.ncp, form="compact", lifted=True, spline_form="local")
     cm, solc, build, ccase = solve_resolved_collocation(start, settings, collocation=col, max_iter=args.resolved_iter,
                                                         k=cfg["k"], gravity=args.gravity, log=say,
-                                                        scara_kwargs=robot_kwargs)
+                                                        scara_kwargs=scara_kwargs)
     hc = np.asarray(solc.xi, dtype=float)
     entry = {
         "nfe": args.resolved_collocation, "ncp": args.ncp, "form": "compact, lifted, local spline",

@@ -365,7 +365,7 @@ class ResolvedStress:
                 terms = [(float(W[j, c]), res[e]) for c, e in enumerate(mem) if W[j, c] != 0.0]
                 n_t = sum(w * r[0] for w, r in terms)
                 m_t = sum(w * r[1] for w, r in terms)
-                out[t, i, j, k] = n_t / h + 2.0 * float(self.fibres[k]) * m_t / (h * h)
+                out[t, i, j, k] = wrap(n_t / h + 2.0 * float(self.fibres[k]) * m_t / (h * h))
         return out
 
     def ratio(self, X, xi=None, sigma_max: float = 1.0):

@@ -205,9 +205,9 @@ class CollocationSimulation:
     dynamics rows of the transcription hold at the start to the Newton tolerance and only the
     end conditions and path constraints are violated.  A fine-step simulation
     (:class:`SimulationGuess`) resolves the fast elastic modes of a flexible robot, which a
-    coarse collocation element cannot represent: on the 4-element sizing robot such a start
-    violates the collocation rows by 2.7e3 (``nfe = 100``), and Ipopt's steps from it were cut
-    to ``alpha ~ 1e-4``.
+    coarse collocation element cannot represent: on the 4-element sizing robot (``nfe = 100``,
+    ``ncp = 2``) implicit Euler at 0.5 ms leaves the collocation rows violated by up to 3.8,
+    this simulation by 6e-3 (round-off of forces of order 1e5).
 
     Parameters
     ----------
@@ -284,11 +284,9 @@ class CollocationSimulation:
             for _ in range(int(self.max_newton)):
                 F = np.array([rhs(Y[i], rows[i]) for i in range(s)])
                 R = (Y - x0 - h * A @ F).reshape(-1)
-                J = np.eye(s * n)
-                for j in range(s):
-                    fx = jac(Y[j], rows[j])
-                    for i in range(s):
-                        J[i * n:(i + 1) * n, j * n:(j + 1) * n] -= h * A[i, j] * fx
+                FX = np.array([jac(Y[j], rows[j]) for j in range(s)])
+                # block (i, j) of the stage Jacobian: delta_ij I - h a_ij f_x(Y_j)
+                J = np.eye(s * n) - h * np.einsum("ij,jab->iajb", A, FX).reshape(s * n, s * n)
                 dY = np.linalg.solve(J, -R).reshape(s, n)
                 Y += dY
                 if np.all(np.abs(dY) <= self.tol * (1.0 + np.abs(Y))):

@@ -318,8 +318,8 @@ def solve_resolved_collocation(start, settings=None, collocation=None, max_iter:
     m.xi.fix()
     for c in paths:
         c.deactivate()
-    fixed = cm.solve(dataclasses.replace(options, max_iter=min(max_iter, 100),
-                                         extra={"mu_strategy": "adaptive", "mumps_pivot_order": 5}))
+    fixed = cm.solve(dataclasses.replace(options, max_iter=min(max_iter, 100), extra={
+        "mu_strategy": "adaptive", "mumps_pivot_order": RESOLVED_IPOPT["mumps_pivot_order"]}))
     stages = {"fixed_heights": {"status": fixed.status, "iterations": fixed.iterations,
                                 "solve_seconds": fixed.solve_seconds}}
     log(f"resolved collocation: heights fixed, {fixed.status} after {fixed.iterations} iterations "

@@ -319,10 +319,6 @@ def resolved_case(cfg: ResolvedSizing, k: int = K_NODES, gravity: float = GRAVIT
 
 def _solve_resolved_once(start_nodes, start_heights, cfg, k, max_iter, tol, gravity, scara_kwargs, log):
     t0 = time.perf_counter()
-
-    def robot(heights):
-        return resolved_robot(cfg, heights, gravity, scara_kwargs)
-
     case = resolved_case(cfg, k, gravity, scara_kwargs)
     shooting = cfg.shooting()
 
@@ -340,7 +336,7 @@ def _solve_resolved_once(start_nodes, start_heights, cfg, k, max_iter, tol, grav
         log(f"resolved: fully-stressed start heights {np.round(1e3 * h0, 2).tolist()} mm")
     stage = None
     if cfg.control_stage_iter:
-        nlp_c = transcribe(control_stage(robot(h0), k=k).problem)
+        nlp_c = transcribe(control_stage(resolved_robot(cfg, h0, gravity, scara_kwargs), k=k).problem)
         log(f"resolved: control stage on the resolved robot ({nlp_c.nz} variables, {nlp_c.nc} constraints)")
         sol_c = nlp_c.solve(nodes0, sizing_ipopt_options(cfg.control_stage_iter, tol))
         stage = {"status": sol_c.status, "iterations": sol_c.iterations, "solve_seconds": sol_c.solve_seconds,
