@@ -153,3 +153,32 @@ def test_solve_pyomo_names_a_wrong_interface():
     m.obj = pyo.Objective(expr=m.x**2)
     with pytest.raises(ValueError, match="interface must be an NLPInterface.*'nl file'"):
         solve_pyomo(m, interface="nl file")
+
+
+def test_a_re_solve_from_the_last_multipliers_starts_at_the_solution(require_ipopt):
+    """Bang-bang minimum time (control bounds active almost everywhere): started from its own primal
+    and dual solution Ipopt stops at once; from the primal solution alone it re-estimates the
+    multipliers, pushes the iterate off the active bounds and walks back."""
+    cm = Collocation(nfe=20, ncp=3).transcribe(double_integrator(), LinearGuess())
+    first = cm.solve()
+    cold = cm.solve()  # the solution as the start, Ipopt's own dual start
+    warm = cm.solve(warm_start=True)
+    assert first.status == cold.status == warm.status == "optimal"
+    assert warm.iterations <= 2 < cold.iterations
+    assert_same(warm, first, 1e-7)
+
+
+def test_multipliers_of_another_nlp_are_refused(require_ipopt):
+    import pyomo.environ as pyo
+
+    cm = Collocation(nfe=4, ncp=2).transcribe(lq(), None)
+    with pytest.raises(ValueError, match="warm_start=True needs an earlier solve"):
+        cm.solve(warm_start=True)
+    report = solve_pyomo(cm.model)
+    with pytest.raises(ValueError, match="interface is new"):
+        solve_pyomo(cm.model, multipliers=report.multipliers)  # no interface passed: a new NLP
+    cm.model.extra_row = pyo.Constraint(expr=cm.model.x[1.0, 0] <= 10.0)
+    with pytest.raises(ValueError, match="interface is new"):
+        solve_pyomo(cm.model, interface=report.interface, multipliers=report.multipliers)
+    with pytest.raises(ValueError, match="must be a Multipliers"):
+        solve_pyomo(cm.model, interface=report.interface, multipliers=[0.0])

@@ -45,10 +45,31 @@ def test_proximal_iterations_reach_the_direct_optimum(require_ipopt):
     assert not hasattr(cm.model, "proximal_objective") and cm.model.obj.active
 
 
+def test_over_relaxed_and_warm_started_iterations_reach_the_same_optimum_in_fewer_solves(require_ipopt):
+    """At a fixed weight the plain method contracts the error by eps / (eps + curvature) per solve;
+    a relaxation r in (1, 2) by |1 - r curvature / (eps + curvature)|: fewer solves to the same point.
+    The final solve is the proximal NLP at zero weight, started from the last multipliers."""
+    pb = minimum_energy_transfer()
+    direct = Collocation(nfe=20, ncp=3).solve(pb, LinearGuess())
+    runs = {}
+    for relaxation in (1.0, 1.5):
+        cm = Collocation(nfe=20, ncp=3).transcribe(pb, LinearGuess())
+        pp = ProximalPoint(eps=1.0, shrink=1.0, eps_min=1.0, tol=1e-7, max_outer=200, warm_start=True,
+                           relaxation=relaxation)
+        sol = pp.solve(cm, IpoptOptions())
+        assert sol.status == "optimal"
+        assert sol.objective == pytest.approx(direct.objective, abs=1e-9)
+        np.testing.assert_allclose(sol.node_values, direct.node_values, atol=1e-6)
+        assert sol.info["nlp_reused"]  # the zero-weight solve is the same NLP
+        runs[relaxation] = len(sol.info["proximal"])
+    assert runs[1.5] < 0.8 * runs[1.0]
+
+
 @pytest.mark.parametrize(
     "kwargs, field",
     [({"eps": 0.0}, "eps"), ({"shrink": 1.5}, "shrink"), ({"eps_min": -1.0}, "eps_min"),
-     ({"max_outer": 0}, "max_outer"), ({"scales": {}}, "scales"), ({"scales": {"u_nodes": float("nan")}}, "scales")],
+     ({"max_outer": 0}, "max_outer"), ({"relaxation": 2.0}, "relaxation"), ({"relaxation": 0}, "relaxation"),
+     ({"scales": {}}, "scales"), ({"scales": {"u_nodes": float("nan")}}, "scales")],
 )
 def test_bad_settings_are_refused_with_the_field(kwargs, field):
     with pytest.raises(ValueError, match=field):

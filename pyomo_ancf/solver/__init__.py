@@ -11,7 +11,7 @@ Every name is importable from ``pyomo_ancf.solver``; the modules:
 * :mod:`~pyomo_ancf.solver.options`: :class:`IpoptOptions`;
 * :mod:`~pyomo_ancf.solver.availability`: :class:`SolverUnavailable`, :func:`check_cyipopt`,
   :func:`check_pynumero`, :func:`ipopt_available`, ``INSTALL_HINT``;
-* :mod:`~pyomo_ancf.solver.report`: :class:`SolveReport`, :func:`status_word`;
+* :mod:`~pyomo_ancf.solver.report`: :class:`SolveReport`, :class:`Multipliers`, :func:`status_word`;
 * :mod:`~pyomo_ancf.solver.nlp_interface`: :class:`NLPInterface` (the hand-over, reused);
 * :mod:`~pyomo_ancf.solver.pyomo_solve`: :func:`solve_pyomo`, :func:`model_ipopt_settings`, :func:`model_nlp_scaling`;
 * :mod:`~pyomo_ancf.solver.scaling`: :class:`Equilibration`, :func:`equilibrate` (Ipopt's user scaling);
@@ -34,7 +34,7 @@ from pyomo_ancf.solver.callback import CallbackNLP, NLPCounts, solve_nlp
 from pyomo_ancf.solver.nlp_interface import NLPInterface
 from pyomo_ancf.solver.options import IpoptOptions
 from pyomo_ancf.solver.pyomo_solve import model_ipopt_settings, model_nlp_scaling, solve_pyomo
-from pyomo_ancf.solver.report import SolveReport, status_word
+from pyomo_ancf.solver.report import Multipliers, SolveReport, status_word
 from pyomo_ancf.solver.scaling import Equilibration, equilibrate
 from pyomo_ancf.solver.scipy_hook import lighten_pyomo_scipy_hook
 from pyomo_ancf.solver.slsqp import SLSQP, kkt_residual
@@ -45,6 +45,7 @@ lighten_pyomo_scipy_hook()
 __all__ = [
     "IpoptOptions",
     "SolveReport",
+    "Multipliers",
     "status_word",
     "SolverUnavailable",
     "check_cyipopt",

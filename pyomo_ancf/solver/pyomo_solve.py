@@ -4,10 +4,24 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from pyomo_ancf.solver.availability import check_pynumero
 from pyomo_ancf.solver.nlp_interface import NLPInterface
 from pyomo_ancf.solver.options import IpoptOptions
-from pyomo_ancf.solver.report import IterationProgress, SolveReport, status_word
+from pyomo_ancf.solver.report import IterationProgress, Multipliers, SolveReport, status_word
+
+#: Ipopt options under a solve that starts from given multipliers (the caller's options win): take
+#: the primal and dual start as they are.  Ipopt's default pushes (1e-3) move a point that sits on
+#: its active bounds back into the interior, and its first iterations then undo the move.
+MULTIPLIER_WARM_START = {
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-9,
+    "warm_start_bound_frac": 1e-9,
+    "warm_start_slack_bound_push": 1e-9,
+    "warm_start_slack_bound_frac": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
+}
 
 
 def model_ipopt_settings(model, n_variables: int | None = None) -> dict:
@@ -58,7 +72,6 @@ def _user_scaling(model, nlp, problem, options):
     ``"model"``, the model's own ``scaling_factor`` Suffix (which CyIpoptNLP reads but leaves
     passing on to the caller), else the strategy a model part recorded (:func:`model_nlp_scaling`).
     """
-    import numpy as np
     import pyomo.environ as pyo
 
     choice = options.nlp_scaling
@@ -86,7 +99,8 @@ def _user_scaling(model, nlp, problem, options):
     return source
 
 
-def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterface | None = None) -> SolveReport:
+def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterface | None = None,
+                multipliers: Multipliers | None = None) -> SolveReport:
     """Solve a Pyomo model with Ipopt through PyNumero and cyipopt.
 
     Ipopt options asked for by the model's parts (:func:`model_ipopt_settings`) are
@@ -110,6 +124,12 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         writing the NL file again, when it :meth:`~NLPInterface.matches` ``model``;
         otherwise a new one is written.  The start is the model's current values
         either way.
+    multipliers : Multipliers, optional
+        The multipliers of an earlier solve of the same NLP (``report.multipliers``; the
+        ``interface`` must then be reused): Ipopt starts its dual iterates there
+        (:data:`MULTIPLIER_WARM_START` under ``options``).  A proximal or continuation step
+        whose solution is near the last one then skips the first iterations that re-estimate
+        the multipliers.
     """
     options = options or IpoptOptions()
     if interface is not None and not isinstance(interface, NLPInterface):
@@ -125,6 +145,20 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         interface = NLPInterface(model)
     nlp = interface.current()
     n_fixed = interface.n_fixed()
+    start_duals = {}
+    if multipliers is not None:
+        if not isinstance(multipliers, Multipliers):
+            raise ValueError(f"solve_pyomo: multipliers must be a Multipliers (a report's .multipliers), "
+                             f"got {multipliers!r}")
+        if not reused:
+            raise ValueError("solve_pyomo: multipliers are given but the NLP interface is new (the model's "
+                             "structure changed or no interface was passed): they belong to another NLP")
+        n, m_rows = nlp.n_primals(), nlp.n_constraints()
+        sizes = (len(multipliers.constraints), len(multipliers.lower), len(multipliers.upper))
+        if sizes != (m_rows, n, n):
+            raise ValueError(f"solve_pyomo: multipliers of sizes (rows, lower, upper) = {sizes}, the NLP has "
+                             f"{m_rows} rows and {n} variables")
+        start_duals = {"lagrange": multipliers.constraints, "zl": multipliers.lower, "zu": multipliers.upper}
     handover = time.perf_counter() - t0
 
     progress = IterationProgress(options.progress, options.progress_every)
@@ -134,14 +168,15 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         return progress(iter_count, obj_value, inf_pr, inf_du, mu)
 
     problem = CyIpoptNLP(nlp, intermediate_callback=callback)
-    ipopt_options = {**model_ipopt_settings(model, nlp.n_primals() - n_fixed), **options.as_ipopt()}
+    ipopt_options = {**model_ipopt_settings(model, nlp.n_primals() - n_fixed),
+                     **(MULTIPLIER_WARM_START if start_duals else {}), **options.as_ipopt()}
     scaling_source = _user_scaling(model, nlp, problem, options)
     if scaling_source is not None:
         ipopt_options["nlp_scaling_method"] = "user-scaling"
     for key, value in ipopt_options.items():
         problem.add_option(key, value)
     t1 = time.perf_counter()
-    x, info = problem.solve(problem.x_init())
+    x, info = problem.solve(problem.x_init(), **start_duals)
     solve_seconds = time.perf_counter() - t1
     nlp.set_primals(x)
     nlp.set_duals(info["mult_g"])
@@ -151,8 +186,6 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         msg = msg.decode(errors="replace")
     viol = float("nan")
     try:
-        import numpy as np
-
         g = nlp.evaluate_constraints()
         lo, hi = nlp.constraints_lb(), nlp.constraints_ub()
         viol = float(np.max(np.concatenate([[0.0], lo - g, g - hi]))) if g.size else 0.0
@@ -174,5 +207,7 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         interface=interface,
         reused_interface=reused,
         nlp_scaling=scaling_source,
+        multipliers=Multipliers(np.array(info["mult_g"], dtype=float), np.array(info["mult_x_L"], dtype=float),
+                                np.array(info["mult_x_U"], dtype=float)),
     )
 

@@ -36,6 +36,26 @@ def status_word(code: int) -> str:
     return _STATUS_WORDS.get(int(code), f"ipopt_status_{int(code)}")
 
 
+@dataclass(frozen=True)
+class Multipliers:
+    """Ipopt's multipliers at the end of a solve, in the order of the NLP it solved (plain data).
+
+    Pass them to the next solve of the same NLP (``solve_pyomo(..., multipliers=...)``) to
+    start its dual iterates there instead of at Ipopt's least-squares estimate.
+
+    Attributes
+    ----------
+    constraints : (m,) ndarray
+        Ipopt's ``mult_g``, one per NLP row.
+    lower, upper : (n,) ndarray
+        Ipopt's bound multipliers ``mult_x_L``, ``mult_x_U``, one per NLP variable (fixed ones included).
+    """
+
+    constraints: Any
+    lower: Any
+    upper: Any
+
+
 @dataclass
 class SolveReport:
     """What one Ipopt run did (plain data)."""
@@ -59,6 +79,8 @@ class SolveReport:
     nlp_scaling: str | None = None
     #: first-order optimality residual checked after the solve (:class:`~pyomo_ancf.solver.SLSQP`)
     kkt_residual: float | None = None
+    #: Ipopt's multipliers at the last point (:class:`Multipliers`; ``None`` for other solvers)
+    multipliers: Any = field(default=None, repr=False, compare=False)
 
 
 class IterationProgress:

@@ -343,6 +343,7 @@ class CollocationModel:
         # the NLP interface holds the ASL's C structures: a copy or a pickle writes its own
         state = self.__dict__.copy()
         state.pop("_interface", None)
+        state.pop("_multipliers", None)  # they belong to that interface's NLP
         return state
 
     def initialize(self, initial_guess=None) -> None:
@@ -354,8 +355,12 @@ class CollocationModel:
         self._initialize(as_guess(initial_guess))
 
     # -- solving ---------------------------------------------------------------
-    def solve(self, options: IpoptOptions | None = None) -> Solution:
+    def solve(self, options: IpoptOptions | None = None, warm_start: bool = False) -> Solution:
         """Hand the model to Ipopt; return a Solution whose ``status`` says what happened.
+
+        ``warm_start=True`` starts Ipopt's multipliers at those of the last solve of this
+        model (``solve_pyomo(multipliers=...)``), for a re-solve near the last solution (the
+        next proximal or continuation step); the structure must be unchanged.
 
         The first solve writes the NLP interface (the NL file: ``handover_seconds``); a
         later solve of this model reuses it as long as no constraint, objective or named
@@ -372,8 +377,14 @@ class CollocationModel:
         if self.form == "compact":
             keep_rows_of_used_derivatives(self.model)
         # a model solved before keeps its NLP interface: unchanged structure, no new NL file
-        report = solve_pyomo(self.model, options or IpoptOptions(), interface=getattr(self, "_interface", None))
-        self._interface = report.interface
+        multipliers = None
+        if warm_start:
+            multipliers = getattr(self, "_multipliers", None)
+            if multipliers is None:
+                raise ValueError("CollocationModel.solve: warm_start=True needs an earlier solve of this model")
+        report = solve_pyomo(self.model, options or IpoptOptions(), interface=getattr(self, "_interface", None),
+                             multipliers=multipliers)
+        self._interface, self._multipliers = report.interface, report.multipliers
         if self.form == "compact":
             # dx is no unknown of the compact NLP: give it the values the scheme defines
             assign_from_equations(self.model.dx_disc_eq)

@@ -41,6 +41,14 @@ class ProximalPoint:
         are left out.
     final : bool
         End with a solve of the problem itself from the last proximal solution.
+    warm_start : bool
+        Start every solve after the first at the multipliers of the one before
+        (``CollocationModel.solve(warm_start=True)``) instead of re-estimating them.
+    relaxation : float
+        The next centre is ``c + relaxation * (z - c)`` for the solution ``z`` of the proximal
+        solve around ``c``: 1 is the plain method, values in ``(1, 2)`` over-relax (the relaxed
+        proximal-point method converges for any value in ``(0, 2)``; a long straight valley is
+        walked in fewer solves).
     """
 
     eps: float = 1e-2
@@ -50,6 +58,8 @@ class ProximalPoint:
     max_outer: int = 20
     scales: dict = field(default_factory=lambda: {"u_nodes": 1.0})
     final: bool = True
+    warm_start: bool = False
+    relaxation: float = 1.0
 
     def __post_init__(self):
         for name in ("eps", "eps_min", "tol"):
@@ -60,6 +70,8 @@ class ProximalPoint:
             raise ValueError(f"ProximalPoint.shrink must be in (0, 1], got {self.shrink!r}")
         if not (isinstance(self.max_outer, (int, np.integer)) and self.max_outer >= 1):
             raise ValueError(f"ProximalPoint.max_outer must be a positive integer, got {self.max_outer!r}")
+        if not (isinstance(self.relaxation, (int, float)) and 0 < self.relaxation < 2):
+            raise ValueError(f"ProximalPoint.relaxation must be in (0, 2), got {self.relaxation!r}")
         if not self.scales:
             raise ValueError("ProximalPoint.scales must name at least one Var of the model")
         for name, s in self.scales.items():
@@ -109,9 +121,9 @@ class ProximalPoint:
         scale = np.array([s for _, s in terms])
         centre = np.array([float(m.proximal_centre[i].value) for i in range(n)])
         try:
-            for _ in range(int(self.max_outer)):
+            for k in range(int(self.max_outer)):
                 m.proximal_eps.fix(eps)
-                sol = cm.solve(options)
+                sol = cm.solve(options, warm_start=self.warm_start and k > 0)
                 z = np.array([float(v.value) for v, _ in terms])
                 move = float(np.max(np.abs(scale * (z - centre))))
                 record.append({"eps": eps, "status": sol.status, "iterations": sol.iterations,
@@ -119,18 +131,21 @@ class ProximalPoint:
                                "nlp_reused": bool(sol.info.get("nlp_reused"))})
                 if sol.status != "optimal":
                     break
-                centre = z
+                centre = centre + self.relaxation * (z - centre)
                 for i in range(n):
-                    m.proximal_centre[i].fix(z[i])
+                    m.proximal_centre[i].fix(centre[i])
                 if move < self.tol:
                     break
                 eps = max(eps * self.shrink, float(self.eps_min))
+            if sol.status == "optimal" and self.final:
+                # the problem itself is the proximal NLP at zero weight: the same NLP, so the
+                # interface and (with warm_start) the multipliers of the last solve carry over
+                m.proximal_eps.fix(0.0)
+                sol = cm.solve(options, warm_start=self.warm_start)
         finally:
             # the model is the user's again, also after a failed evaluation
             for name in ("proximal_objective", "proximal_centre", "proximal_eps"):
                 m.del_component(name)
             own.activate()
-        if sol.status == "optimal" and self.final:
-            sol = cm.solve(options)
         sol.info["proximal"] = record
         return sol
