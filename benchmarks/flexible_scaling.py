@@ -18,6 +18,8 @@ import argparse
 import math
 import time
 
+import numpy as np
+
 from pyomo_ancf.ancf import BerzeriShabanaBeam
 from pyomo_ancf.controls import FreeControl, HardBounds
 from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
@@ -61,7 +63,8 @@ def run(label, counts, build, first_start, nfe, options):
         build_s = time.perf_counter() - t0
         sol = model.solve(options)
         it = max(sol.iterations, 1)
-        rows.append(dict(n=n, states=system.n_states, build=build_s, handover=sol.handover_seconds, it=sol.iterations,
+        rows.append(dict(n=n, states=system.n_states, unknowns=sol.info["nl_variables"], build=build_s,
+                         handover=sol.handover_seconds, it=sol.iterations,
                          per_it=sol.solve_seconds / it, solve=sol.solve_seconds, objective=sol.objective,
                          status=sol.status, tf=sol.tf))
         print(f"  {label} {n:2d}: {sol.status}, {sol.iterations} iterations", flush=True)
@@ -70,15 +73,23 @@ def run(label, counts, build, first_start, nfe, options):
         previous = (sol, system)
     base = rows[0]
     print(f"\n{label} (nfe = {nfe}, ncp = 3)")
-    print(f"{'N':>3} {'states':>6} {'build s':>8} {'handover s':>10} {'iter':>5} {'s/iter':>7} {'solve s':>8} "
+    print(f"{'N':>3} {'states':>6} {'unknowns':>8} {'build s':>8} {'handover s':>10} {'iter':>5} {'s/iter':>7} "
+          f"{'solve s':>8} "
           f"{'objective':>12} {'tf s':>8} {'iter/iter(1)':>12} {'s/iter per state*nfe vs first':>30}  status")
     for r in rows:
         lin = (r["per_it"] / (r["states"] * nfe)) / (base["per_it"] / (base["states"] * nfe))
         print(
-            f"{r['n']:>3} {r['states']:>6} {r['build']:>8.1f} {r['handover']:>10.1f} {r['it']:>5} {r['per_it']:>7.3f} "
+            f"{r['n']:>3} {r['states']:>6} {r['unknowns']:>8} {r['build']:>8.1f} {r['handover']:>10.1f} {r['it']:>5} "
+            f"{r['per_it']:>7.3f} "
             f"{r['solve']:>8.1f} {r['objective']:>12.6f} {r['tf']:>8.4f} {r['it'] / max(base['it'], 1):>12.2f} "
             f"{lin:>30.2f}  {r['status']}"
         )
+    if len(rows) >= 3:
+        # a direct factorization of this time-by-element grid costs at least (unknowns)^1.5 with a
+        # nested-dissection ordering (2-D grid graphs): the fitted exponent says how close it gets
+        tail = rows[-3:]
+        slope = np.polyfit(np.log([r["unknowns"] for r in tail]), np.log([r["per_it"] for r in tail]), 1)[0]
+        print(f"time per iteration ~ unknowns^{slope:.2f} over the last three counts")
     return rows
 
 

@@ -5,15 +5,19 @@ nodes, has eigenvalues from 1e-5 to 20 (docs/sizing.md): near a solution Ipopt's
 steps are then of order 100 in the nodes, far outside the region where the stiff elastic
 rows are linear, and the iterates never settle.  Adding ``eps/2 |s (z - c)|^2`` for chosen
 unknowns ``z`` (centre ``c``, scale ``s``) bounds those steps; after each solve the centre
-moves to the solution, and ``eps`` shrinks towards ``eps_min``.  A last solve without the
-term starts from the last centre.
+moves to the solution (or beyond it: ``relaxation``), and ``eps`` shrinks towards ``eps_min``.
+A last solve without the term (the same NLP at zero weight) starts from the last solution;
+with ``warm_start`` every solve after the first also starts from the multipliers of the one before.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from pyomo_ancf.solver import IpoptOptions
 
 __all__ = ["ProximalPoint"]
 
@@ -44,6 +48,10 @@ class ProximalPoint:
     warm_start : bool
         Start every solve after the first at the multipliers of the one before
         (``CollocationModel.solve(warm_start=True)``) instead of re-estimating them.
+    warm_extra : dict
+        Ipopt options of those warm-started solves on top of the caller's (default: the barrier
+        from ``mu_init = 1e-6``, near the last solution's complementarity, instead of a new
+        central path far from it).
     relaxation : float
         The next centre is ``c + relaxation * (z - c)`` for the solution ``z`` of the proximal
         solve around ``c``: 1 is the plain method, values in ``(1, 2)`` over-relax (the relaxed
@@ -59,6 +67,7 @@ class ProximalPoint:
     scales: dict = field(default_factory=lambda: {"u_nodes": 1.0})
     final: bool = True
     warm_start: bool = False
+    warm_extra: dict = field(default_factory=lambda: {"mu_init": 1e-6})
     relaxation: float = 1.0
 
     def __post_init__(self):
@@ -91,7 +100,7 @@ class ProximalPoint:
             raise ValueError(f"ProximalPoint.scales: every entry of {sorted(self.scales)} is fixed")
         return terms
 
-    def solve(self, cm, options=None):
+    def solve(self, cm, options=None, log=None):
         """Proximal solves of ``cm`` (then one without the term); returns the last :class:`Solution`.
 
         ``Solution.info["proximal"]`` lists per proximal solve its ``eps``, status,
@@ -99,7 +108,8 @@ class ProximalPoint:
         NLP interface of the previous solve was reused (the centres and the weight are fixed
         Vars, so after the first solve it is).  A proximal
         solve that is not optimal ends the iterations and is returned as it is (its status
-        says so); the model's own objective is active again either way.
+        says so); the model's own objective is active again either way.  ``log``, if given,
+        is called with one line per solve.
         """
         import pyomo.environ as pyo
 
@@ -117,18 +127,27 @@ class ProximalPoint:
                                                         for i, (v, s) in enumerate(terms))
         )
         own.deactivate()
+        warm_options = None
+        if self.warm_start:
+            base = options or IpoptOptions()
+            warm_options = dataclasses.replace(base, extra={**base.extra, **self.warm_extra})
         record, eps, sol = [], float(self.eps), None
         scale = np.array([s for _, s in terms])
         centre = np.array([float(m.proximal_centre[i].value) for i in range(n)])
         try:
             for k in range(int(self.max_outer)):
                 m.proximal_eps.fix(eps)
-                sol = cm.solve(options, warm_start=self.warm_start and k > 0)
+                warm = self.warm_start and k > 0
+                sol = cm.solve(warm_options if warm else options, warm_start=warm)
                 z = np.array([float(v.value) for v, _ in terms])
                 move = float(np.max(np.abs(scale * (z - centre))))
                 record.append({"eps": eps, "status": sol.status, "iterations": sol.iterations,
                                "objective": float(pyo.value(own.expr)), "move": move,
                                "nlp_reused": bool(sol.info.get("nlp_reused"))})
+                if log is not None:
+                    r = record[-1]
+                    log(f"proximal solve {k + 1}: eps {eps:.3g}, {sol.status} after {sol.iterations} iterations "
+                        f"({sol.solve_seconds:.0f} s), objective {r['objective']:.8g}, largest move {move:.3g}")
                 if sol.status != "optimal":
                     break
                 centre = centre + self.relaxation * (z - centre)
@@ -141,7 +160,10 @@ class ProximalPoint:
                 # the problem itself is the proximal NLP at zero weight: the same NLP, so the
                 # interface and (with warm_start) the multipliers of the last solve carry over
                 m.proximal_eps.fix(0.0)
-                sol = cm.solve(options, warm_start=self.warm_start)
+                sol = cm.solve(warm_options if self.warm_start else options, warm_start=self.warm_start)
+                if log is not None:
+                    log(f"without the proximal term: {sol.status} after {sol.iterations} iterations "
+                        f"({sol.solve_seconds:.0f} s), objective {sol.objective:.8g}")
         finally:
             # the model is the user's again, also after a failed evaluation
             for name in ("proximal_objective", "proximal_centre", "proximal_eps"):

@@ -330,7 +330,7 @@ def solve_resolved_collocation(start, settings=None, collocation=None, max_iter:
         fixed.info["collocation_stages"] = stages
         return cm, fixed, build, case
     m.xi.unfix()
-    sol = proximal.solve(cm, options) if proximal is not None else cm.solve(options)
+    sol = proximal.solve(cm, options, log=log) if proximal is not None else cm.solve(options)
     record = sol.info.get("proximal") or []
     # the proximal solves and the last one without the term (when it ran) are all the sizing step's
     final_ran = proximal is None or (proximal.final and all(r["status"] == "optimal" for r in record))
