@@ -367,9 +367,11 @@ def test_compact_form_keeps_a_users_constraint_on_dx_meaningful(require_ipopt):
     assert results["compact"] == pytest.approx(np.sqrt(6.0), abs=1e-3)  # the switch falls inside an element
 
 
-def test_flexible_settings_are_pord_below_the_huge_size_and_reach_solve_pyomo():
+def test_flexible_settings_are_pord_below_the_huge_size_unless_finely_meshed_and_reach_solve_pyomo():
     from pyomo_ancf.models.flexible_scara import flexible_scara
     from pyomo_ancf.multibody.ipopt_settings import (
+        FLEXIBLE_FINE_ELEMENTS,
+        FLEXIBLE_FINE_NLP_VARIABLES,
         FLEXIBLE_HUGE_NLP_VARIABLES,
         FLEXIBLE_LONG_MESH_POINTS,
         FLEXIBLE_MULTIBODY,
@@ -383,6 +385,12 @@ def test_flexible_settings_are_pord_below_the_huge_size_and_reach_solve_pyomo():
         assert system.ipopt_settings(n)["mumps_pivot_order"] == 4  # PORD
     # from 150,000 unknowns METIS (PORD crashed in MUMPS' analysis at 172,000)
     assert system.ipopt_settings(FLEXIBLE_HUGE_NLP_VARIABLES)["mumps_pivot_order"] == 5
+    # finely meshed bodies: METIS from 15,000 unknowns (the time-by-element grid's nested dissection)
+    fine = flexible_scara(elements_per_arm=FLEXIBLE_FINE_ELEMENTS).system
+    assert fine.ipopt_settings(FLEXIBLE_FINE_NLP_VARIABLES - 1)["mumps_pivot_order"] == 4
+    assert fine.ipopt_settings(FLEXIBLE_FINE_NLP_VARIABLES)["mumps_pivot_order"] == 5
+    assert flexible_scara(elements_per_arm=2).system.ipopt_settings(FLEXIBLE_FINE_NLP_VARIABLES)[
+        "mumps_pivot_order"] == 4
     # long time meshes add MUMPS' iterative scaling, short ones keep the automatic one
     assert "mumps_scaling" not in system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS - 1)
     long = system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS)

@@ -12,7 +12,8 @@ from __future__ import annotations
 from types import MappingProxyType
 
 __all__ = ["FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS", "FLEXIBLE_WARM_START",
-           "FLEXIBLE_MULTIBODY_HUGE", "FLEXIBLE_HUGE_NLP_VARIABLES", "flexible_ipopt_settings"]
+           "FLEXIBLE_MULTIBODY_HUGE", "FLEXIBLE_HUGE_NLP_VARIABLES", "FLEXIBLE_FINE_ELEMENTS",
+           "FLEXIBLE_FINE_NLP_VARIABLES", "flexible_ipopt_settings"]
 
 #: Every ANCF collocation.  ``mumps_pivtol = 0.1``: one collocated row mixes bending
 #: stiffness ``EI / l_e^3`` with slope inertia ``rhoA l_e^3`` (a ratio growing like the
@@ -47,16 +48,33 @@ FLEXIBLE_MULTIBODY_HUGE = MappingProxyType({"mumps_pivot_order": 5})
 #: Unknowns from which a flexible NLP gets :data:`FLEXIBLE_MULTIBODY_HUGE`.
 FLEXIBLE_HUGE_NLP_VARIABLES = 150_000
 
+#: Bodies of at least this many elements are finely meshed: from
+#: :data:`FLEXIBLE_FINE_NLP_VARIABLES` unknowns their NLPs get the METIS ordering too.  The KKT
+#: matrix of such a collocation is a grid (time points by elements along the body), and a direct
+#: factorization of a 2-D grid costs at least (unknowns)^1.5 with a nested-dissection ordering.
+#: Measured (``benchmarks/flexible_scaling.py``, nfe 48, s per Ipopt iteration, PORD -> METIS):
+#: single link, 8 elements (20,016 unknowns) 4.08 -> 1.55, 16 elements (38,448) 17.9 -> 6.5
+#: (time per iteration ~ unknowns^1.96 with PORD, ^1.43 with METIS); flexible SCARA, 4 elements per
+#: arm 1.22 -> 0.99, 8 elements 4.18 -> 4.06; the sizing robot's compact collocation, 4 elements per
+#: arm (26,642 unknowns) 9x.  One and two elements per body keep PORD up to the huge size: METIS sent
+#: the fragile first solve of the one-element SCARA from a rigid motion astray (nfe 12), and
+#: PORD's long-mesh solves there are measured.
+FLEXIBLE_FINE_ELEMENTS = 4
+FLEXIBLE_FINE_NLP_VARIABLES = 15_000
+
 #: The flexible settings plus an adaptive barrier (kept for callers of the earlier name).
 FLEXIBLE_WARM_START = MappingProxyType({**FLEXIBLE_MULTIBODY, "mu_strategy": "adaptive"})
 
 
-def flexible_ipopt_settings(n_points: int | None = None, n_variables: int | None = None) -> dict:
-    """The options for an ANCF collocation with ``n_points`` time points and ``n_variables``
-    unknowns (``None``: unknown, small)."""
+def flexible_ipopt_settings(n_points: int | None = None, n_variables: int | None = None,
+                            elements_per_body: int | None = None) -> dict:
+    """The options for an ANCF collocation with ``n_points`` time points, ``n_variables``
+    unknowns and at most ``elements_per_body`` elements on one body (``None``: unknown, small)."""
     settings = dict(FLEXIBLE_MULTIBODY)
     if n_points is not None and n_points >= FLEXIBLE_LONG_MESH_POINTS:
         settings.update(FLEXIBLE_MULTIBODY_LARGE)
-    if n_variables is not None and n_variables >= FLEXIBLE_HUGE_NLP_VARIABLES:
+    fine = (elements_per_body is not None and elements_per_body >= FLEXIBLE_FINE_ELEMENTS
+            and n_variables is not None and n_variables >= FLEXIBLE_FINE_NLP_VARIABLES)
+    if fine or (n_variables is not None and n_variables >= FLEXIBLE_HUGE_NLP_VARIABLES):
         settings.update(FLEXIBLE_MULTIBODY_HUGE)
     return settings

@@ -93,13 +93,15 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
         Parameters
         ----------
         n_variables : int, optional
-            Unknowns of the NLP (``solve_pyomo`` passes them); very large NLPs get the METIS
-            ordering (``FLEXIBLE_MULTIBODY_HUGE``).
+            Unknowns of the NLP (``solve_pyomo`` passes them); very large NLPs, and large ones
+            of finely meshed bodies (``FLEXIBLE_FINE_ELEMENTS``), get the METIS ordering
+            (``FLEXIBLE_MULTIBODY_HUGE``).
         n_points : int, optional
             Time points of the collocation (``add_to_pyomo`` records them); long meshes get
             MUMPS' iterative scaling.
         """
-        return flexible_ipopt_settings(n_points, n_variables)
+        most = max((b.n_elements for b in self.model.bodies.values()), default=None)
+        return flexible_ipopt_settings(n_points, n_variables, elements_per_body=most)
 
     def __init__(self, model):
         self.model = model

@@ -227,11 +227,12 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
 RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=1.0, eps_min=1.0, tol=1e-3, max_outer=20,
                                   scales={"u_nodes": 1.0, "xi": 1e3})
 
-#: Ipopt options of that step: a monotone barrier from ``mu = 1e-3`` (a warm start near a solution) and
-#: the METIS ordering.  Two iterations on 4 elements per arm (``nfe = 100``, compact form, 26,642
-#: unknowns), CPU seconds: PORD (the library's choice below 150,000 unknowns) 196 with the NL file,
-#: AMD 40, AMF 74, QAMD 44, METIS 22; the iterates were the same with PORD and METIS.
-RESOLVED_IPOPT = {"mu_strategy": "monotone", "mu_init": 1e-3, "mumps_pivot_order": 5}
+#: Ipopt options of that step: a monotone barrier from ``mu = 1e-3`` (a warm start near a solution).
+#: The ordering is the library's (``FlexibleMultibodySystem.ipopt_settings``: METIS for 4 elements per
+#: arm from 15,000 unknowns); two iterations on 4 elements per arm (``nfe = 100``, compact form, 26,642
+#: unknowns), CPU seconds: PORD 196 with the NL file, AMD 40, AMF 74, QAMD 44, METIS 22, the iterates
+#: the same with PORD and METIS.
+RESOLVED_IPOPT = {"mu_strategy": "monotone", "mu_init": 1e-3}
 
 
 def solve_resolved_collocation(start, settings=None, collocation=None, max_iter: int = 300, where: str = "elements",
@@ -318,8 +319,7 @@ def solve_resolved_collocation(start, settings=None, collocation=None, max_iter:
     m.xi.fix()
     for c in paths:
         c.deactivate()
-    fixed = cm.solve(dataclasses.replace(options, max_iter=min(max_iter, 100), extra={
-        "mu_strategy": "adaptive", "mumps_pivot_order": RESOLVED_IPOPT["mumps_pivot_order"]}))
+    fixed = cm.solve(dataclasses.replace(options, max_iter=min(max_iter, 100), extra={"mu_strategy": "adaptive"}))
     stages = {"fixed_heights": {"status": fixed.status, "iterations": fixed.iterations,
                                 "solve_seconds": fixed.solve_seconds}}
     log(f"resolved collocation: heights fixed, {fixed.status} after {fixed.iterations} iterations "
