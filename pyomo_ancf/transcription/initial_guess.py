@@ -70,6 +70,33 @@ class LinearGuess:
         return Guess(x, u, problem.tf, problem.xi.copy(), nodes)
 
 
+def _control_function(control, problem, owner: str) -> Callable:
+    """``control`` of a simulated guess as a function of the scaled time ``s`` in [0, 1].
+
+    A callable of ``s``, spline node values of shape ``(n_controls, k)`` (the problem's
+    control must take them) or a constant; ``owner`` names the guess in errors.
+    """
+    if callable(control):
+        return lambda s: np.asarray(control(s), dtype=float).reshape(-1)
+    arr = np.asarray(control, dtype=float)
+    if arr.ndim == 2:
+        fn = problem.control.node_function(arr, problem.n_controls)
+        if fn is None:
+            raise ValueError(f"{owner}.control: node values of shape {arr.shape} do not match the problem's control")
+        return fn
+    return lambda s: _controls(problem, np.atleast_1d(s), control)[0]
+
+
+def _design_parameters(xi, problem, owner: str) -> np.ndarray:
+    """The design parameters of a simulated guess: ``xi``, or the problem's when ``None``."""
+    if xi is None:
+        return np.asarray(problem.xi, dtype=float).copy()
+    xi = np.asarray(xi, dtype=float).reshape(-1)
+    if xi.size != problem.n_parameters:
+        raise ValueError(f"{owner}.xi: {xi.size} design parameters, the problem has {problem.n_parameters}")
+    return xi
+
+
 @dataclass(frozen=True)
 class SimulationGuess:
     """States from simulating a given control: a start that satisfies the dynamics.
@@ -126,35 +153,11 @@ class SimulationGuess:
         return cls(control=solution.control_at, integrator=integrator, dt=dt, tf=float(solution.tf),
                    xi=np.asarray(solution.xi, dtype=float).copy(), **kwargs)
 
-    def _control_fn(self, problem) -> Callable:
-        c = self.control
-        if callable(c):
-            return lambda s: np.asarray(c(s), dtype=float).reshape(-1)
-        arr = np.asarray(c, dtype=float)
-        if arr.ndim == 2:
-            fn = problem.control.node_function(arr, problem.n_controls)
-            if fn is None:
-                raise ValueError(
-                    f"SimulationGuess.control: node values of shape {arr.shape} do not match the problem's control"
-                )
-            return fn
-        return lambda s: _controls(problem, np.atleast_1d(s), c)[0]
-
-    def _xi(self, problem) -> np.ndarray:
-        if self.xi is None:
-            return np.asarray(problem.xi, dtype=float).copy()
-        xi = np.asarray(self.xi, dtype=float).reshape(-1)
-        if xi.size != problem.n_parameters:
-            raise ValueError(
-                f"SimulationGuess.xi: {xi.size} design parameters, the problem has {problem.n_parameters}"
-            )
-        return xi
-
     def trajectory(self, problem, tau) -> Guess:
-        ufn = self._control_fn(problem)
+        ufn = _control_function(self.control, problem, "SimulationGuess")
         dyn = problem.dynamics
         tf = float(self.tf) if self.tf is not None else float(problem.tf)
-        xi = self._xi(problem)
+        xi = _design_parameters(self.xi, problem, "SimulationGuess")
         tau = np.asarray(tau, dtype=float)
         if self.integrator is None:
             from scipy.integrate import solve_ivp
@@ -268,8 +271,8 @@ class CollocationSimulation:
 
         tau = np.asarray(tau, dtype=float)
         starts, widths, c = self._elements(tau)
-        sim = SimulationGuess(control=self.control, tf=self.tf, xi=self.xi)
-        ufn, xi = sim._control_fn(problem), sim._xi(problem)
+        ufn = _control_function(self.control, problem, "CollocationSimulation")
+        xi = _design_parameters(self.xi, problem, "CollocationSimulation")
         tf = float(self.tf) if self.tf is not None else float(problem.tf)
         cd = CompiledDynamics(problem.dynamics)
         rhs, jac = cd.rhs_function(xi), cd.jacobian_x_function(xi)
