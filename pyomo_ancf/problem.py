@@ -93,6 +93,19 @@ def positive_number(name, value) -> float:
     return v
 
 
+def non_negative_number(name, value) -> float:
+    """A finite number >= 0, or a :class:`ProblemError` (a ``ValueError``) naming ``name`` and ``value``."""
+    if isinstance(value, (str, bytes, bool)) or np.ndim(value) != 0:
+        raise ProblemError(f"{name}: must be a number >= 0, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ProblemError(f"{name}: must be a number >= 0, got {value!r}") from None
+    if not (np.isfinite(v) and v >= 0):
+        raise ProblemError(f"{name}: must be a number >= 0, got {value!r}")
+    return v
+
+
 @dataclass
 class OptimalControlProblem:
     """Data of an optimal control problem (see the module docstring for the math).

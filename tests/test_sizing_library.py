@@ -116,7 +116,7 @@ def test_fully_stressed_heights_bring_each_segment_to_the_limit():
         ({"points": True}, r"ResolvedSizing.points must be an integer >= 1, got True"),
         ({"dt": -1e-3}, r"ResolvedSizing.dt must be a positive number, got -0.001"),
         ({"rho": float("nan")}, r"ResolvedSizing.rho must be a positive number, got nan"),
-        ({"margin": -0.1}, r"ResolvedSizing.margin must be a number >= 0, got -0.1"),
+        ({"margin": -0.1}, r"ResolvedSizing.margin: must be a number >= 0, got -0.1"),
         ({"scheme": "rk4"}, r"ResolvedSizing.scheme must be 'trapezoidal' or 'implicit_euler', got 'rk4'"),
         ({"control_stage_iter": -1}, r"ResolvedSizing.control_stage_iter must be an integer >= 0, got -1"),
         ({"time_rho": 0.0}, r"ResolvedSizing.time_rho must be None or a positive number, got 0.0"),

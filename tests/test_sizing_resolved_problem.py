@@ -206,7 +206,7 @@ def test_sizing_problem_with_a_control_energy_term():
     U = weighed.problem.control.evaluate(np.linspace(0.0, 1.0, 101), nodes)
     assert jb - ja == pytest.approx(0.5e-3 * 0.02 * np.sum(U[1:] ** 2), rel=1e-10)
     for bad in (-1e-3, float("nan"), "1e-3", True):
-        with pytest.raises(ValueError, match="sizing_problem: control_weight must be a number >= 0"):
+        with pytest.raises(ValueError, match="sizing_problem: control_weight: must be a number >= 0"):
             sizing_problem(sc, k=4, control_weight=bad)
 
 

@@ -10,7 +10,7 @@ import sympy as sp
 from pyomo_ancf.controls import CubicSpline, HardBounds
 from pyomo_ancf.models.flexible_scara import FlexibleScara, sizing_scara
 from pyomo_ancf.outputs import MarkerStressRatio
-from pyomo_ancf.problem import OptimalControlProblem
+from pyomo_ancf.problem import OptimalControlProblem, non_negative_number
 
 #: Publication III, Sect. 5.3.
 TF = 2.0
@@ -198,9 +198,7 @@ def sizing_problem(
     stiff = ()
     if deflection_limit is not None:
         stiff = tuple((d / sp.Float(deflection_limit)) ** 2 - 1 for d in scara.arm_deflection_expressions())
-    if isinstance(control_weight, bool) or not isinstance(control_weight, (int, float, np.integer, np.floating)) \
-            or not (np.isfinite(control_weight) and control_weight >= 0):
-        raise ValueError(f"sizing_problem: control_weight must be a number >= 0, got {control_weight!r}")
+    control_weight = non_negative_number("sizing_problem: control_weight", control_weight)
     p = sysm.n_parameters
     u1, u2 = sysm.control_symbols
     energy = {"lagrange": sp.Float(0.5 * control_weight) * (u1**2 + u2**2)} if control_weight else {}

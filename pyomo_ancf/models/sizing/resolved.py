@@ -29,6 +29,7 @@ from pyomo_ancf.models.sizing.problem import (
     sizing_ipopt_options,
     sizing_problem,
 )
+from pyomo_ancf.problem import non_negative_number
 
 __all__ = ["ResolvedSizing", "ResolvedResult", "solve_resolved", "fully_stressed_heights", "resolved_case",
            "resolved_robot"]
@@ -177,8 +178,7 @@ class ResolvedSizing:
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"ResolvedSizing.{name} must be a positive number, got {v!r}")
-        if not (np.isfinite(self.margin) and self.margin >= 0):
-            raise ValueError(f"ResolvedSizing.margin must be a number >= 0, got {self.margin!r}")
+        non_negative_number("ResolvedSizing.margin", self.margin)
         for name in ("time_rho", "deflection_limit", "design_scale"):
             d = getattr(self, name)
             if d is not None and (isinstance(d, bool) or not isinstance(d, (int, float, np.integer, np.floating))
