@@ -47,7 +47,9 @@ class ProximalPoint:
         End with a solve of the problem itself from the last proximal solution.
     warm_start : bool
         Start every solve after the first at the multipliers of the one before
-        (``CollocationModel.solve(warm_start=True)``) instead of re-estimating them.
+        (``CollocationModel.solve(warm_start=True)``) instead of re-estimating them.  On the
+        4-element sizing robot this took the solves after the first from 13-26 iterations to
+        4-11, and let ``eps = 0.1`` converge where cold solves stalled (``docs/sizing.md``).
     warm_extra : dict
         Ipopt options of those warm-started solves on top of the caller's (default: the barrier
         from ``mu_init = 1e-6``, near the last solution's complementarity, instead of a new
@@ -66,7 +68,7 @@ class ProximalPoint:
     max_outer: int = 20
     scales: dict = field(default_factory=lambda: {"u_nodes": 1.0})
     final: bool = True
-    warm_start: bool = False
+    warm_start: bool = True
     warm_extra: dict = field(default_factory=lambda: {"mu_init": 1e-6})
     relaxation: float = 1.0
 

@@ -221,11 +221,13 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
 
 
 #: The proximal iterations of :func:`solve_resolved_collocation`'s sizing step: nodes in N m, heights in
-#: mm, a fixed weight.  On 4 elements per arm (``nfe = 100``) every solve with ``eps = 1`` converged
-#: (10 of 10, 13-26 iterations) and so did one with ``eps = 0.3``; with ``eps = 0.1`` and ``0.09`` the
-#: solves stalled (primal infeasibility flat at 0.15 after 51 iterations).
-RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=1.0, eps_min=1.0, tol=1e-3, max_outer=20,
-                                  scales={"u_nodes": 1.0, "xi": 1e3})
+#: mm, the weight halved from 1 to 0.1, each solve after the first started from the multipliers of the
+#: one before.  On 4 elements per arm (``nfe = 100``) every solve converged in 4-11 iterations after a
+#: first of 32 (``docs/sizing.md``); started cold, solves at ``eps = 0.1`` stalled (primal
+#: infeasibility flat at 0.15 after 51 iterations) and a fixed ``eps = 1`` moved the mass by 1.5e-5 kg
+#: per solve.
+RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=0.5, eps_min=0.1, tol=1e-3, max_outer=40,
+                                  scales={"u_nodes": 1.0, "xi": 1e3}, warm_start=True)
 
 #: Ipopt options of that step: a monotone barrier from ``mu = 1e-3`` (a warm start near a solution).
 #: The ordering is the library's (``FlexibleMultibodySystem.ipopt_settings``: METIS for 4 elements per
