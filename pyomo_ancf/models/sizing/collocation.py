@@ -221,12 +221,13 @@ def fully_stressed_collocation_start(case, start, nfe: int, ncp: int, elements_p
 
 
 #: The proximal iterations of :func:`solve_resolved_collocation`'s sizing step: nodes in N m, heights in
-#: mm, the weight halved from 1 to 0.1, each solve after the first started from the multipliers of the
-#: one before.  On 4 elements per arm (``nfe = 100``) every solve converged in 4-11 iterations after a
-#: first of 32 (``docs/sizing.md``); started cold, solves at ``eps = 0.1`` stalled (primal
-#: infeasibility flat at 0.15 after 51 iterations) and a fixed ``eps = 1`` moved the mass by 1.5e-5 kg
-#: per solve.
-RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=0.5, eps_min=0.1, tol=1e-3, max_outer=40,
+#: mm, the weight 1, 0.3, 0.09, then 0.03, each solve after the first started from the multipliers of
+#: the one before, until no node moves by 0.01 N m and no height by 0.01 mm; then the problem itself.
+#: On 4 elements per arm (``nfe = 100``, ``docs/sizing.md``): 8 proximal solves (32 iterations, then
+#: 6-15 each) and the problem itself optimal in 15 iterations.  Started cold, solves at ``eps = 0.1``
+#: stalled and the problem itself did not converge; a fixed ``eps = 0.1`` (warm) still moved by 2.5e-3
+#: after 26 solves.
+RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=0.3, eps_min=0.03, tol=1e-2, max_outer=40,
                                   scales={"u_nodes": 1.0, "xi": 1e3}, warm_start=True)
 
 #: Ipopt options of that step: a monotone barrier from ``mu = 1e-3`` (a warm start near a solution).
@@ -258,11 +259,11 @@ def solve_resolved_collocation(start, settings=None, collocation=None, max_iter:
        :class:`~pyomo_ancf.transcription.ProximalPoint`; ``None``: one plain solve) with
        ``RESOLVED_IPOPT`` under ``ipopt_extra``.
 
-    Measured on 4 elements per arm (``nfe = 100``, ``ncp = 2``, from a 4-element shooting solution;
-    ``docs/sizing.md``): steps 1 and 2 converge (4 iterations) and so does every proximal solve at
-    the weight of :data:`RESOLVED_PROXIMAL`, but the sequence moves by 1.5e-5 kg per solve and the
-    last solve without the term did not converge: the result is then reported with its status
-    (not ``optimal``).
+    Measured on 4 elements per arm (``nfe = 100``, ``ncp = 2``, from the 4-element shooting optimum;
+    ``docs/sizing.md``): step 2 optimal in 4 iterations, step 3 optimal (8 proximal solves of
+    :data:`RESOLVED_PROXIMAL` and the problem itself, 121 iterations, 26 minutes with another solve
+    beside it): 0.108389 kg, the stress and deflection rows active.  A step that does not reach
+    ``optimal`` is returned with its status.
 
     Parameters
     ----------
