@@ -5,7 +5,7 @@ import pytest
 import sympy as sp
 
 from pyomo_ancf import FreeControl, HardBounds, OptimalControlProblem, SymbolicDynamics
-from pyomo_ancf.solver import NLPInterface, solve_pyomo
+from pyomo_ancf.solver import Multipliers, NLPInterface, solve_pyomo
 from pyomo_ancf.transcription import Collocation, LinearGuess
 
 
@@ -177,6 +177,9 @@ def test_multipliers_of_another_nlp_are_refused(require_ipopt):
     report = solve_pyomo(cm.model)
     with pytest.raises(ValueError, match="interface is new"):
         solve_pyomo(cm.model, multipliers=report.multipliers)  # no interface passed: a new NLP
+    short = Multipliers(report.multipliers.constraints[:-1], report.multipliers.lower, report.multipliers.upper)
+    with pytest.raises(ValueError, match=r"sizes \(rows, lower, upper\)"):
+        solve_pyomo(cm.model, interface=report.interface, multipliers=short)
     cm.model.extra_row = pyo.Constraint(expr=cm.model.x[1.0, 0] <= 10.0)
     with pytest.raises(ValueError, match="interface is new"):
         solve_pyomo(cm.model, interface=report.interface, multipliers=report.multipliers)

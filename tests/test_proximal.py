@@ -69,6 +69,7 @@ def test_over_relaxed_and_warm_started_iterations_reach_the_same_optimum_in_fewe
     "kwargs, field",
     [({"eps": 0.0}, "eps"), ({"shrink": 1.5}, "shrink"), ({"eps_min": -1.0}, "eps_min"),
      ({"max_outer": 0}, "max_outer"), ({"relaxation": 2.0}, "relaxation"), ({"relaxation": 0}, "relaxation"),
+     ({"warm_extra": [("mu_init", 1e-6)]}, "warm_extra"),
      ({"scales": {}}, "scales"), ({"scales": {"u_nodes": float("nan")}}, "scales")],
 )
 def test_bad_settings_are_refused_with_the_field(kwargs, field):

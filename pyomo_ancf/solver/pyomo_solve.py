@@ -141,18 +141,19 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
 
     t0 = time.perf_counter()
     reused = interface is not None and interface.matches(model)
-    if not reused:
-        interface = NLPInterface(model)
-    nlp = interface.current()
-    n_fixed = interface.n_fixed()
-    start_duals = {}
-    if multipliers is not None:
+    if multipliers is not None:  # refused before an NL file is written
         if not isinstance(multipliers, Multipliers):
             raise ValueError(f"solve_pyomo: multipliers must be a Multipliers (a report's .multipliers), "
                              f"got {multipliers!r}")
         if not reused:
             raise ValueError("solve_pyomo: multipliers are given but the NLP interface is new (the model's "
                              "structure changed or no interface was passed): they belong to another NLP")
+    if not reused:
+        interface = NLPInterface(model)
+    nlp = interface.current()
+    n_fixed = interface.n_fixed()
+    start_duals = {}
+    if multipliers is not None:
         n, m_rows = nlp.n_primals(), nlp.n_constraints()
         sizes = (len(multipliers.constraints), len(multipliers.lower), len(multipliers.upper))
         if sizes != (m_rows, n, n):

@@ -81,6 +81,8 @@ class ProximalPoint:
             raise ValueError(f"ProximalPoint.shrink must be in (0, 1], got {self.shrink!r}")
         if not (isinstance(self.max_outer, (int, np.integer)) and self.max_outer >= 1):
             raise ValueError(f"ProximalPoint.max_outer must be a positive integer, got {self.max_outer!r}")
+        if not isinstance(self.warm_extra, dict):
+            raise ValueError(f"ProximalPoint.warm_extra must be a dict of Ipopt options, got {self.warm_extra!r}")
         if not (isinstance(self.relaxation, (int, float)) and 0 < self.relaxation < 2):
             raise ValueError(f"ProximalPoint.relaxation must be in (0, 2), got {self.relaxation!r}")
         if not self.scales:
