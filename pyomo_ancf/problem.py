@@ -80,30 +80,27 @@ def _vector(name, value, size, allow_inf=False, broadcast=False):
     return arr
 
 
+def _finite_number(name, value, accept, what) -> float:
+    """``value`` as a finite float for which ``accept`` holds, else a :class:`ProblemError` saying ``what``."""
+    if not isinstance(value, (str, bytes, bool)) and np.ndim(value) == 0:
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            pass
+        else:
+            if np.isfinite(v) and accept(v):
+                return v
+    raise ProblemError(f"{name}: must be {what}, got {value!r}")
+
+
 def positive_number(name, value) -> float:
     """A positive finite number, or a :class:`ProblemError` (a ``ValueError``) naming ``name`` and ``value``."""
-    if isinstance(value, (str, bytes, bool)) or np.ndim(value) != 0:
-        raise ProblemError(f"{name}: must be a positive number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ProblemError(f"{name}: must be a positive number, got {value!r}") from None
-    if not (np.isfinite(v) and v > 0):
-        raise ProblemError(f"{name}: must be a positive number, got {value!r}")
-    return v
+    return _finite_number(name, value, lambda v: v > 0, "a positive number")
 
 
 def non_negative_number(name, value) -> float:
     """A finite number >= 0, or a :class:`ProblemError` (a ``ValueError``) naming ``name`` and ``value``."""
-    if isinstance(value, (str, bytes, bool)) or np.ndim(value) != 0:
-        raise ProblemError(f"{name}: must be a number >= 0, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ProblemError(f"{name}: must be a number >= 0, got {value!r}") from None
-    if not (np.isfinite(v) and v >= 0):
-        raise ProblemError(f"{name}: must be a number >= 0, got {value!r}")
-    return v
+    return _finite_number(name, value, lambda v: v >= 0, "a number >= 0")
 
 
 @dataclass
