@@ -23,6 +23,12 @@ MULTIPLIER_WARM_START = {
     "warm_start_mult_bound_push": 1e-9,
 }
 
+#: Ipopt options a warm-started solve adds on top of the caller's where the package warm-starts on
+#: its own (the proximal steps, the meshes of a refinement): the barrier starts near the last
+#: solution's complementarity instead of at Ipopt's 0.1, which would begin a new central path far
+#: from the start and throw the carried multipliers away (measured: tests/test_mesh_multipliers.py).
+WARM_START_BARRIER = {"mu_init": 1e-6}
+
 
 def model_ipopt_settings(model, n_variables: int | None = None) -> dict:
     """Ipopt options that the package's model parts ask for, collected from ``model``.
@@ -100,7 +106,7 @@ def _user_scaling(model, nlp, problem, options):
 
 
 def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterface | None = None,
-                multipliers: Multipliers | None = None) -> SolveReport:
+                multipliers: Multipliers | None = None, abandon_on_restoration: bool = False) -> SolveReport:
     """Solve a Pyomo model with Ipopt through PyNumero and cyipopt.
 
     Ipopt options asked for by the model's parts (:func:`model_ipopt_settings`) are
@@ -130,6 +136,11 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         (:data:`MULTIPLIER_WARM_START` under ``options``).  A proximal or continuation step
         whose solution is near the last one then skips the first iterations that re-estimate
         the multipliers.
+    abandon_on_restoration : bool
+        Stop as soon as Ipopt enters its feasibility restoration, with status
+        ``'abandoned_in_restoration'``: for a warm start that may not fit the NLP (another
+        mesh's multipliers), which the caller then replaces by a cold start instead of
+        following a restoration phase from it.
     """
     options = options or IpoptOptions()
     if interface is not None and not isinstance(interface, NLPInterface):
@@ -165,8 +176,14 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
     progress = IterationProgress(options.progress, options.progress_every)
 
     # Pyomo picks the callback signature by counting positional parameters: spell all 13 out.
+    entered_restoration = []
+
     def callback(nlp_, problem_, alg_mod, iter_count, obj_value, inf_pr, inf_du, mu, d_norm, reg, a_du, a_pr, ls):
-        return progress(iter_count, obj_value, inf_pr, inf_du, mu)
+        go_on = progress(iter_count, obj_value, inf_pr, inf_du, mu)
+        if abandon_on_restoration and alg_mod == 1:  # Ipopt's mode 1: the restoration phase
+            entered_restoration.append(iter_count)
+            return False
+        return go_on
 
     problem = CyIpoptNLP(nlp, intermediate_callback=callback)
     ipopt_options = {**model_ipopt_settings(model, nlp.n_primals() - n_fixed),
@@ -193,8 +210,12 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
     except Exception:  # an evaluation error at the last point: leave nan
         pass
     problem.close()
+    status = status_word(info["status"])
+    if entered_restoration and status == "user_stop":
+        status = "abandoned_in_restoration"
+        msg = f"stopped at iteration {entered_restoration[0]}: Ipopt entered its restoration phase ({msg})"
     return SolveReport(
-        status=status_word(info["status"]),
+        status=status,
         message=msg,
         return_code=int(info["status"]),
         iterations=progress.iterations,

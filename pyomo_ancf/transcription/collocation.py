@@ -355,12 +355,20 @@ class CollocationModel:
         self._initialize(as_guess(initial_guess))
 
     # -- solving ---------------------------------------------------------------
-    def solve(self, options: IpoptOptions | None = None, warm_start: bool = False) -> Solution:
+    def solve(self, options: IpoptOptions | None = None, warm_start=False,
+              abandon_on_restoration: bool = False) -> Solution:
         """Hand the model to Ipopt; return a Solution whose ``status`` says what happened.
 
         ``warm_start=True`` starts Ipopt's multipliers at those of the last solve of this
         model (``solve_pyomo(multipliers=...)``), for a re-solve near the last solution (the
-        next proximal or continuation step); the structure must be unchanged.
+        next proximal or continuation step); the structure must be unchanged.  A
+        :class:`~pyomo_ancf.transcription.mesh_multipliers.MeshMultipliers` (another mesh's
+        :meth:`mesh_multipliers`) starts them at that mesh's multipliers carried by time onto
+        this one (``info['multipliers_from_nfe']``, ``info['multipliers_unmatched']``): a
+        refined mesh started from the coarse solution then skips Ipopt's estimate of its
+        first multipliers.  ``abandon_on_restoration``: stop with status
+        ``'abandoned_in_restoration'`` when Ipopt enters its restoration phase (the warm start
+        did not fit; see ``solve_pyomo``).
 
         The first solve writes the NLP interface (the NL file: ``handover_seconds``); a
         later solve of this model reuses it as long as no constraint, objective or named
@@ -369,6 +377,12 @@ class CollocationModel:
         ``model.xi[l].fix(...)``, ``model.tf.setub(...)``, :meth:`initialize`) are taken
         as they are at each solve.
         """
+        from pyomo_ancf.solver.nlp_interface import NLPInterface
+        from pyomo_ancf.transcription.mesh_multipliers import MeshMultipliers
+
+        if not (isinstance(warm_start, (bool, MeshMultipliers))):
+            raise ValueError(f"CollocationModel.solve: warm_start must be True, False or the MeshMultipliers of "
+                             f"another mesh, got {warm_start!r}")
         if self.problem.path_outputs and not getattr(self, "path_outputs_constrained", False):
             # a problem's numeric path outputs are constraints: never solve without them
             from pyomo_ancf.outputs import add_path_outputs
@@ -377,13 +391,22 @@ class CollocationModel:
         if self.form == "compact":
             keep_rows_of_used_derivatives(self.model)
         # a model solved before keeps its NLP interface: unchanged structure, no new NL file
-        multipliers = None
-        if warm_start:
+        multipliers, mapped, mapping_seconds, written = None, None, 0.0, False
+        interface = getattr(self, "_interface", None)
+        if isinstance(warm_start, MeshMultipliers):
+            # the mapping needs this NLP's order of rows and unknowns: write the interface first
+            t0 = _time.perf_counter()
+            if interface is None or not interface.matches(self.model):
+                interface, written = NLPInterface(self.model), True
+            mapped = warm_start.onto(self, interface)
+            multipliers = mapped.multipliers
+            mapping_seconds = _time.perf_counter() - t0
+        elif warm_start:
             multipliers = getattr(self, "_multipliers", None)
             if multipliers is None:
                 raise ValueError("CollocationModel.solve: warm_start=True needs an earlier solve of this model")
-        report = solve_pyomo(self.model, options or IpoptOptions(), interface=getattr(self, "_interface", None),
-                             multipliers=multipliers)
+        report = solve_pyomo(self.model, options or IpoptOptions(), interface=interface, multipliers=multipliers,
+                             abandon_on_restoration=abandon_on_restoration)
         self._interface, self._multipliers = report.interface, report.multipliers
         if self.form == "compact":
             # dx is no unknown of the compact NLP: give it the values the scheme defines
@@ -394,15 +417,33 @@ class CollocationModel:
         sol.message = report.message
         sol.iterations = report.iterations
         sol.build_seconds = self.build_seconds
-        sol.handover_seconds = report.handover_seconds
+        sol.handover_seconds = report.handover_seconds + mapping_seconds
         sol.solve_seconds = report.solve_seconds
         sol.info["constraint_violation"] = report.constraint_violation
         sol.info["ipopt_return_code"] = report.return_code
         sol.info["nl_variables"] = report.n_variables
         sol.info["nl_constraints"] = report.n_constraints
-        sol.info["nlp_reused"] = report.reused_interface
+        sol.info["nlp_reused"] = report.reused_interface and not written
         sol.info["nlp_scaling"] = report.nlp_scaling
+        if mapped is not None:
+            sol.info["multipliers_from_nfe"] = mapped.from_nfe
+            sol.info["multipliers_unmatched"] = mapped.unmatched
         return sol
+
+    def mesh_multipliers(self):
+        """The multipliers of the last solve as functions of time, to start another mesh with.
+
+        Returns
+        -------
+        MeshMultipliers
+            For :meth:`solve` (``warm_start=...``) of a CollocationModel of the same problem on
+            another mesh.
+        """
+        from pyomo_ancf.transcription.mesh_multipliers import MeshMultipliers
+
+        if getattr(self, "_multipliers", None) is None:
+            raise ValueError("CollocationModel.mesh_multipliers: the model has not been solved")
+        return MeshMultipliers.of(self, self._interface, self._multipliers)
 
     def to_solution(self) -> Solution:
         """Read the model's current values into a Solution (status ``'not_solved'``)."""

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.solver.pyomo_solve import WARM_START_BARRIER
 
 __all__ = ["ProximalPoint"]
 
@@ -69,7 +70,7 @@ class ProximalPoint:
     scales: dict = field(default_factory=lambda: {"u_nodes": 1.0})
     final: bool = True
     warm_start: bool = True
-    warm_extra: dict = field(default_factory=lambda: {"mu_init": 1e-6})
+    warm_extra: dict = field(default_factory=lambda: dict(WARM_START_BARRIER))
     relaxation: float = 1.0
 
     def __post_init__(self):

@@ -2,7 +2,9 @@
 
 A collocation :class:`~pyomo_ancf.solution.Solution` is evaluated with its own
 collocation polynomials when it starts a finer mesh, so every refinement begins
-with the coarse solution's small defect.  The loop stops once the final time (or
+with the coarse solution's small defect, and (by default) at the coarse solution's
+multipliers carried by time (:mod:`~pyomo_ancf.transcription.mesh_multipliers`), so
+Ipopt does not estimate them again.  The loop stops once the final time (or
 the objective, for fixed-time problems) changes by less than ``rtol`` between two
 meshes and the mesh has at least ``min_nfe`` elements; a solve that does not reach
 an optimal point ends the loop and is reported as it is.
@@ -14,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 
 from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.solver.pyomo_solve import WARM_START_BARRIER
 from pyomo_ancf.transcription.collocation import Collocation
 
 
@@ -32,6 +35,11 @@ class MeshStep:
     change: float  # relative change of the watched quantity against the previous mesh (nan first)
     #: Ipopt's user scaling of this mesh's solve (``None``: Ipopt's own; see ``SolveReport.nlp_scaling``)
     nlp_scaling: str | None = None
+    #: the mesh whose multipliers this solve started from (``None``: Ipopt's own estimate)
+    multipliers_from_nfe: int | None = None
+    #: the iteration at which a solve started at the carried multipliers entered Ipopt's restoration
+    #: and was replaced by one from Ipopt's estimate (``None``: not abandoned); its time is included
+    warm_start_abandoned_at: int | None = None
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -52,7 +60,8 @@ class MeshRefinement:
 
 
 def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4, ncp=3, scheme="radau",
-                options: IpoptOptions | None = None, log=None, first_options: IpoptOptions | None = None):
+                options: IpoptOptions | None = None, log=None, first_options: IpoptOptions | None = None,
+                carry_multipliers: bool = True, warm_extra: dict | None = None):
     """Solve ``problem`` on meshes ``coarsest, 2*coarsest, ...`` until the result settles.
 
     Parameters
@@ -67,6 +76,18 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         For the refined meshes and (if given) for the first one.
     log : callable(str), optional
         Progress lines.
+    carry_multipliers : bool
+        Start every mesh after the first at the previous mesh's multipliers carried by time
+        (:class:`~pyomo_ancf.transcription.mesh_multipliers.MeshMultipliers`) instead of
+        Ipopt's least-squares estimate (``False``: the estimate, as for the first mesh).  Where
+        the coarse mesh does not resolve the motion (a flexible arm's elastic modes), its
+        multipliers do not fit the fine mesh and Ipopt enters its restoration phase at once:
+        that solve is then abandoned and repeated from Ipopt's estimate
+        (``MeshStep.warm_start_abandoned_at``).
+    warm_extra : dict, optional
+        Ipopt options of those solves on top of ``options`` (default
+        :data:`~pyomo_ancf.solver.pyomo_solve.WARM_START_BARRIER`: the barrier from
+        ``mu_init = 1e-6``).
 
     Returns
     -------
@@ -81,17 +102,37 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         raise ValueError(f"refine_mesh: max_nfe ({max_nfe}) is below coarsest ({coarsest})")
     if not rtol > 0:
         raise ValueError(f"refine_mesh: rtol must be positive, got {rtol!r}")
+    if not isinstance(carry_multipliers, bool):
+        raise ValueError(f"refine_mesh: carry_multipliers must be True or False, got {carry_multipliers!r}")
+    warm_extra = dict(WARM_START_BARRIER) if warm_extra is None else warm_extra
+    if not isinstance(warm_extra, dict):
+        raise ValueError(f"refine_mesh: warm_extra must be a dict of Ipopt options, got {warm_extra!r}")
     options = options or IpoptOptions()
+    warm_options = options.replace(extra={**options.extra, **warm_extra})
     out = MeshRefinement()
-    guess, nfe, prev = start, int(coarsest), None
+    guess, nfe, prev, carried = start, int(coarsest), None, False
     while True:
         t0 = time.perf_counter()
         opts = first_options if (prev is None and first_options is not None) else options
-        sol = Collocation(nfe=nfe, ncp=ncp, scheme=scheme).solve(problem, guess, opts)
+        cm = Collocation(nfe=nfe, ncp=ncp, scheme=scheme).transcribe(problem, guess)
+        abandoned = None
+        if carried is not False:
+            sol = cm.solve(warm_options, warm_start=carried, abandon_on_restoration=True)
+            if sol.status == "abandoned_in_restoration":
+                # the coarse mesh did not resolve what the fine one does: its multipliers do not
+                # fit here, so start again from the same point with Ipopt's own estimate
+                abandoned = (sol.iterations, sol.solve_seconds, sol.handover_seconds)
+                cm.initialize(guess)
+                sol = cm.solve(opts)
+                sol.solve_seconds += abandoned[1]
+                sol.handover_seconds += abandoned[2]
+        else:
+            sol = cm.solve(opts)
         watched = sol.tf if problem.free_final_time else sol.objective
         change = float("nan") if prev is None else abs(watched - prev) / max(abs(watched), 1e-12)
         step = MeshStep(nfe, sol.tf, sol.objective, sol.status, sol.iterations, sol.build_seconds,
-                        sol.handover_seconds, sol.solve_seconds, change, sol.info.get("nlp_scaling"))
+                        sol.handover_seconds, sol.solve_seconds, change, sol.info.get("nlp_scaling"),
+                        sol.info.get("multipliers_from_nfe"), None if abandoned is None else abandoned[0])
         out.steps.append(step)
         out.solution = sol
         out.solutions.append(sol)
@@ -100,6 +141,8 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
                 f"    nfe = {nfe:4d}: tf = {sol.tf:.6f} s, objective {sol.objective:.6g} ({sol.status}, "
                 f"{sol.iterations} it., {time.perf_counter() - t0:.1f} s)"
                 f"{'' if prev is None else f', change {change:.1e}'}"
+                f"{'' if step.multipliers_from_nfe is None else f', multipliers from nfe {step.multipliers_from_nfe}'}"
+                f"{'' if abandoned is None else f', warm start abandoned at iteration {abandoned[0]}'}"
             )
         if not sol.optimal:
             return out
@@ -109,3 +152,5 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         if 2 * nfe > max_nfe:
             return out
         prev, guess, nfe = watched, sol, 2 * nfe
+        carried = cm.mesh_multipliers() if carry_multipliers else False
+        del cm  # its NLP (the ASL structures) is not needed for the next mesh
