@@ -145,3 +145,21 @@ def test_a_warm_start_that_ends_in_restoration_is_abandoned_not_followed(require
     again = fine.solve(WARM)
     assert again.info["nlp_reused"] is True
     assert again.status == "infeasible"
+
+
+def test_a_re_solve_after_a_row_was_added_or_removed_carries_the_multipliers_by_name(require_ipopt):
+    """The same mesh with a row more (or less) is another NLP: ``warm_start=True`` carries the
+    multipliers by component and index, the new row's starts at zero."""
+    import pyomo.environ as pyo
+
+    cm = Collocation(nfe=20, ncp=3).transcribe(minimum_time_double_integrator(), LinearGuess())
+    first = cm.solve()
+    cm.model.loose = pyo.Constraint(expr=cm.model.x[1.0, 0] <= 10.0)  # never active
+    warm = cm.solve(warm_start=True)
+    assert warm.info["nlp_reused"] is False and warm.info["multipliers_unmatched"] == 1
+    cm.model.loose.deactivate()
+    again = cm.solve(warm_start=True)
+    assert again.info["multipliers_unmatched"] == 0
+    for sol in (warm, again):
+        assert sol.status == "optimal" and sol.iterations <= 2
+        assert sol.tf == pytest.approx(first.tf, abs=1e-7)

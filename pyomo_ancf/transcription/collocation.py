@@ -361,7 +361,8 @@ class CollocationModel:
 
         ``warm_start=True`` starts Ipopt's multipliers at those of the last solve of this
         model (``solve_pyomo(multipliers=...)``), for a re-solve near the last solution (the
-        next proximal or continuation step); the structure must be unchanged.  A
+        next proximal or continuation step); if rows were added or removed since, they are
+        carried by component and index (a new row starts at zero).  A
         :class:`~pyomo_ancf.transcription.mesh_multipliers.MeshMultipliers` (another mesh's
         :meth:`mesh_multipliers`) starts them at that mesh's multipliers carried by time onto
         this one (``info['multipliers_from_nfe']``, ``info['multipliers_unmatched']``): a
@@ -405,6 +406,15 @@ class CollocationModel:
             multipliers = getattr(self, "_multipliers", None)
             if multipliers is None:
                 raise ValueError("CollocationModel.solve: warm_start=True needs an earlier solve of this model")
+            if not interface.matches(self.model):
+                # rows were added or removed since (a proximal term taken off): a new NLP of the
+                # same mesh, so carry the multipliers by component and index; new rows start at zero
+                t0 = _time.perf_counter()
+                by_name = MeshMultipliers.of(self, interface, multipliers)
+                interface, written = NLPInterface(self.model), True
+                mapped = by_name.onto(self, interface)
+                multipliers = mapped.multipliers
+                mapping_seconds = _time.perf_counter() - t0
         report = solve_pyomo(self.model, options or IpoptOptions(), interface=interface, multipliers=multipliers,
                              abandon_on_restoration=abandon_on_restoration)
         self._interface, self._multipliers = report.interface, report.multipliers
