@@ -344,8 +344,11 @@ def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-righ
         previous = int(start.info["study_parameters"]["elements_per_arm"])
         first = RefinedStart(start, flexible_scara(elements_per_arm=previous).system)
     coarsest = min(COARSEST_NFE, int(nfe)) if start is None else int(start.info.get("mesh_nfe", COARSEST_NFE))
+    # one line per mesh (a count's meshes take up to half an hour): on the console serially,
+    # in the worker's output on a cluster
     chain = refine_mesh(problem, first, coarsest=coarsest, min_nfe=int(nfe), max_nfe=max(int(max_nfe), coarsest),
-                        rtol=float(rtol), ncp=int(ncp), options=_flexible_options(max_iter))
+                        rtol=float(rtol), ncp=int(ncp), options=_flexible_options(max_iter),
+                        log=lambda line: print(f"  [{int(elements_per_arm)} element(s) per arm]{line}", flush=True))
     sol = chain.solution
     meshes = [st.as_dict() for st in chain.steps]  # the store's JSON keeps the first mesh's NaN change
     at = next((i for i, st in enumerate(chain.steps) if st.nfe >= int(carry_nfe)), len(chain.steps) - 1)
