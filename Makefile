@@ -8,10 +8,10 @@ OUT ?= results
 install:
 	@bash scripts/install.sh
 
-# Two pytest workers (the machine's two cores), each taking whole test files, so that a file's
-# shared fixtures are computed once: about 9 minutes instead of 15.
+# Two pytest workers (the machine's two cores); an idle worker takes tests from the other's queue
+# (measured: 578 s against 608 s with whole files per worker and 14.5 minutes serially).
 test: install
-	$(PYTHON) -m pytest -q --durations=25 -n 2 --dist loadfile tests
+	$(PYTHON) -m pytest -q --durations=25 -n 2 --dist worksteal tests
 
 # Everything but the tests marked slow (long case-study runs, the flexible and gradient tutorials, the
 # API build, checks of more than about 2 s each): under 2 minutes on 2 cores.
