@@ -2,14 +2,14 @@
 """Mesh refinement with and without the coarse mesh's multipliers carried by time (a script, not a test).
 
 The flexible SCARA (Publication I, Sect. 4.2; spline k = 10, penalty mu = 50, Radau
-ncp = 3) with N elements per arm is solved on nfe = 12, 24, ... up to ``--coarse`` by
-``refine_mesh`` from the library's rigid motion; the finer mesh (twice ``--coarse``) is
-then solved twice from that optimum: with Ipopt's own least-squares estimate of the first
-multipliers (the default before) and with the coarse mesh's multipliers carried onto it
-(``MeshMultipliers``, what ``refine_mesh`` now does).  Both use the case study's options
-(adaptive barrier) and, for the carried one, refine_mesh's warm-start barrier.  Prints
-iterations, Ipopt seconds, hand-over seconds (NL writer, plus the mapping for the carried
-one), tf of each, and the ratios.
+ncp = 3) with N elements per arm is solved on nfe = 12, 24, ... below ``--coarse`` by
+``refine_mesh`` from the library's rigid motion, and on ``--coarse`` from Ipopt's estimate;
+the finer mesh (twice ``--coarse``) is then solved twice from that optimum: with Ipopt's own
+least-squares estimate of the first multipliers (the default before) and with the coarse
+mesh's multipliers carried onto it (``MeshMultipliers``, what ``refine_mesh`` now does).
+Both use the case study's options (adaptive barrier) and, for the carried one,
+refine_mesh's warm-start barrier.  Prints iterations, Ipopt seconds, hand-over seconds (NL
+writer, plus the mapping for the carried one), tf of each, and the ratios.
 
     python benchmarks/mesh_multipliers.py [--elements 1 2] [--coarse 96]
 """
@@ -36,10 +36,13 @@ def main(argv=None) -> int:
     for n in args.elements:
         scara = flexible_scara(elements_per_arm=n)
         problem = time_optimal_problem(scara, "spline", "penalty", 10, 5.0)
-        chain = refine_mesh(problem, RigidMotion(final=ELBOW_RIGHT, tf=5.0), coarsest=min(12, args.coarse),
-                            min_nfe=args.coarse, max_nfe=args.coarse, rtol=1e-12, options=options)
-        coarse = Collocation(nfe=args.coarse, ncp=3).transcribe(problem, chain.solution)
-        start = coarse.solve(options)  # the coarse optimum again, now with its model at hand
+        # the meshes below the coarse one by refine_mesh; the coarse one here, to keep its model
+        first = RigidMotion(final=ELBOW_RIGHT, tf=5.0)
+        if args.coarse >= 24:
+            first = refine_mesh(problem, first, coarsest=12, min_nfe=args.coarse // 2, max_nfe=args.coarse // 2,
+                                rtol=1e-12, options=options).solution
+        coarse = Collocation(nfe=args.coarse, ncp=3).transcribe(problem, first)
+        start = coarse.solve(options)
         if start.status != "optimal":
             print(f"N = {n}: the coarse mesh ended {start.status}; skipped")
             continue

@@ -392,16 +392,11 @@ class CollocationModel:
         if self.form == "compact":
             keep_rows_of_used_derivatives(self.model)
         # a model solved before keeps its NLP interface: unchanged structure, no new NL file
-        multipliers, mapped, mapping_seconds, written = None, None, 0.0, False
+        multipliers, carry, mapped, mapping_seconds, written = None, None, None, 0.0, False
         interface = getattr(self, "_interface", None)
+        t0 = _time.perf_counter()
         if isinstance(warm_start, MeshMultipliers):
-            # the mapping needs this NLP's order of rows and unknowns: write the interface first
-            t0 = _time.perf_counter()
-            if interface is None or not interface.matches(self.model):
-                interface, written = NLPInterface(self.model), True
-            mapped = warm_start.onto(self, interface)
-            multipliers = mapped.multipliers
-            mapping_seconds = _time.perf_counter() - t0
+            carry = warm_start
         elif warm_start:
             multipliers = getattr(self, "_multipliers", None)
             if multipliers is None:
@@ -409,12 +404,15 @@ class CollocationModel:
             if not interface.matches(self.model):
                 # rows were added or removed since (a proximal term taken off): a new NLP of the
                 # same mesh, so carry the multipliers by component and index; new rows start at zero
-                t0 = _time.perf_counter()
-                by_name = MeshMultipliers.of(self, interface, multipliers)
+                carry = MeshMultipliers.of(self, interface, multipliers)
+                interface = None
+        if carry is not None:
+            # the mapping needs this NLP's order of rows and unknowns: write the interface first
+            if interface is None or not interface.matches(self.model):
                 interface, written = NLPInterface(self.model), True
-                mapped = by_name.onto(self, interface)
-                multipliers = mapped.multipliers
-                mapping_seconds = _time.perf_counter() - t0
+            mapped = carry.onto(self, interface)
+            multipliers = mapped.multipliers
+            mapping_seconds = _time.perf_counter() - t0
         report = solve_pyomo(self.model, options or IpoptOptions(), interface=interface, multipliers=multipliers,
                              abandon_on_restoration=abandon_on_restoration)
         self._interface, self._multipliers = report.interface, report.multipliers

@@ -81,15 +81,12 @@ class MeshMultipliers:
         layout = _Layout(cm)
         for kind, components, values in sources:
             values = np.asarray(values, dtype=float)
-            if kind != "rows":
-                # the bound multipliers of unknowns without that bound are zero: leave them out
-                bounded = [(c, v) for c, v in zip(components, values) if _has_bound(c, kind)]
-            else:
-                bounded = list(zip(components, values))
-            for comp, value in bounded:
+            for comp, value in zip(components, values):
+                if kind != "rows" and not _has_bound(comp, kind):
+                    continue  # the bound multiplier of an unknown without that bound is zero
                 where, name, tail, at = layout.classify(comp)
                 if where == "point":
-                    w = layout.weight(at)
+                    w = layout.weights.get(at)
                     entry = points.setdefault((kind, name, tail), ([], [], []))
                     entry[0].append(at)
                     entry[1].append(value / w if w else value)
@@ -129,48 +126,69 @@ class MeshMultipliers:
         for kind, components in (("rows", nlp.get_pyomo_constraints()), ("lower", interface.variables),
                                  ("upper", interface.variables)):
             vals = np.zeros(len(components))
+            # the entries of one (kind, component, tail) are interpolated together, in one call
+            groups = {}
             for r, comp in enumerate(components):
                 if kind != "rows" and not _has_bound(comp, kind):
                     continue
-                value = self._value(kind, layout, comp)
-                if value is None:
-                    unmatched += 1
-                else:
-                    vals[r] = value
+                where, name, tail, at = layout.classify(comp)
+                if where == "elsewhere":
+                    value = self.elsewhere.get((kind, name, tail))
+                    if value is None:
+                        unmatched += 1
+                    else:
+                        vals[r] = value
+                    continue
+                rows, ats = groups.setdefault((where, (kind, name, tail)), ([], []))
+                rows.append(r)
+                ats.append(at)
+            for (where, key), (rows, ats) in groups.items():
+                carried = (self._at_points if where == "point" else self._at_elements)(key, layout, ats)
+                if carried is None:
+                    unmatched += len(rows)
+                    continue
+                found = ~np.isnan(carried)
+                unmatched += int(np.count_nonzero(~found))
+                vals[np.asarray(rows)[found]] = carried[found]
             out[kind] = vals
-        return MappedMultipliers(Multipliers(out["rows"], out["lower"], out["upper"]), unmatched,
-                                 from_nfe=self.nfe, to_nfe=int(cm.collocation.nfe))
+        return MappedMultipliers(Multipliers(out["rows"], out["lower"], out["upper"]), unmatched, from_nfe=self.nfe)
 
-    def _value(self, kind, layout, comp):
-        where, name, tail, at = layout.classify(comp)
-        if where == "point":
-            found = self.at_points.get((kind, name, tail))
-            if found is None:
-                return None
-            tau, values, density = found
-            w = layout.weight(at)
-            pick = density if w else ~density
-            if not np.any(pick):
-                return None
-            value = float(np.interp(at, tau[pick], values[pick]))
-            return value * w if w else value
-        if where == "element":
-            found = self.at_elements.get((kind, name, tail))
-            if found is None:
-                return None
-            starts, lengths, values = found
-            if name.endswith("_link"):
-                # element 0's row ties the first copy to the problem's unknown, every other one
-                # to its left neighbour: its multiplier is the running sum over the elements
-                # from there to the end, a function of the element's start that is zero at the end
-                if at == 0 or starts.size < 2:
-                    return float(values[0])
-                return float(np.interp(layout.fe[at], np.append(starts[1:], layout.fe[-1]),
-                                       np.append(values[1:], 0.0)))
-            mid = 0.5 * (layout.fe[at] + layout.fe[at + 1])
-            e = int(np.clip(np.searchsorted(starts, mid, side="right") - 1, 0, starts.size - 1))
-            return float(values[e] * (layout.fe[at + 1] - layout.fe[at]) / lengths[e])
-        return self.elsewhere.get((kind, name, tail))
+    def _at_points(self, key, layout, ats):
+        """Values at the points ``ats`` of the new mesh (nan where there is no source), or None."""
+        found = self.at_points.get(key)
+        if found is None:
+            return None
+        tau, values, density = found
+        ats = np.asarray(ats, dtype=float)
+        w = np.array([layout.weights.get(t, 0.0) for t in ats])
+        weighted = w > 0
+        out = np.full(ats.size, np.nan)
+        # a point with a weight takes the density times its weight, one without the value itself
+        for here, there in ((weighted, density), (~weighted, ~density)):
+            if np.any(here) and np.any(there):
+                out[here] = np.interp(ats[here], tau[there], values[there])
+        out[weighted] *= w[weighted]
+        return out
+
+    def _at_elements(self, key, layout, ats):
+        """Values on the elements ``ats`` of the new mesh, or None."""
+        found = self.at_elements.get(key)
+        if found is None:
+            return None
+        starts, lengths, values = found
+        ats = np.asarray(ats, dtype=int)
+        begin, length = layout.fe[ats], layout.fe[ats + 1] - layout.fe[ats]
+        if key[1].endswith("_link"):
+            # element 0's row ties the first copy to the problem's unknown, every other one to
+            # its left neighbour: its multiplier is the running sum over the elements from there
+            # to the end, a function of the element's start that is zero at the end
+            if starts.size < 2:
+                return np.full(ats.size, float(values[0]))
+            out = np.interp(begin, np.append(starts[1:], layout.fe[-1]), np.append(values[1:], 0.0))
+            out[ats == 0] = values[0]
+            return out
+        e = np.clip(np.searchsorted(starts, begin + 0.5 * length, side="right") - 1, 0, starts.size - 1)
+        return values[e] * length / lengths[e]
 
 
 @dataclass(frozen=True)
@@ -180,7 +198,6 @@ class MappedMultipliers:
     multipliers: Multipliers
     unmatched: int
     from_nfe: int
-    to_nfe: int
 
 
 class _Layout:
@@ -190,14 +207,13 @@ class _Layout:
         self.tau = {float(t) for t in cm.tau}
         self.weights = cm._weights
         self.fe = np.asarray(cm.finite_elements, dtype=float)
-        self.nfe = int(cm.collocation.nfe)
-
-    def weight(self, t):
-        return self.weights.get(t)
+        self._names = {}  # a component's full name, built once (not once per entry)
 
     def classify(self, comp):
         parent = comp.parent_component()
-        name = parent.name
+        name = self._names.get(id(parent))
+        if name is None:
+            name = self._names[id(parent)] = parent.name
         index = comp.index()
         if index is None:
             return "elsewhere", name, (), None
