@@ -8,11 +8,11 @@ VENV=${VENV:-.venv}
 PY=${PYTHON:-python3}
 
 need=()
-# Debian's MUMPS runs on the reference BLAS here.  OpenBLAS (libopenblas0-serial) factors
-# 1.5-1.8x faster, but its different rounding sends the flexible SCARA's first solve from a
-# rigid motion (nfe 12) astray (103 iterations to optimal with the reference BLAS, diverging
-# with OpenBLAS): that start is too fragile to switch BLAS under it yet.
-for pkg in coinor-libipopt-dev libamplsolver-dev libmumps-seq-dev liblapack-dev libblas-dev pkg-config cmake g++; do
+# MUMPS multiplies its frontal matrices with whatever libblas.so.3 Debian's alternatives
+# select; libopenblas0-serial takes priority over the reference BLAS when installed, and
+# factors the flexible collocations 1.5-2x faster (benchmarks/mumps_blas.py).  Serial, so
+# that two pytest workers or Dask workers do not oversubscribe the cores.
+for pkg in coinor-libipopt-dev libamplsolver-dev libmumps-seq-dev liblapack-dev libblas-dev libopenblas0-serial pkg-config cmake g++; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 if ! "$PY" -c 'import venv, ensurepip' >/dev/null 2>&1; then need+=(python3-venv); fi
@@ -45,3 +45,4 @@ if ! "$VENV/bin/python" -c 'from pyomo.contrib.pynumero.asl import AmplInterface
     || { tail -30 "$VENV/pynumero-build.log" >&2; exit 1; }
 fi
 "$VENV/bin/python" -c 'from pyomo_ancf.solver import check_pynumero; check_pynumero()'
+"$VENV/bin/python" -c 'from pyomo_ancf.solver.availability import mumps_blas; print("[install] MUMPS multiplies with the", mumps_blas(), "BLAS")'

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from pyomo_ancf.solver.availability import check_pynumero
+from pyomo_ancf.solver.availability import check_pynumero, mumps_blas
 from pyomo_ancf.solver.nlp_interface import NLPInterface
 from pyomo_ancf.solver.options import IpoptOptions
 from pyomo_ancf.solver.report import IterationProgress, Multipliers, SolveReport, status_word
@@ -231,5 +231,6 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         nlp_scaling=scaling_source,
         multipliers=Multipliers(np.array(info["mult_g"], dtype=float), np.array(info["mult_x_L"], dtype=float),
                                 np.array(info["mult_x_U"], dtype=float)),
+        blas=mumps_blas(),
     )
 

@@ -81,6 +81,9 @@ class SolveReport:
     kkt_residual: float | None = None
     #: Ipopt's multipliers at the last point (:class:`Multipliers`; ``None`` for other solvers)
     multipliers: Any = field(default=None, repr=False, compare=False)
+    #: the BLAS MUMPS factored with (:func:`~pyomo_ancf.solver.availability.mumps_blas`): iteration
+    #: counts of fragile solves and the time per iteration depend on it
+    blas: str | None = None
 
 
 class IterationProgress:

@@ -433,6 +433,7 @@ class CollocationModel:
         sol.info["nl_constraints"] = report.n_constraints
         sol.info["nlp_reused"] = report.reused_interface and not written
         sol.info["nlp_scaling"] = report.nlp_scaling
+        sol.info["mumps_blas"] = report.blas
         if mapped is not None:
             sol.info["multipliers_from_nfe"] = mapped.from_nfe
             sol.info["multipliers_unmatched"] = mapped.unmatched
