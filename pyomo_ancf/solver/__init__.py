@@ -10,7 +10,7 @@ Every name is importable from ``pyomo_ancf.solver``; the modules:
 
 * :mod:`~pyomo_ancf.solver.options`: :class:`IpoptOptions`;
 * :mod:`~pyomo_ancf.solver.availability`: :class:`SolverUnavailable`, :func:`check_cyipopt`,
-  :func:`check_pynumero`, :func:`ipopt_available`, ``INSTALL_HINT``;
+  :func:`check_pynumero`, :func:`ipopt_available`, :func:`mumps_blas` (the BLAS under MUMPS), ``INSTALL_HINT``;
 * :mod:`~pyomo_ancf.solver.report`: :class:`SolveReport`, :class:`Multipliers`, :func:`status_word`;
 * :mod:`~pyomo_ancf.solver.nlp_interface`: :class:`NLPInterface` (the hand-over, reused);
 * :mod:`~pyomo_ancf.solver.pyomo_solve`: :func:`solve_pyomo`, :func:`model_ipopt_settings`, :func:`model_nlp_scaling`;
@@ -29,6 +29,7 @@ from pyomo_ancf.solver.availability import (
     cyipopt,
     cyipopt_available,
     ipopt_available,
+    mumps_blas,
 )
 from pyomo_ancf.solver.callback import CallbackNLP, NLPCounts, solve_nlp
 from pyomo_ancf.solver.nlp_interface import NLPInterface
@@ -51,6 +52,7 @@ __all__ = [
     "check_cyipopt",
     "check_pynumero",
     "ipopt_available",
+    "mumps_blas",
     "INSTALL_HINT",
     "cyipopt",
     "cyipopt_available",
