@@ -52,7 +52,6 @@ def ipopt_available() -> bool:
     return True
 
 
-
 @functools.lru_cache(maxsize=1)  # fixed once Ipopt is loaded: the loader does not swap libraries
 def mumps_blas() -> str | None:
     """The BLAS that Ipopt's MUMPS multiplies with in this process: ``"openblas"``, ``"mkl"``,
@@ -61,10 +60,10 @@ def mumps_blas() -> str | None:
 
     Debian resolves ``libblas.so.3`` through its alternatives (or ``LD_LIBRARY_PATH``) when
     Ipopt is loaded, so which one is in use is read from the process' own memory map.  It
-    matters for measurements: MUMPS factors the large flexible NLPs several times faster with
-    OpenBLAS, and the BLAS' rounding changes the iteration count of fragile solves.  NumPy's and
-    SciPy's own bundled OpenBLAS (under ``site-packages``) are not the one MUMPS uses and are
-    skipped.
+    matters for measurements: MUMPS factors the flexible collocations 1.5 to 2 times faster
+    with OpenBLAS (``benchmarks/mumps_blas.py``), and the BLAS' rounding changes the iteration
+    count of fragile solves.  NumPy's and SciPy's own bundled OpenBLAS (under
+    ``site-packages``) are not the one MUMPS uses and are skipped.
     """
     if not cyipopt_available:
         return None
