@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from pyomo_ancf.solver import mumps_blas
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "case_studies"))
 
 
@@ -104,6 +106,7 @@ def main(argv=None):
     ap.add_argument("--max-iter", type=int, default=1000)
     ap.add_argument("--no-solve", action="store_true")
     args = ap.parse_args(argv)
+    print(f"MUMPS multiplies with the {mumps_blas()} BLAS (pyomo_ancf.solver.mumps_blas)")
     table_sizes(args)
     if not args.no_solve:
         table_solves(args)

@@ -25,7 +25,7 @@ from pyomo_ancf.controls import FreeControl, HardBounds
 from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
 from pyomo_ancf.multibody import MultibodyModel, RefinedStart, RigidMotion
 from pyomo_ancf.problem import OptimalControlProblem
-from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.solver import IpoptOptions, mumps_blas
 from pyomo_ancf.transcription import Collocation
 
 BEAM = BerzeriShabanaBeam()
@@ -137,6 +137,7 @@ def main(argv=None):
     ap.add_argument("--mumps-ordering", type=int, default=None, metavar="ICNTL7",
                     help="MUMPS ordering instead of the library's (0 AMD, 2 AMF, 4 PORD, 5 METIS, 6 QAMD)")
     args = ap.parse_args(argv)
+    print(f"MUMPS multiplies with the {mumps_blas()} BLAS (pyomo_ancf.solver.mumps_blas)")
     order = {} if args.mumps_ordering is None else {"mumps_pivot_order": args.mumps_ordering}
     if args.mumps_scaling:
         compare_scaling(args)

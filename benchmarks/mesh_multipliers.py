@@ -20,7 +20,7 @@ import argparse
 
 from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
 from pyomo_ancf.multibody import RigidMotion
-from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.solver import IpoptOptions, mumps_blas
 from pyomo_ancf.solver.pyomo_solve import WARM_START_BARRIER
 from pyomo_ancf.transcription import Collocation, refine_mesh
 
@@ -30,6 +30,7 @@ def main(argv=None) -> int:
     ap.add_argument("--elements", type=int, nargs="+", default=[1, 2], help="elements per arm (default 1 2)")
     ap.add_argument("--coarse", type=int, default=96, help="the coarse mesh (default 96; the fine one is twice it)")
     args = ap.parse_args(argv)
+    print(f"MUMPS multiplies with the {mumps_blas()} BLAS (pyomo_ancf.solver.mumps_blas)")
     options = IpoptOptions(max_iter=1000, extra={"mu_strategy": "adaptive"})
     warm = options.replace(extra={**options.extra, **WARM_START_BARRIER})
     rows = []
