@@ -11,9 +11,10 @@ seconds per iteration side by side with the ratio to the reference BLAS, plus th
 iterations and tf to optimal where ``--iterations 0`` asks for a full solve (the BLAS'
 rounding changes the path of fragile solves).
 
-    python benchmarks/mumps_blas.py --case 1:12 4:96 8:96 [--iterations 6]
+    python benchmarks/mumps_blas.py --case 1:12:0 4:96 8:96 [--iterations 6]
 
-``N:nfe`` is elements per arm and finite elements in time.
+``N:nfe`` is elements per arm and finite elements in time, ``N:nfe:iterations`` with its
+own iteration limit (0: to the end).
 """
 
 from __future__ import annotations
@@ -41,11 +42,16 @@ print(json.dumps({"blas": sol.info["mumps_blas"], "status": sol.status, "iterati
 
 
 def blas_directories():
-    """Debian's BLAS directories present here, reference first: ``[(name, path)]``."""
+    """Debian's BLAS directories present here, reference first: ``[(name, LD_LIBRARY_PATH)]``.
+
+    The reference BLAS goes with the reference LAPACK: otherwise LAPACK comes from the
+    alternatives (OpenBLAS' when it is installed) and drags a second BLAS into the process.
+    """
     arch = subprocess.run(["gcc", "-print-multiarch"], capture_output=True, text=True).stdout.strip()
     root = Path("/usr/lib") / arch
-    return [(name, root / name) for name in ("blas", "openblas-serial", "openblas-pthread")
-            if (root / name / "libblas.so.3").exists()]
+    paths = {"blas": f"{root / 'blas'}:{root / 'lapack'}", "openblas-serial": str(root / "openblas-serial"),
+             "openblas-pthread": str(root / "openblas-pthread")}
+    return [(name, path) for name, path in paths.items() if (root / name / "libblas.so.3").exists()]
 
 
 def run(libdir, n, nfe, iterations):
@@ -60,7 +66,8 @@ def run(libdir, n, nfe, iterations):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--case", nargs="+", default=["1:12", "4:96", "8:96"], help="N:nfe pairs (default 1:12 4:96 8:96)")
+    ap.add_argument("--case", nargs="+", default=["1:12:0", "4:96", "8:96"],
+                    help="N:nfe or N:nfe:iterations (default 1:12:0 4:96 8:96)")
     ap.add_argument("--iterations", type=int, default=6,
                     help="Ipopt iterations per solve (default 6; 0: solve to the end)")
     args = ap.parse_args(argv)
@@ -74,8 +81,9 @@ def main(argv=None) -> int:
     header += " | " + " ".join(f"{'ratio ' + n:>22}" for n in names[1:]) + " | iterations, tf per BLAS"
     rows = []
     for case in args.case:
-        n, nfe = (int(v) for v in case.split(":"))
-        results = [run(path, n, nfe, args.iterations) for _, path in dirs]
+        n, nfe, *rest = (int(v) for v in case.split(":"))
+        iterations = rest[0] if rest else args.iterations
+        results = [run(path, n, nfe, iterations) for _, path in dirs]
         for (name, _), r in zip(dirs, results):
             print(f"N = {n}, nfe {nfe}, {name} ({r['blas']}): {r['status']}, {r['iterations']} it., "
                   f"{r['seconds']:.1f} s, tf {r['tf']:.6f}", flush=True)

@@ -15,12 +15,13 @@ CI = os.environ.get("CI") == "true"
 MULTIARCH = Path("/usr/lib") / subprocess.run(["gcc", "-print-multiarch"], capture_output=True,
                                               text=True).stdout.strip()
 REFERENCE = MULTIARCH / "blas"
+REFERENCE_LAPACK = MULTIARCH / "lapack"
 OPENBLAS = MULTIARCH / "openblas-serial"
 
 
-def blas_with(libdir):
-    """mumps_blas() in a fresh interpreter whose loader looks in ``libdir`` first."""
-    env = {**os.environ, "LD_LIBRARY_PATH": str(libdir)}
+def blas_with(*libdirs):
+    """mumps_blas() in a fresh interpreter whose loader looks in ``libdirs`` first."""
+    env = {**os.environ, "LD_LIBRARY_PATH": ":".join(str(d) for d in libdirs)}
     code = "from pyomo_ancf.solver.availability import mumps_blas; print(mumps_blas())"
     return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           check=True).stdout.strip()
@@ -32,6 +33,9 @@ def test_this_process_names_a_blas():
 
 @pytest.mark.skipif(not (REFERENCE / "libblas.so.3").exists(), reason="Debian's reference BLAS is not installed")
 def test_reference_blas_is_recognised():
+    assert blas_with(REFERENCE, REFERENCE_LAPACK) == "reference"
+    # with only the BLAS redirected, LAPACK (OpenBLAS' if it is the alternative) loads a second
+    # BLAS; MUMPS still binds dgemm_ to the first libblas.so.3 in its lookup scope
     assert blas_with(REFERENCE) == "reference"
 
 

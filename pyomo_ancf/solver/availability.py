@@ -7,6 +7,7 @@ says whether it imports.
 from __future__ import annotations
 
 import functools
+import os
 
 from pyomo.common.dependencies import attempt_import
 
@@ -59,28 +60,49 @@ def mumps_blas() -> str | None:
     without cyipopt.
 
     Debian resolves ``libblas.so.3`` through its alternatives (or ``LD_LIBRARY_PATH``) when
-    Ipopt is loaded, so which one is in use is read from the process' own memory map.  It
-    matters for measurements: MUMPS factors the flexible collocations 1.5 to 2 times faster
-    with OpenBLAS (``benchmarks/mumps_blas.py``), and the BLAS' rounding changes the iteration
-    count of fragile solves.  NumPy's and SciPy's own bundled OpenBLAS (under
-    ``site-packages``) are not the one MUMPS uses and are skipped.
+    Ipopt is loaded, and LAPACK may pull in a second BLAS beside it, so the answer is the
+    library that the dynamic loader binds MUMPS' ``dgemm_`` to (``dlsym`` in MUMPS' own
+    lookup scope, then ``dladdr``).  It matters for measurements: MUMPS factors the mid-size
+    flexible collocations up to 2 times faster with OpenBLAS (``benchmarks/mumps_blas.py``),
+    and the BLAS' rounding changes the iteration count of fragile solves.
     """
     if not cyipopt_available:
         return None
+    import ctypes
+
     import cyipopt as _loaded  # noqa: F401  (loads Ipopt, MUMPS and the BLAS they link)
 
     try:
         with open("/proc/self/maps") as maps:
             files = {line.split()[-1] for line in maps if ".so" in line}
+        libdl = ctypes.CDLL(None)
     except OSError:
         return None
-    system = sorted(f for f in files if "site-packages" not in f and "/lib" in f
-                    and any(k in f.rsplit("/", 1)[-1] for k in ("blas", "mkl_core", "blis")))
-    if not system:
+    # the binding scope of MUMPS is that of the object Python loaded: cyipopt's extension
+    owners = sorted(f for f in files if "ipopt_wrapper" in f) or sorted(f for f in files if "libipopt" in f)
+    if not owners:
         return None
-    for label, key in (("openblas", "openblas"), ("mkl", "mkl_core"), ("blis", "blis")):
-        if any(key in f.rsplit("/", 1)[-1] or f"/{key}" in f for f in system):
+
+    class DlInfo(ctypes.Structure):
+        _fields_ = [("dli_fname", ctypes.c_char_p), ("dli_fbase", ctypes.c_void_p),
+                    ("dli_sname", ctypes.c_char_p), ("dli_saddr", ctypes.c_void_p)]
+
+    libdl.dlopen.restype = ctypes.c_void_p
+    libdl.dlopen.argtypes = [ctypes.c_char_p, ctypes.c_int]
+    libdl.dlsym.restype = ctypes.c_void_p
+    libdl.dlsym.argtypes = [ctypes.c_void_p, ctypes.c_char_p]
+    libdl.dladdr.argtypes = [ctypes.c_void_p, ctypes.POINTER(DlInfo)]
+    rtld_lazy_noload = 0x1 | 0x4  # already loaded by cyipopt: only a handle to it
+    handle = libdl.dlopen(owners[0].encode(), rtld_lazy_noload)
+    address = libdl.dlsym(handle, b"dgemm_") if handle else None
+    info = DlInfo()
+    if not address or not libdl.dladdr(address, ctypes.byref(info)) or not info.dli_fname:
+        return None
+    path = os.path.realpath(info.dli_fname.decode())
+    name = os.path.basename(path)
+    for label, key in (("openblas", "openblas"), ("mkl", "mkl"), ("blis", "blis")):
+        if key in name or f"/{key}" in path:
             return label
-    if any("/blas/libblas.so" in f for f in system):
+    if "/blas/libblas.so" in path:
         return "reference"
-    return system[0].rsplit("/", 1)[-1]
+    return name
