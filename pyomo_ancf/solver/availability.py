@@ -61,10 +61,11 @@ def mumps_blas() -> str | None:
 
     Debian resolves ``libblas.so.3`` through its alternatives (or ``LD_LIBRARY_PATH``) when
     Ipopt is loaded, and LAPACK may pull in a second BLAS beside it, so the answer is the
-    library that the dynamic loader binds MUMPS' ``dgemm_`` to (``dlsym`` in MUMPS' own
-    lookup scope, then ``dladdr``).  It matters for measurements: MUMPS factors the mid-size
-    flexible collocations up to 2 times faster with OpenBLAS (``benchmarks/mumps_blas.py``),
-    and the BLAS' rounding changes the iteration count of fragile solves.
+    library that the dynamic loader binds MUMPS' ``dgemm_`` to (``dlsym`` in the lookup scope
+    MUMPS was bound in, that of cyipopt's extension module, then ``dladdr``).  It matters
+    for measurements: MUMPS factors the mid-size flexible collocations up to 2 times faster
+    with OpenBLAS (``benchmarks/mumps_blas.py``), and the BLAS' rounding changes the
+    iteration count of fragile solves.
     """
     if not cyipopt_available:
         return None
@@ -95,6 +96,9 @@ def mumps_blas() -> str | None:
     rtld_lazy_noload = 0x1 | 0x4  # already loaded by cyipopt: only a handle to it
     handle = libdl.dlopen(owners[0].encode(), rtld_lazy_noload)
     address = libdl.dlsym(handle, b"dgemm_") if handle else None
+    if handle:
+        libdl.dlclose.argtypes = [ctypes.c_void_p]
+        libdl.dlclose(handle)  # NOLOAD counted one more reference; the extension stays loaded
     info = DlInfo()
     if not address or not libdl.dladdr(address, ctypes.byref(info)) or not info.dli_fname:
         return None
