@@ -71,17 +71,12 @@ def mumps_blas() -> str | None:
         return None
     import ctypes
 
-    import cyipopt as _loaded  # noqa: F401  (loads Ipopt, MUMPS and the BLAS they link)
+    # MUMPS was bound in the lookup scope of the object Python loaded: cyipopt's extension
+    from cyipopt import ipopt_wrapper
 
     try:
-        with open("/proc/self/maps") as maps:
-            files = {line.split()[-1] for line in maps if ".so" in line}
         libdl = ctypes.CDLL(None)
     except OSError:
-        return None
-    # the binding scope of MUMPS is that of the object Python loaded: cyipopt's extension
-    owners = sorted(f for f in files if "ipopt_wrapper" in f) or sorted(f for f in files if "libipopt" in f)
-    if not owners:
         return None
 
     class DlInfo(ctypes.Structure):
@@ -94,7 +89,7 @@ def mumps_blas() -> str | None:
     libdl.dlsym.argtypes = [ctypes.c_void_p, ctypes.c_char_p]
     libdl.dladdr.argtypes = [ctypes.c_void_p, ctypes.POINTER(DlInfo)]
     rtld_lazy_noload = 0x1 | 0x4  # already loaded by cyipopt: only a handle to it
-    handle = libdl.dlopen(owners[0].encode(), rtld_lazy_noload)
+    handle = libdl.dlopen(os.fsencode(ipopt_wrapper.__file__), rtld_lazy_noload)
     address = libdl.dlsym(handle, b"dgemm_") if handle else None
     if handle:
         libdl.dlclose.argtypes = [ctypes.c_void_p]

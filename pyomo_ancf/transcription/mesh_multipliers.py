@@ -143,52 +143,51 @@ class MeshMultipliers:
                 rows.append(r)
                 ats.append(at)
             for (where, key), (rows, ats) in groups.items():
-                carried = (self._at_points if where == "point" else self._at_elements)(key, layout, ats)
-                if carried is None:
+                source = (self.at_points if where == "point" else self.at_elements).get(key)
+                if source is None:
                     unmatched += len(rows)
                     continue
+                rule = _at_points if where == "point" else _at_elements
+                carried = rule(source, key[1], layout, np.asarray(ats))
                 found = ~np.isnan(carried)
                 unmatched += int(np.count_nonzero(~found))
                 vals[np.asarray(rows)[found]] = carried[found]
             out[kind] = vals
         return MappedMultipliers(Multipliers(out["rows"], out["lower"], out["upper"]), unmatched, from_nfe=self.nfe)
 
-    def _at_points(self, key, layout, ats):
-        """Values at the points ``ats`` of the new mesh (nan where there is no source), or None."""
-        found = self.at_points.get(key)
-        if found is None:
-            return None
-        tau, values, density = found
-        ats = np.asarray(ats, dtype=float)
-        w = np.array([layout.weights.get(t, 0.0) for t in ats])
-        weighted = w > 0
-        out = np.full(ats.size, np.nan)
-        # a point with a weight takes the density times its weight, one without the value itself
-        for here, there in ((weighted, density), (~weighted, ~density)):
-            if np.any(here) and np.any(there):
-                out[here] = np.interp(ats[here], tau[there], values[there])
-        out[weighted] *= w[weighted]
-        return out
 
-    def _at_elements(self, key, layout, ats):
-        """Values on the elements ``ats`` of the new mesh, or None."""
-        found = self.at_elements.get(key)
-        if found is None:
-            return None
-        starts, lengths, values = found
-        ats = np.asarray(ats, dtype=int)
-        begin, length = layout.fe[ats], layout.fe[ats + 1] - layout.fe[ats]
-        if key[1].endswith("_link"):
-            # element 0's row ties the first copy to the problem's unknown, every other one to
-            # its left neighbour: its multiplier is the running sum over the elements from there
-            # to the end, a function of the element's start that is zero at the end
-            if starts.size < 2:
-                return np.full(ats.size, float(values[0]))
-            out = np.interp(begin, np.append(starts[1:], layout.fe[-1]), np.append(values[1:], 0.0))
-            out[ats == 0] = values[0]
-            return out
-        e = np.clip(np.searchsorted(starts, begin + 0.5 * length, side="right") - 1, 0, starts.size - 1)
-        return values[e] * length / lengths[e]
+def _at_points(source, name, layout, ats):
+    """``source`` (tau, values, density) at the time points ``ats`` of the new mesh; nan where
+    it has no entry of the kind the point needs."""
+    tau, values, density = source
+    ats = ats.astype(float)
+    w = np.array([layout.weights.get(t, 0.0) for t in ats])
+    weighted = w > 0
+    out = np.full(ats.size, np.nan)
+    # a point with a weight takes the density times its weight, one without the value itself
+    for here, there in ((weighted, density), (~weighted, ~density)):
+        if np.any(here) and np.any(there):
+            out[here] = np.interp(ats[here], tau[there], values[there])
+    out[weighted] *= w[weighted]
+    return out
+
+
+def _at_elements(source, name, layout, ats):
+    """``source`` (starts, lengths, values) on the finite elements ``ats`` of the new mesh."""
+    starts, lengths, values = source
+    ats = ats.astype(int)
+    begin, length = layout.fe[ats], layout.fe[ats + 1] - layout.fe[ats]
+    if name.endswith("_link"):
+        # element 0's row ties the first copy to the problem's unknown, every other one to
+        # its left neighbour: its multiplier is the running sum over the elements from there
+        # to the end, a function of the element's start that is zero at the end
+        if starts.size < 2:
+            return np.full(ats.size, float(values[0]))
+        out = np.interp(begin, np.append(starts[1:], layout.fe[-1]), np.append(values[1:], 0.0))
+        out[ats == 0] = values[0]
+        return out
+    e = np.clip(np.searchsorted(starts, begin + 0.5 * length, side="right") - 1, 0, starts.size - 1)
+    return values[e] * length / lengths[e]
 
 
 @dataclass(frozen=True)
