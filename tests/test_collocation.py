@@ -383,12 +383,12 @@ def test_flexible_settings_are_pord_below_the_huge_size_unless_finely_meshed_and
     assert system.ipopt_settings() == dict(FLEXIBLE_MULTIBODY)
     for n in (10, 20001, FLEXIBLE_HUGE_NLP_VARIABLES - 1):
         assert system.ipopt_settings(n)["mumps_pivot_order"] == 4  # PORD
-    # from 150,000 unknowns METIS (PORD crashed in MUMPS' analysis at 172,000)
-    assert system.ipopt_settings(FLEXIBLE_HUGE_NLP_VARIABLES)["mumps_pivot_order"] == 5
-    # finely meshed bodies: METIS from 15,000 unknowns (the time-by-element grid's nested dissection)
+    # from 150,000 unknowns SCOTCH (PORD crashed in MUMPS' analysis at 172,000)
+    assert system.ipopt_settings(FLEXIBLE_HUGE_NLP_VARIABLES)["mumps_pivot_order"] == 3
+    # finely meshed bodies: SCOTCH from 15,000 unknowns (the time-by-element grid's nested dissection)
     fine = flexible_scara(elements_per_arm=FLEXIBLE_FINE_ELEMENTS).system
     assert fine.ipopt_settings(FLEXIBLE_FINE_NLP_VARIABLES - 1)["mumps_pivot_order"] == 4
-    assert fine.ipopt_settings(FLEXIBLE_FINE_NLP_VARIABLES)["mumps_pivot_order"] == 5
+    assert fine.ipopt_settings(FLEXIBLE_FINE_NLP_VARIABLES)["mumps_pivot_order"] == 3
     assert flexible_scara(elements_per_arm=2).system.ipopt_settings(FLEXIBLE_FINE_NLP_VARIABLES)[
         "mumps_pivot_order"] == 4
     # long time meshes add MUMPS' iterative scaling, short ones keep the automatic one
@@ -396,6 +396,7 @@ def test_flexible_settings_are_pord_below_the_huge_size_unless_finely_meshed_and
     long = system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS)
     assert long == {**FLEXIBLE_MULTIBODY, **FLEXIBLE_MULTIBODY_LARGE} and long["mumps_scaling"] == 8
     assert long["mumps_pivtol"] == 0.01 and long["mumps_pivot_order"] == 4
+    assert long["mumps_icntl_12"] == 2  # MUMPS' compressed ordering, set by pyomo_ancf (mumps_controls)
 
     import pyomo.environ as pyo
 
@@ -406,7 +407,7 @@ def test_flexible_settings_are_pord_below_the_huge_size_unless_finely_meshed_and
     m.c.pyomo_ancf_ipopt_settings = {"mu_strategy": "adaptive"}
     got = model_ipopt_settings(m, 10 ** 5)
     assert got["mumps_pivot_order"] == 4 and got["mumps_pivtol"] == 0.1 and got["mu_strategy"] == "adaptive"
-    assert model_ipopt_settings(m, 10 ** 6)["mumps_pivot_order"] == 5
+    assert model_ipopt_settings(m, 10 ** 6)["mumps_pivot_order"] == 3
 
 
 def test_the_old_settings_names_still_import_from_solver():

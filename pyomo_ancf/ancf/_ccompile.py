@@ -261,14 +261,14 @@ def translate(source: str, name: str | None = None):
 
 
 # -- compilation and loading --------------------------------------------------------
-def _library_path(c_source: str, compiler: str):
-    tag = repr((c_source, os.path.basename(compiler), CFLAGS, LIBS, platform.machine(), platform.system()))
+def _library_path(c_source: str, compiler: str, prefix: str = "ancf_c", cflags=CFLAGS, libs=LIBS):
+    tag = repr((c_source, os.path.basename(compiler), cflags, libs, platform.machine(), platform.system()))
     digest = hashlib.sha256(tag.encode()).hexdigest()[:20]
-    return _cache.cache_dir() / f"ancf_c-{digest}.so"
+    return _cache.cache_dir() / f"{prefix}-{digest}.so"
 
 
-def _build(c_source: str, compiler: str, path):
-    """Compile ``c_source`` into the library ``path`` and write its manifest."""
+def _build(c_source: str, compiler: str, path, cflags=CFLAGS, libs=LIBS):
+    """Compile ``c_source`` into the library ``path`` (with ``cflags`` and ``libs``) and write its manifest."""
     directory = path.parent
     _cache.remove_stale(directory)
     # the process id in the folder name lets a later build remove it if this process is killed
@@ -278,7 +278,7 @@ def _build(c_source: str, compiler: str, path):
         lib = os.path.join(tmpdir, "kernel.so")
         with open(src, "w") as fh:
             fh.write(c_source)
-        cmd = [compiler, *CFLAGS, "-o", lib, src, *LIBS]
+        cmd = [compiler, *cflags, "-o", lib, src, *libs]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0 or not os.path.exists(lib):
             raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")

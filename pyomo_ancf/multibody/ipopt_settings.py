@@ -31,32 +31,40 @@ FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0
 #: 397 s of 1,383 s CPU): starting them at zero (``constr_mult_init_max = 0``) saved 10 % CPU
 #: with 4 elements at nfe 192 (18 iterations instead of 17) but took 2 elements at nfe 384
 #: from 18 iterations (109 s) to 55 (366 s).
-FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.01})
+#: ``mumps_icntl_12 = 2`` (MUMPS' compressed ordering, which keeps the matched pairs of the KKT
+#: matrix together as 2x2 pivots; set by :mod:`pyomo_ancf.solver.mumps_controls`, Ipopt has no
+#: option for it): 8 elements per arm at nfe 192, the same iterates, delayed pivots 217,000 ->
+#: 103,000, factor entries 84 -> 65 million, a Newton factorization 9.6 -> 5.5 s.
+FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.01, "mumps_icntl_12": 2})
 
 #: Time points from which a collocation counts as a long mesh (Radau ncp = 3: nfe 96 has
 #: 289 points and factors well with the automatic scaling, nfe 192 with 577 does not).
 FLEXIBLE_LONG_MESH_POINTS = 400
 
-#: Added for NLPs of at least :data:`FLEXIBLE_HUGE_NLP_VARIABLES` unknowns: the METIS
+#: Added for NLPs of at least :data:`FLEXIBLE_HUGE_NLP_VARIABLES` unknowns: the SCOTCH
 #: ordering.  Debian's MUMPS 5.5 crashed (segmentation fault in its analysis, with PORD)
-#: on the flexible SCARA with 4 elements per arm at nfe 384 (172,000 unknowns); with METIS
-#: the same solve converged in 18 iterations.  PORD stays below: METIS sent the fragile
-#: first solve from a rigid motion astray, and PORD converged at 125,000 unknowns (one
-#: element per arm, nfe 768).
-FLEXIBLE_MULTIBODY_HUGE = MappingProxyType({"mumps_pivot_order": 5})
+#: on the flexible SCARA with 4 elements per arm at nfe 384 (172,000 unknowns); with SCOTCH
+#: the same solve converged in 18 iterations.  PORD stays below: asking for METIS (see below)
+#: sent the fragile first solve from a rigid motion astray, and PORD converged at 125,000 unknowns (one
+#: element per arm, nfe 768).  These measurements asked for METIS (``mumps_pivot_order 5``),
+#: which Debian's MUMPS is built without: it falls back to its automatic choice, which was
+#: SCOTCH on every NLP measured from 20,000 unknowns (``SolveReport.mumps["ordering"]``), so
+#: the library now asks for SCOTCH by name.
+FLEXIBLE_MULTIBODY_HUGE = MappingProxyType({"mumps_pivot_order": 3})
 
 #: Unknowns from which a flexible NLP gets :data:`FLEXIBLE_MULTIBODY_HUGE`.
 FLEXIBLE_HUGE_NLP_VARIABLES = 150_000
 
 #: Bodies of at least this many elements are finely meshed: from
-#: :data:`FLEXIBLE_FINE_NLP_VARIABLES` unknowns their NLPs get the METIS ordering too.  The KKT
+#: :data:`FLEXIBLE_FINE_NLP_VARIABLES` unknowns their NLPs get the SCOTCH ordering too.  The KKT
 #: matrix of such a collocation is a grid (time points by elements along the body), and a direct
 #: factorization of a 2-D grid costs at least (unknowns)^1.5 with a nested-dissection ordering.
-#: Measured (``benchmarks/flexible_scaling.py``, nfe 48, s per Ipopt iteration, PORD -> METIS):
+#: Measured (``benchmarks/flexible_scaling.py``, nfe 48, s per Ipopt iteration, PORD -> SCOTCH, asked
+#: for as METIS, see :data:`FLEXIBLE_MULTIBODY_HUGE`):
 #: single link, 8 elements (20,016 unknowns) 4.08 -> 1.55, 16 elements (38,448) 17.9 -> 6.5
-#: (time per iteration ~ unknowns^1.96 with PORD, ^1.43 with METIS); flexible SCARA, 4 elements per
+#: (time per iteration ~ unknowns^1.96 with PORD, ^1.43 with SCOTCH); flexible SCARA, 4 elements per
 #: arm 1.22 -> 0.99, 8 elements 4.18 -> 4.06; the sizing robot's compact collocation, 4 elements per
-#: arm (26,642 unknowns) 9x.  One and two elements per body keep PORD up to the huge size: METIS sent
+#: arm (26,642 unknowns) 9x.  One and two elements per body keep PORD up to the huge size: asking for METIS sent
 #: the fragile first solve of the one-element SCARA from a rigid motion astray (nfe 12), and
 #: PORD's long-mesh solves there are measured.
 FLEXIBLE_FINE_ELEMENTS = 4

@@ -11,6 +11,12 @@ import os
 
 from pyomo.common.dependencies import attempt_import
 
+from pyomo_ancf.solver import mumps_controls
+
+# before anything imports cyipopt: Ipopt's calls into MUMPS bind to the interposer only if it
+# is in the global symbol scope when Ipopt is loaded (see pyomo_ancf.solver.mumps_controls)
+mumps_controls.interposer()
+
 cyipopt, cyipopt_available = attempt_import("cyipopt")
 
 INSTALL_HINT = (

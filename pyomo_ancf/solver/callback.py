@@ -10,6 +10,7 @@ import time
 from dataclasses import dataclass
 
 from pyomo_ancf.solver.availability import check_cyipopt, cyipopt
+from pyomo_ancf.solver.mumps_controls import MumpsWatch, split_controls
 from pyomo_ancf.solver.options import IpoptOptions
 from pyomo_ancf.solver.report import IterationProgress, SolveReport, status_word
 
@@ -167,16 +168,19 @@ class CallbackNLP:
                 return progress(iter_count, obj_value, inf_pr, inf_du, mu)
 
         nlp = cyipopt.Problem(n=nz, m=nc, problem_obj=_Problem(), lb=z_lower, ub=z_upper, cl=c_lower, cu=c_upper)
-        for key, value in options.as_ipopt().items():
+        to_ipopt, controls = split_controls(options.as_ipopt())
+        for key, value in to_ipopt.items():
             nlp.add_option(key, value)
         scaling = self._user_scaling(z0, nz, nc)
         if scaling is not None:
             obj_s, x_s, g_s = scaling
             nlp.set_problem_scaling(obj_scaling=obj_s, x_scaling=x_s, g_scaling=g_s if nc else None)
             nlp.add_option("nlp_scaling_method", "user-scaling")
+        watch = MumpsWatch(controls)
         t0 = time.perf_counter()
         z, info = nlp.solve(z0)
         seconds = time.perf_counter() - t0
+        mumps = watch.read()
         msg = info["status_msg"]
         if isinstance(msg, bytes):
             msg = msg.decode(errors="replace")
@@ -193,6 +197,7 @@ class CallbackNLP:
             constraint_violation=viol,
             n_variables=nz,
             n_constraints=nc,
+            mumps=mumps,
         )
         return z, report, counts, np.asarray(info["mult_g"], dtype=float)
 

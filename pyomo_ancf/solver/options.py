@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pyomo_ancf.solver.availability import cyipopt, cyipopt_available
+from pyomo_ancf.solver.mumps_controls import CONTROL_PREFIX, check_control
 
 _ALLOWED_LINEAR_SOLVERS = ("mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso")
 
@@ -41,6 +42,9 @@ def _check_ipopt_option(key, value):
     """
     if not isinstance(key, str) or not key:
         raise ValueError(f"IpoptOptions.extra: option names must be non-empty strings, got {key!r}")
+    if key.startswith(CONTROL_PREFIX):  # a MUMPS control Ipopt does not know (mumps_controls)
+        check_control(key, value)
+        return
     if not (isinstance(value, str) or _is_number(value)):
         raise ValueError(
             f"IpoptOptions.extra[{key!r}]: Ipopt options take a string or a number, got {value!r} "
@@ -128,6 +132,8 @@ class IpoptOptions:
         Any further Ipopt option, passed as is.  Names and values are checked
         against Ipopt's own option list when the options are created (an unknown
         name, a wrong type or an invalid setting is a ``ValueError`` naming it).
+        ``mumps_icntl_<k>`` entries are MUMPS controls that Ipopt does not expose, set by
+        the package itself (:mod:`~pyomo_ancf.solver.mumps_controls`).
 
     Every field is validated on construction (``ValueError`` naming the field and
     the value), before any model is built.

@@ -7,6 +7,7 @@ import time
 import numpy as np
 
 from pyomo_ancf.solver.availability import check_pynumero, mumps_blas
+from pyomo_ancf.solver.mumps_controls import MumpsWatch, split_controls
 from pyomo_ancf.solver.nlp_interface import NLPInterface
 from pyomo_ancf.solver.options import IpoptOptions
 from pyomo_ancf.solver.report import IterationProgress, Multipliers, SolveReport, status_word
@@ -191,11 +192,14 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
     scaling_source = _user_scaling(model, nlp, problem, options)
     if scaling_source is not None:
         ipopt_options["nlp_scaling_method"] = "user-scaling"
-    for key, value in ipopt_options.items():
+    to_ipopt, controls = split_controls(ipopt_options)
+    for key, value in to_ipopt.items():
         problem.add_option(key, value)
+    watch = MumpsWatch(controls)
     t1 = time.perf_counter()
     x, info = problem.solve(problem.x_init(), **start_duals)
     solve_seconds = time.perf_counter() - t1
+    mumps = watch.read()
     nlp.set_primals(x)
     nlp.set_duals(info["mult_g"])
     nlp.load_state_into_pyomo(bound_multipliers=(info["mult_x_L"], info["mult_x_U"]))
@@ -232,5 +236,6 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         multipliers=Multipliers(np.array(info["mult_g"], dtype=float), np.array(info["mult_x_L"], dtype=float),
                                 np.array(info["mult_x_U"], dtype=float)),
         blas=mumps_blas(),
+        mumps=mumps,
     )
 

@@ -84,6 +84,9 @@ class SolveReport:
     #: the BLAS MUMPS factored with (:func:`~pyomo_ancf.solver.availability.mumps_blas`): iteration
     #: counts of fragile solves and the time per iteration depend on it
     blas: str | None = None
+    #: what MUMPS reported over the solve, and whether the requested MUMPS controls were applied
+    #: (:meth:`~pyomo_ancf.solver.mumps_controls.MumpsStatistics.read`; ``None`` without the interposer)
+    mumps: dict | None = None
 
 
 class IterationProgress:

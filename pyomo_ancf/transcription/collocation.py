@@ -434,6 +434,8 @@ class CollocationModel:
         sol.info["nlp_reused"] = report.reused_interface and not written
         sol.info["nlp_scaling"] = report.nlp_scaling
         sol.info["mumps_blas"] = report.blas
+        if report.mumps is not None:
+            sol.info["mumps"] = dict(report.mumps)
         if mapped is not None:
             sol.info["multipliers_from_nfe"] = mapped.from_nfe
             sol.info["multipliers_unmatched"] = mapped.unmatched
