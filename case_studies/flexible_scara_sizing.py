@@ -186,7 +186,7 @@ def main(argv=None) -> int:
         "--collocation-ordering",
         choices=("library", "pord", "qamd"),
         default="library",
-        help="MUMPS ordering of the collocation solve: the library's choice (default; METIS from 15,000 unknowns "
+        help="MUMPS ordering of the collocation solve: the library's choice (default; SCOTCH from 15,000 unknowns "
         "with 4 or more elements per arm, else PORD), or PORD / QAMD",
     )
     ap.add_argument(

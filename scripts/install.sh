@@ -46,3 +46,6 @@ if ! "$VENV/bin/python" -c 'from pyomo.contrib.pynumero.asl import AmplInterface
 fi
 "$VENV/bin/python" -c 'from pyomo_ancf.solver import check_pynumero; check_pynumero()'
 "$VENV/bin/python" -c 'from pyomo_ancf.solver.availability import mumps_blas; print("[install] MUMPS multiplies with the", mumps_blas(), "BLAS")'
+# pyomo_ancf compiles its MUMPS interposer (MUMPS controls Ipopt does not expose, MUMPS' statistics)
+# from MUMPS' header on first import; say whether it is in use
+"$VENV/bin/python" -c 'from pyomo_ancf.solver import mumps_controls as m; print("[install] MUMPS controls:", "in use" if m.interposer() else m.unavailable_reason())'

@@ -94,7 +94,7 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
         ----------
         n_variables : int, optional
             Unknowns of the NLP (``solve_pyomo`` passes them); very large NLPs, and large ones
-            of finely meshed bodies (``FLEXIBLE_FINE_ELEMENTS``), get the METIS ordering
+            of finely meshed bodies (``FLEXIBLE_FINE_ELEMENTS``), get the SCOTCH ordering
             (``FLEXIBLE_MULTIBODY_HUGE``).
         n_points : int, optional
             Time points of the collocation (``add_to_pyomo`` records them); long meshes get
