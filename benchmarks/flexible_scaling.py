@@ -135,7 +135,8 @@ def main(argv=None):
     ap.add_argument("--mumps-pivtol", type=float, default=None,
                     help="with --mumps-scaling: this MUMPS pivot tolerance instead of the library's")
     ap.add_argument("--mumps-ordering", type=int, default=None, metavar="ICNTL7",
-                    help="MUMPS ordering instead of the library's (0 AMD, 2 AMF, 3 SCOTCH, 4 PORD, 6 QAMD; Debian's MUMPS has no METIS)")
+                    help="MUMPS ordering instead of the library's "
+                         "(0 AMD, 2 AMF, 3 SCOTCH, 4 PORD, 6 QAMD; Debian's MUMPS has no METIS)")
     args = ap.parse_args(argv)
     print(f"MUMPS multiplies with the {mumps_blas()} BLAS (pyomo_ancf.solver.mumps_blas)")
     order = {} if args.mumps_ordering is None else {"mumps_pivot_order": args.mumps_ordering}

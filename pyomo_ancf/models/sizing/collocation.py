@@ -232,9 +232,9 @@ RESOLVED_PROXIMAL = ProximalPoint(eps=1.0, shrink=0.3, eps_min=0.03, tol=1e-2, m
 
 #: Ipopt options of that step: a monotone barrier from ``mu = 1e-3`` (a warm start near a solution).
 #: The ordering is the library's (``FlexibleMultibodySystem.ipopt_settings``: SCOTCH for 4 elements per
-#: arm from 15,000 unknowns; measured as "METIS", which Debian's MUMPS replaced by SCOTCH); two iterations on 4 elements per arm (``nfe = 100``, compact form, 26,642
-#: unknowns), CPU seconds: PORD 196 with the NL file, AMD 40, AMF 74, QAMD 44, METIS 22, the iterates
-#: the same with PORD and METIS.
+#: arm from 15,000 unknowns; measured as "METIS", which Debian's MUMPS replaced by SCOTCH); two
+#: iterations on 4 elements per arm (``nfe = 100``, compact form, 26,642 unknowns), CPU seconds: PORD
+#: 196 with the NL file, AMD 40, AMF 74, QAMD 44, METIS 22, the iterates the same with PORD and METIS.
 RESOLVED_IPOPT = {"mu_strategy": "monotone", "mu_init": 1e-3}
 
 
