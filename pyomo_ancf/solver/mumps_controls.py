@@ -16,7 +16,9 @@ calls bind to.  It sets the requested controls before every analysis, forwards t
 to the ``dmumps_c`` that the calling library itself depends on (its own MUMPS, found
 with ``dladdr``/``dlopen``/``dlsym``, so another MUMPS in the process, such as a parallel
 one, still gets its own calls), and counts what MUMPS reports: factorizations, their
-time, the ordering actually used, delayed pivots, factor entries.
+time, the ordering actually used, delayed pivots, factor entries.  Controls and statistics
+belong to the process: two solves in concurrent threads of one process would share them
+(the study runner's Dask workers run one solve at a time, ``threads_per_worker=1``).
 
 The library is compiled on first use into the package's cache (``PYOMO_ANCF_CACHE``,
 verified against its manifest like the element libraries) from MUMPS' header
