@@ -34,7 +34,8 @@ FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0
 #: ``mumps_icntl_12 = 2`` (MUMPS' compressed ordering, which keeps the matched pairs of the KKT
 #: matrix together as 2x2 pivots; set by :mod:`pyomo_ancf.solver.mumps_controls`, Ipopt has no
 #: option for it): 8 elements per arm at nfe 192, the same iterates, delayed pivots 217,000 ->
-#: 103,000, factor entries 84 -> 65 million, a Newton factorization 9.6 -> 5.5 s.
+#: 103,000, factor entries 84 -> 65 million, a factorization 15.1 -> 8.8 s, an Ipopt iteration
+#: 24.5 -> 18.0 s (``benchmarks/mumps_controls.py``).
 FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.01, "mumps_icntl_12": 2})
 
 #: Time points from which a collocation counts as a long mesh (Radau ncp = 3: nfe 96 has

@@ -6,9 +6,11 @@ flexible bodies on long time meshes: ``ICNTL(12)``, the ordering strategy for sy
 indefinite matrices.  With ``ICNTL(12) = 2`` MUMPS orders the compressed graph in which
 the pairs of a maximum-weight matching (ICNTL(6)) are kept together, so that a KKT
 matrix's zero block meets its constraint columns as 2x2 pivots instead of being delayed.
-Flexible SCARA, 8 elements per arm, nfe 192, Ipopt's own matrices: the delayed pivots
-fall from 217,000 to 103,000 of 322,000 rows, the factor from 84 to 65 million entries and
-a factorization from 9.6 s to 5.5 s, with the same iterates (``docs/flexible_scara.md``).
+Flexible SCARA, 8 elements per arm, nfe 192, 4 Ipopt iterations from the same start
+(``benchmarks/mumps_controls.py``): the same iterates; in Ipopt's Newton matrices the delayed
+pivots fall from about 217,000 to 103,000 of 322,000 rows and the factor from 84 to 65 million
+entries; MUMPS' factorizations take 8.8 s instead of 15.1 s, an Ipopt iteration 18.0 s instead
+of 24.5 s (``docs/flexible_scara.md``).
 
 The controls reach MUMPS through a small library that defines MUMPS' C entry
 ``dmumps_c``: loaded into the global symbol scope before cyipopt, it is what Ipopt's
