@@ -15,6 +15,8 @@ Every name is importable from ``pyomo_ancf.solver``; the modules:
 * :mod:`~pyomo_ancf.solver.nlp_interface`: :class:`NLPInterface` (the hand-over, reused);
 * :mod:`~pyomo_ancf.solver.pyomo_solve`: :func:`solve_pyomo`, :func:`model_ipopt_settings`, :func:`model_nlp_scaling`;
 * :mod:`~pyomo_ancf.solver.scaling`: :class:`Equilibration`, :func:`equilibrate` (Ipopt's user scaling);
+* :mod:`~pyomo_ancf.solver.mumps_controls`: MUMPS controls Ipopt does not expose (``mumps_icntl_12``) and
+  MUMPS' statistics of every solve (``SolveReport.mumps``);
 * :mod:`~pyomo_ancf.solver.callback`: :class:`CallbackNLP`, :class:`NLPCounts`, :func:`solve_nlp` (shooting);
 * :mod:`~pyomo_ancf.solver.slsqp`: :class:`SLSQP` (SciPy's dense SQP for small shooting NLPs, passed as
   ``options=`` instead of :class:`IpoptOptions`), :func:`kkt_residual`;
