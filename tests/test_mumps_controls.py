@@ -73,3 +73,18 @@ print(mumps_controls.interposer(), sol.status, sol.info["mumps"])
 def test_the_interposer_can_be_turned_off():
     code = "from pyomo_ancf.solver import mumps_controls as m; print(m.interposer(), '|', m.unavailable_reason())"
     assert fresh(code, PYOMO_ANCF_NO_MUMPS_CONTROLS="1") == "None | PYOMO_ANCF_NO_MUMPS_CONTROLS is set"
+
+
+def test_a_damaged_cached_interposer_is_rebuilt(tmp_path):
+    code = "from pyomo_ancf.solver import mumps_controls as m; s = m.interposer(); print(s and s.path, m.unavailable_reason())"
+    first = fresh(code, PYOMO_ANCF_CACHE=str(tmp_path))
+    if first.startswith("None"):
+        assert not CI, first  # make install brings the compiler and MUMPS' header
+        pytest.skip(first)
+    path = first.split()[0]
+    with open(path, "r+b") as fh:  # cut short, as by a killed writer: loading it would be a Bus error
+        fh.truncate(100)
+    again = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYOMO_ANCF_CACHE": str(tmp_path)},
+                           capture_output=True, text=True, check=True)
+    assert again.stdout.split() == [path, "None"]
+    assert "damaged" in again.stderr.lower() or "rebuil" in again.stderr.lower(), again.stderr

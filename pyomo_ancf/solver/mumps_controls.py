@@ -40,6 +40,7 @@ matrix format).
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import logging
 import os
 import sys
@@ -288,12 +289,17 @@ def _load():
     cflags = ("-O2", "-shared", "-fPIC", f"-I{include}")
     libs = ("-ldl",)
     try:
-        path = _ccompile._library_path(_SOURCE, compiler, prefix="mumps_controls", cflags=cflags, libs=libs)
+        # the library reads MUMPS' structure by this header's layout: a new MUMPS (another
+        # Debian release) must get a new library, so the header's bytes are part of its key
+        with open(os.path.join(include, "dmumps_c.h"), "rb") as fh:
+            header = hashlib.sha256(fh.read()).hexdigest()
+        source = f"{_SOURCE}/* dmumps_c.h sha256 {header} */\n"
+        path = _ccompile._library_path(source, compiler, prefix="mumps_controls", cflags=cflags, libs=libs)
         usable, reason = _ccompile._usable_library(path)
         if not usable:
             if reason not in (None, "no manifest"):
                 _cache.warn_damaged(path, reason)
-            _ccompile._build(_SOURCE, compiler, path, cflags=cflags, libs=libs)
+            _ccompile._build(source, compiler, path, cflags=cflags, libs=libs)
         lib = ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
     except Exception as exc:  # a performance aid only: the solves run without it, and say so
         return None, f"building or loading it failed: {exc}"
