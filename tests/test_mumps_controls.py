@@ -76,7 +76,8 @@ def test_the_interposer_can_be_turned_off():
 
 
 def test_a_damaged_cached_interposer_is_rebuilt(tmp_path):
-    code = "from pyomo_ancf.solver import mumps_controls as m; s = m.interposer(); print(s and s.path, m.unavailable_reason())"
+    code = ("from pyomo_ancf.solver import mumps_controls as m; s = m.interposer(); "
+            "print(s and s.path, m.unavailable_reason())")
     first = fresh(code, PYOMO_ANCF_CACHE=str(tmp_path))
     if first.startswith("None"):
         assert not CI, first  # make install brings the compiler and MUMPS' header
