@@ -35,8 +35,12 @@ FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0
 #: matrix together as 2x2 pivots; set by :mod:`pyomo_ancf.solver.mumps_controls`, Ipopt has no
 #: option for it): 8 elements per arm at nfe 192, the same iterates, delayed pivots 217,000 ->
 #: 103,000, factor entries 84 -> 65 million, a factorization 15.1 -> 8.8 s, an Ipopt iteration
-#: 24.5 -> 18.0 s (``benchmarks/mumps_controls.py``).
-FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.01, "mumps_icntl_12": 2})
+#: 24.5 -> 18.0 s (``benchmarks/mumps_controls.py``).  With the compressed ordering the pivot
+#: tolerance goes down to 0.001 (Ipopt raises it towards ``mumps_pivtolmax`` when a solve is not
+#: accurate enough): at nfe 192 a factorization 8.8 -> 5.5 s with the same iterates; the whole
+#: eight-element count of the case study 1,239 -> 977 s, the same tf on every mesh, nfe 384
+#: 37 -> 8 s per factorization (``docs/flexible_scara.md``).
+FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.001, "mumps_icntl_12": 2})
 
 #: Time points from which a collocation counts as a long mesh (Radau ncp = 3: nfe 96 has
 #: 289 points and factors well with the automatic scaling, nfe 192 with 577 does not).
