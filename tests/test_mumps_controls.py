@@ -67,7 +67,7 @@ print(mumps_controls.interposer(), sol.status, sol.info["mumps"])
 """
     out = fresh(code)
     assert out.startswith("None optimal {'controls': {'ICNTL(12)': 2}, 'controls_applied': False")
-    assert "cyipopt was imported before pyomo_ancf" in out
+    assert "cyipopt was imported before pyomo_ancf needed it" in out
 
 
 def test_the_interposer_can_be_turned_off():

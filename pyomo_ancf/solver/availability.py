@@ -13,11 +13,17 @@ from pyomo.common.dependencies import attempt_import
 
 from pyomo_ancf.solver import mumps_controls
 
-# before anything imports cyipopt: Ipopt's calls into MUMPS bind to the interposer only if it
-# is in the global symbol scope when Ipopt is loaded (see pyomo_ancf.solver.mumps_controls)
-mumps_controls.interposer()
 
-cyipopt, cyipopt_available = attempt_import("cyipopt")
+def _import_cyipopt():
+    # the MUMPS interposer first: Ipopt's calls into MUMPS bind to it only if it is in the
+    # global symbol scope when Ipopt is loaded (see pyomo_ancf.solver.mumps_controls)
+    mumps_controls.interposer()
+    import cyipopt
+
+    return cyipopt
+
+
+cyipopt, cyipopt_available = attempt_import("cyipopt", importer=_import_cyipopt)
 
 INSTALL_HINT = (
     "run `make install` in the pyomo_ancf checkout, or by hand: "

@@ -25,7 +25,9 @@ belong to the process: two solves in concurrent threads of one process would sha
 The library is compiled on first use into the package's cache (``PYOMO_ANCF_CACHE``,
 verified against its manifest like the element libraries) from MUMPS' header
 (``dmumps_c.h``, Debian's ``libmumps-headers-dev``, which ``make install`` brings).  It
-is skipped, with one log line, when cyipopt was imported before ``pyomo_ancf``, when no C
+is loaded when ``pyomo_ancf`` first imports cyipopt (:mod:`~pyomo_ancf.solver.availability`
+imports it through :func:`interposer`), and skipped, with one log line, when cyipopt had been
+imported before that (by the user, say), when no C
 compiler or header is found, or when ``PYOMO_ANCF_NO_MUMPS_CONTROLS=1``; a solve whose
 options ask for a control then runs without it and its report says so
 (``SolveReport.mumps["controls_applied"]``).
@@ -256,7 +258,8 @@ def interposer() -> MumpsStatistics | None:
     """The loaded interposer, or None (with the reason in :func:`unavailable_reason`, logged once).
 
     Compiles and loads it on the first call; it must come before cyipopt is imported
-    (``pyomo_ancf.solver`` calls it on import), otherwise Ipopt is already bound to MUMPS.
+    (``pyomo_ancf.solver.availability`` imports cyipopt after it), otherwise Ipopt is already
+    bound to MUMPS.
     """
     if "result" not in _STATE:
         result, reason = _load()
@@ -277,7 +280,7 @@ def _load():
     if not sys.platform.startswith("linux"):
         return None, f"only on Linux (this is {sys.platform})"
     if "cyipopt" in sys.modules:
-        return None, "cyipopt was imported before pyomo_ancf, so Ipopt is already bound to MUMPS"
+        return None, "cyipopt was imported before pyomo_ancf needed it, so Ipopt is already bound to MUMPS"
     from pyomo_ancf.ancf import _cache, _ccompile
 
     compiler = _ccompile.find_compiler()
