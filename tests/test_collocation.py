@@ -395,8 +395,15 @@ def test_flexible_settings_are_pord_below_the_huge_size_unless_finely_meshed_and
     assert "mumps_scaling" not in system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS - 1)
     long = system.ipopt_settings(n_points=FLEXIBLE_LONG_MESH_POINTS)
     assert long == {**FLEXIBLE_MULTIBODY, **FLEXIBLE_MULTIBODY_LARGE} and long["mumps_scaling"] == 8
-    assert long["mumps_pivtol"] == 0.001 and long["mumps_pivot_order"] == 4
-    assert long["mumps_icntl_12"] == 2  # MUMPS' compressed ordering, set by pyomo_ancf (mumps_controls)
+    assert long["mumps_pivtol"] == 0.01 and long["mumps_pivot_order"] == 4
+    # ordered with SCOTCH, a long mesh gets MUMPS' compressed ordering (set by mumps_controls) and a
+    # lower pivot tolerance; with PORD it does not (it made PORD slower)
+    fine_long = fine.ipopt_settings(FLEXIBLE_FINE_NLP_VARIABLES, n_points=FLEXIBLE_LONG_MESH_POINTS)
+    assert fine_long["mumps_pivot_order"] == 3 and fine_long["mumps_icntl_12"] == 2
+    assert fine_long["mumps_pivtol"] == 0.001 and fine_long["mumps_scaling"] == 8
+    huge_long = system.ipopt_settings(FLEXIBLE_HUGE_NLP_VARIABLES, n_points=FLEXIBLE_LONG_MESH_POINTS)
+    assert huge_long["mumps_icntl_12"] == 2 and huge_long["mumps_pivot_order"] == 3
+    assert "mumps_icntl_12" not in fine.ipopt_settings(FLEXIBLE_FINE_NLP_VARIABLES)  # short mesh
 
     import pyomo.environ as pyo
 
@@ -440,7 +447,7 @@ def test_a_long_time_mesh_hands_the_iterative_scaling_to_ipopt():
     pb = time_optimal_problem(flexible_scara(elements_per_arm=1))
     cm = Collocation(nfe=FLEXIBLE_LONG_MESH_POINTS, ncp=1).transcribe(pb)  # 401 time points
     got = model_ipopt_settings(cm.model)
-    assert got["mumps_scaling"] == 8 and got["mumps_pivot_order"] == 4 and got["mumps_pivtol"] == 0.001
+    assert got["mumps_scaling"] == 8 and got["mumps_pivot_order"] == 4 and got["mumps_pivtol"] == 0.01
 
 
 def _same_discrete_optimum(reference, other):

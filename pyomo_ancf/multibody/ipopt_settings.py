@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from types import MappingProxyType
 
-__all__ = ["FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS", "FLEXIBLE_WARM_START",
+__all__ = ["FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_MULTIBODY_COMPRESSED",
+           "FLEXIBLE_LONG_MESH_POINTS", "FLEXIBLE_WARM_START",
            "FLEXIBLE_MULTIBODY_HUGE", "FLEXIBLE_HUGE_NLP_VARIABLES", "FLEXIBLE_FINE_ELEMENTS",
            "FLEXIBLE_FINE_NLP_VARIABLES", "flexible_ipopt_settings"]
 
@@ -31,16 +32,20 @@ FLEXIBLE_MULTIBODY = MappingProxyType({"mumps_pivtol": 0.1, "mumps_pivtolmax": 0
 #: 397 s of 1,383 s CPU): starting them at zero (``constr_mult_init_max = 0``) saved 10 % CPU
 #: with 4 elements at nfe 192 (18 iterations instead of 17) but took 2 elements at nfe 384
 #: from 18 iterations (109 s) to 55 (366 s).
-#: ``mumps_icntl_12 = 2`` (MUMPS' compressed ordering, which keeps the matched pairs of the KKT
-#: matrix together as 2x2 pivots; set by :mod:`pyomo_ancf.solver.mumps_controls`, Ipopt has no
-#: option for it): 8 elements per arm at nfe 192, the same iterates, delayed pivots 217,000 ->
-#: 103,000, factor entries 84 -> 65 million, a factorization 15.1 -> 8.8 s, an Ipopt iteration
-#: 24.5 -> 18.0 s (``benchmarks/mumps_controls.py``).  With the compressed ordering the pivot
-#: tolerance goes down to 0.001 (Ipopt raises it towards ``mumps_pivtolmax`` when a solve is not
-#: accurate enough): at nfe 192 a factorization 8.8 -> 5.5 s with the same iterates; the whole
-#: eight-element count of the case study 1,239 -> 977 s, the same tf on every mesh, nfe 384
-#: 37 -> 8 s per factorization (``docs/flexible_scara.md``).
-FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.001, "mumps_icntl_12": 2})
+FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol": 0.01})
+
+#: Added on long time meshes ordered with SCOTCH (:data:`FLEXIBLE_MULTIBODY_HUGE`):
+#: ``mumps_icntl_12 = 2``, MUMPS' compressed ordering, which keeps the matched pairs of the KKT
+#: matrix together as 2x2 pivots (set by :mod:`pyomo_ancf.solver.mumps_controls`; Ipopt has no
+#: option for it), and with it the pivot tolerance 0.001 (Ipopt raises it towards
+#: ``mumps_pivtolmax`` when a factorization is not accurate enough).  8 elements per arm at
+#: nfe 192, the same 4 Ipopt iterations (``benchmarks/mumps_controls.py``): a factorization
+#: 15.1 s -> 8.8 s with the compressed ordering -> 5.5 s with the lower tolerance; the whole
+#: eight-element count of the case study 1,239 s -> 977 s with the lower tolerance (2,195 s in
+#: the session before, on a slower machine), the same tf on every mesh.  Not with PORD: one
+#: element per arm at nfe 384 took 29 s for 3 iterations with MUMPS' default, several times
+#: longer with the compressed ordering (``docs/flexible_scara.md``).
+FLEXIBLE_MULTIBODY_COMPRESSED = MappingProxyType({"mumps_icntl_12": 2, "mumps_pivtol": 0.001})
 
 #: Time points from which a collocation counts as a long mesh (Radau ncp = 3: nfe 96 has
 #: 289 points and factors well with the automatic scaling, nfe 192 with 577 does not).
@@ -84,10 +89,13 @@ def flexible_ipopt_settings(n_points: int | None = None, n_variables: int | None
     """The options for an ANCF collocation with ``n_points`` time points, ``n_variables``
     unknowns and at most ``elements_per_body`` elements on one body (``None``: unknown, small)."""
     settings = dict(FLEXIBLE_MULTIBODY)
-    if n_points is not None and n_points >= FLEXIBLE_LONG_MESH_POINTS:
+    long = n_points is not None and n_points >= FLEXIBLE_LONG_MESH_POINTS
+    if long:
         settings.update(FLEXIBLE_MULTIBODY_LARGE)
     fine = (elements_per_body is not None and elements_per_body >= FLEXIBLE_FINE_ELEMENTS
             and n_variables is not None and n_variables >= FLEXIBLE_FINE_NLP_VARIABLES)
     if fine or (n_variables is not None and n_variables >= FLEXIBLE_HUGE_NLP_VARIABLES):
         settings.update(FLEXIBLE_MULTIBODY_HUGE)
+        if long:
+            settings.update(FLEXIBLE_MULTIBODY_COMPRESSED)
     return settings
