@@ -43,8 +43,8 @@ FLEXIBLE_MULTIBODY_LARGE = MappingProxyType({"mumps_scaling": 8, "mumps_pivtol":
 #: 15.1 s -> 8.8 s with the compressed ordering -> 5.5 s with the lower tolerance; the whole
 #: eight-element count of the case study 1,239 s -> 977 s with the lower tolerance (2,195 s in
 #: the session before, on a slower machine), the same tf on every mesh.  Not with PORD: one
-#: element per arm at nfe 384 took 29 s for 3 iterations with MUMPS' default, several times
-#: longer with the compressed ordering (``docs/flexible_scara.md``).
+#: element per arm at nfe 384 took 29 s for 3 iterations with MUMPS' default and had not
+#: finished them after 330 s with the compressed ordering (``docs/flexible_scara.md``).
 FLEXIBLE_MULTIBODY_COMPRESSED = MappingProxyType({"mumps_icntl_12": 2, "mumps_pivtol": 0.001})
 
 #: Time points from which a collocation counts as a long mesh (Radau ncp = 3: nfe 96 has
