@@ -178,9 +178,11 @@ class CallbackNLP:
             nlp.add_option("nlp_scaling_method", "user-scaling")
         watch = MumpsWatch(controls)
         t0 = time.perf_counter()
-        z, info = nlp.solve(z0)
+        try:
+            z, info = nlp.solve(z0)
+        finally:  # the controls are cleared even when a callback raised
+            mumps = watch.read()
         seconds = time.perf_counter() - t0
-        mumps = watch.read()
         msg = info["status_msg"]
         if isinstance(msg, bytes):
             msg = msg.decode(errors="replace")

@@ -197,9 +197,11 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         problem.add_option(key, value)
     watch = MumpsWatch(controls)
     t1 = time.perf_counter()
-    x, info = problem.solve(problem.x_init(), **start_duals)
+    try:
+        x, info = problem.solve(problem.x_init(), **start_duals)
+    finally:  # the controls are cleared even when a callback raised
+        mumps = watch.read()
     solve_seconds = time.perf_counter() - t1
-    mumps = watch.read()
     nlp.set_primals(x)
     nlp.set_duals(info["mult_g"])
     nlp.load_state_into_pyomo(bound_multipliers=(info["mult_x_L"], info["mult_x_U"]))
