@@ -192,10 +192,14 @@ class MumpsStatistics:
         lib.pyomo_ancf_mumps_read.argtypes = [ctypes.POINTER(_Stats), ctypes.c_int]
         lib.pyomo_ancf_mumps_read.restype = None
 
-    def begin(self, controls: dict):
-        """Set ``controls`` ({ICNTL index: value}) for the next analyses; clear the others and the statistics."""
+    def set_controls(self, controls: dict):
+        """Set ``controls`` ({ICNTL index: value}) for the next analyses; clear the others."""
         for k in CONTROLS:
             self._lib.pyomo_ancf_mumps_set_control(k, int(controls.get(k, 0)), int(k in controls))
+
+    def begin(self, controls: dict):
+        """Set ``controls`` for the next analyses and clear the statistics."""
+        self.set_controls(controls)
         self.read(reset=True)
 
     def read(self, reset: bool = False) -> dict:
@@ -244,8 +248,8 @@ class MumpsWatch:
             if not self.controls:
                 return None
             return {"controls": self._named(), "controls_applied": False, "unavailable": unavailable_reason()}
-        out = self._stats.read()
-        self._stats.begin({})  # later MUMPS users in this process get MUMPS' defaults again
+        out = self._stats.read(reset=True)
+        self._stats.set_controls({})  # later MUMPS users in this process get MUMPS' defaults again
         out["controls"] = self._named()
         out["controls_applied"] = bool(out["controls_applied"] and self.controls)
         return out
