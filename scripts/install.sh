@@ -6,6 +6,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
 PY=${PYTHON:-python3}
+# the versions the suite passed with (README, "Versions"); CONSTRAINTS= (empty) installs the newest
+CONSTRAINTS=${CONSTRAINTS-constraints.txt}
 
 need=()
 # MUMPS multiplies its frontal matrices with whatever libblas.so.3 Debian's alternatives
@@ -28,11 +30,15 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
 stamp="$VENV/.pyomo_ancf-installed"
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-  echo "[install] pip install -e .[test]"
+pin=()
+[ -n "$CONSTRAINTS" ] && pin=(-c "$CONSTRAINTS")
+# a change of the constraints (or of what they point at) installs again
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ "$(cat "$stamp")" != "${CONSTRAINTS:-newest}" ] \
+   || { [ -n "$CONSTRAINTS" ] && [ "$CONSTRAINTS" -nt "$stamp" ]; }; then
+  echo "[install] pip install -e .[test] ${pin[*]}"
   "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null
-  "$VENV/bin/python" -m pip install -q -e '.[test]'
-  touch "$stamp"
+  "$VENV/bin/python" -m pip install -q "${pin[@]}" -e '.[test]'
+  echo "${CONSTRAINTS:-newest}" > "$stamp"
 fi
 
 if ! "$VENV/bin/python" -c 'from pyomo.contrib.pynumero.asl import AmplInterface; import sys; sys.exit(0 if AmplInterface.available() else 1)' >/dev/null 2>&1; then

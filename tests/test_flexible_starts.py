@@ -78,7 +78,7 @@ def test_refinement_refuses_another_robot():
 def test_rigid_motion_is_an_undeformed_rest_to_rest_turn_with_the_rigid_body_torque(n):
     system, tf, turn = link(n), 1.5, 1.0
     tau = np.linspace(0.0, 1.0, 41)
-    sol = RigidMotion(final=[turn], tf=tf).solution(system, tau, tf)
+    sol = RigidMotion(final=[turn], tf=tf, step="cubic", deformation="none").solution(system, tau, tf)
     np.testing.assert_allclose(sol.states[0], system.x0, atol=1e-12)
     np.testing.assert_allclose(
         sol.states[-1, : system.n_coordinates], link(n, turn).x0[: system.n_coordinates], atol=1e-12
@@ -94,6 +94,54 @@ def test_rigid_motion_is_an_undeformed_rest_to_rest_turn_with_the_rigid_body_tor
     omega = turn * (6 * tau - 6 * tau**2) / tf
     alpha = turn * (6 - 12 * tau) / tf**2
     np.testing.assert_allclose(sol.controls[:, 0], J * alpha + DAMPING * omega, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("n", [1, 4])
+def test_quasi_static_rigid_motion_balances_the_equations_of_motion_and_bends_like_a_linear_beam(n):
+    """The deformed start satisfies ``M a = Q(q, v, u)`` at every instant with the rigid
+    motion's accelerations, keeps the rigid angle, and bends in proportion to 1 / EI."""
+    tf, turn = 1.5, 1.0
+    tau = np.linspace(0.0, 1.0, 201)
+
+    def deflection(EI):
+        mb = MultibodyModel(gravity=None)
+        mb.add_body("arm", BEAM, LENGTH, n, (0.0, 0.0), 0.0, rhoA=RHO_A, EA=300.0, EI=EI)
+        mb.ground_joint("arm", 0, damping=DAMPING)
+        mb.motor("u", "arm")
+        mb.point_mass("arm", -1, TIP)
+        system = mb.assemble()
+        rigid = RigidMotion(final=[turn], tf=tf, deformation="none").solution(system, tau, tf)
+        bent = RigidMotion(final=[turn], tf=tf).solution(system, tau, tf)
+        nq = system.n_coordinates
+        # the accelerations of the rigid motion, by differences of its velocities (interior points)
+        a = np.gradient(rigid.states[:, nq:], rigid.t, axis=0, edge_order=2)
+        out = system.generalized_forces(bent.states, bent.controls)
+        M = system.generalized_mass_matrix()
+        residual = np.einsum("ij,nj->ni", M, a) - out["Q"]
+        assert np.abs(residual[2:-2]).max() < 1e-3 * np.abs(out["Q"]).max()
+        # the same velocities, the tip further behind the rigid line the harder it is accelerated
+        np.testing.assert_allclose(bent.states[:, nq:], rigid.states[:, nq:], atol=1e-14)
+        tip_b, tip_r = system.node_position(bent.states, "arm", -1), system.node_position(rigid.states, "arm", -1)
+        phi = turn * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)  # the quintic step
+        normal = np.column_stack([-np.sin(phi), np.cos(phi)])
+        return np.einsum("ni,ni->n", tip_b - tip_r, normal), bent.controls[:, 0], rigid.controls[:, 0]
+
+    d3, u3, r3 = deflection(3.0)
+    d6, _, _ = deflection(6.0)
+    assert np.abs(d3).max() > 1e-3
+    # linear elasticity: twice the stiffness, half the deflection (to the geometric nonlinearity)
+    big = np.abs(d3) > 0.2 * np.abs(d3).max()
+    np.testing.assert_allclose(d3[big] / d6[big], 2.0, rtol=0.05)
+    # accelerating (tau < 1/2) the tip lags behind the rigid line, braking it runs ahead; at rest
+    # and without acceleration at both ends of the quintic step the link is straight
+    assert d3[30] < 0 < d3[-31]
+    assert abs(d3[0]) < 1e-12 and abs(d3[-1]) < 1e-12
+    # the torque is the rigid body's, changed only by the deflection's effect on inertia
+    np.testing.assert_allclose(u3, r3, rtol=0.1, atol=0.05 * np.abs(r3).max())
+    with pytest.raises(ValueError, match="deformation='quasi_static' .* needs controls='inverse_dynamics'"):
+        RigidMotion(final=[turn], controls="zero")
+    with pytest.raises(ValueError, match="RigidMotion.deformation must be 'quasi_static' or 'none', got 'soft'"):
+        RigidMotion(final=[turn], deformation="soft")
 
 
 def test_rigid_configuration_of_the_scara_puts_the_tcp_where_the_angles_say():
@@ -151,8 +199,10 @@ def test_carried_solution_has_a_small_collocation_residual(require_ipopt):
             worst = max(worst, np.abs(Minv @ r).max(), kin)
         return worst
 
-    carried, rigid = max_residual(RefinedStart(sol2, s2)), max_residual(RigidMotion(final=[1.0]))
+    carried, rigid = max_residual(RefinedStart(sol2, s2)), max_residual(RigidMotion(final=[1.0], deformation="none"))
     assert carried < 0.2 * rigid, (carried, rigid)
+    # the rigid motion with its quasi-static deflection leaves less of the dynamics violated
+    assert max_residual(RigidMotion(final=[1.0])) < 0.5 * rigid
     # the coarse optimum's controls simulated on the finer link satisfy its dynamics up to the
     # difference between implicit Euler (0.5 ms) and the collocation (measured: 3.7e2 against
     # 3.0e3 for the carried states)

@@ -4,12 +4,13 @@ A collocation of a flexible robot converges from a start that is already close t
 a motion the robot can make.  Two kinds are offered, both usable wherever a
 transcription takes an initial guess:
 
-* :class:`RigidMotion` -- the undeformed bodies moved rigidly along a path of
-  absolute body angles (a smooth rest-to-rest step between two poses, or any
-  ``angles(tau)``), mapped onto the element coordinates of the system at hand
-  whatever its element count, with velocities from the chain rule and, by
-  default, the motor torques of the rigid motion (inverse dynamics projected
-  onto the rigid-body directions).
+* :class:`RigidMotion` -- the bodies moved rigidly along a path of absolute body
+  angles (a smooth rest-to-rest step between two poses, or any ``angles(tau)``),
+  mapped onto the element coordinates of the system at hand whatever its element
+  count, with velocities from the chain rule and, by default, the motor torques of
+  the rigid motion and the elastic deformation that balances them at each instant
+  (quasi-static); a free-final-time collocation from it first solves a fixed-time
+  warm-up (:class:`~pyomo_ancf.transcription.warm_up.FixedTimeWarmUp`).
 * :class:`RefinedStart` -- a solution of the same robot with fewer elements per
   body carried to more: an ANCF displacement field is defined along the whole
   body by the element shape functions, so a finer mesh takes its nodal values
@@ -31,6 +32,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from pyomo_ancf.multibody.system import FlexibleMultibodySystem
+from pyomo_ancf.transcription.warm_up import FixedTimeWarmUp
 
 
 class RobotMismatch(ValueError):
@@ -284,15 +286,81 @@ def smooth_step(tau):
     return 3 * tau**2 - 2 * tau**3, 6 * tau - 6 * tau**2, 6 - 12 * tau
 
 
+def quintic_step(tau):
+    """``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` and its first two derivatives.
+
+    Rest to rest with zero acceleration at both ends (the minimum-jerk step): a body
+    driven along it is not deflected at the start and the end.
+    """
+    tau = np.asarray(tau, dtype=float)
+    return (10 * tau**3 - 15 * tau**4 + 6 * tau**5, 30 * tau**2 - 60 * tau**3 + 30 * tau**4,
+            60 * tau - 180 * tau**2 + 120 * tau**3)
+
+
+_STEPS = {"cubic": smooth_step, "quintic": quintic_step}
+
+
+def quasi_static_deformation(system: FlexibleMultibodySystem, Q, V, A, G, U, tol=1e-10, max_newton=50):
+    """Coordinates and motor torques that balance a rigid motion at each instant.
+
+    At each of the ``N`` instants, Newton on ``(q, u)`` for ``M a = Q(q, v, u)`` (the
+    equations of motion with the rigid motion's accelerations ``a`` and velocities ``v``)
+    and ``G^T (q - q_rigid) = 0`` (the bodies keep their rigid-motion angles, to first
+    order): the elastic coordinates take the deflection under the motion's inertial and
+    motor forces, the torques those that drive it.  Least squares where bodies and
+    motors differ in number.
+
+    Parameters
+    ----------
+    Q, V, A : ndarray (N, nq)
+        Rigid coordinates [m, -], velocities and accelerations (per second, squared).
+    G : ndarray (N, nq, nb)
+        Rigid-body directions ``dq/dphi``.
+    U : ndarray (N, m)
+        Torques to start Newton from (the rigid motion's inverse dynamics).
+
+    Returns
+    -------
+    q : ndarray (N, nq)
+    u : ndarray (N, m)
+    """
+    M = system.generalized_mass_matrix()
+    N, nq = Q.shape
+    m, nb = U.shape[1], G.shape[2]
+    q, u = Q.copy(), U.copy()
+    scale = 1.0 + np.abs(np.hstack([Q, U])).max()
+    for _ in range(int(max_newton)):
+        out = system.generalized_forces(np.hstack([q, V]), u, jacobians=True)
+        F = np.concatenate([np.einsum("ij,nj->ni", M, A) - out["Q"], np.einsum("nqb,nq->nb", G, q - Q)], axis=1)
+        J = np.concatenate([
+            np.concatenate([-out["Q_q"], -out["Q_u"]], axis=2),
+            np.concatenate([G.transpose(0, 2, 1), np.zeros((N, nb, m))], axis=2),
+        ], axis=1)
+        if nb == m:
+            step = np.linalg.solve(J, -F[..., None])[..., 0]
+        else:
+            step = np.array([np.linalg.lstsq(J[r], -F[r], rcond=None)[0] for r in range(N)])
+        q += step[:, :nq]
+        u += step[:, nq:]
+        if np.all(np.isfinite(step)) and np.abs(step).max() <= tol * scale:
+            return q, u
+    worst = int(np.argmax(np.abs(step).max(axis=1))) if np.all(np.isfinite(step)) else 0
+    raise ValueError(
+        f"RigidMotion: the quasi-static deformation did not converge in {max_newton} Newton iterations (largest "
+        f"correction {np.abs(step).max():.3g} at instant {worst} of {N}); deformation='none' starts from the "
+        "undeformed bodies"
+    )
+
+
 @dataclass(frozen=True)
 class RigidMotion:
-    """Initial guess: the undeformed bodies moved rigidly, for any number of elements per body.
+    """Initial guess: the bodies moved rigidly, for any number of elements per body.
 
     Parameters
     ----------
     start, final : sequence or dict, optional
         Absolute body angles [rad] (one per body, or ``{body: angle}``) at ``tau = 0`` and
-        ``tau = 1``; the angles follow :func:`smooth_step` between them (rest to rest).
+        ``tau = 1``; the angles follow ``step`` between them (rest to rest).
         ``start`` defaults to the angles of the problem's ``x0`` when it is a rigid pose.
     path : callable, optional
         Instead of ``final``: ``path(tau) -> (n_bodies,)`` absolute angles for scalar
@@ -305,6 +373,26 @@ class RigidMotion:
         ``G = dq/dphi`` (``G^T B u = G^T (M a - Q)``, least squares when there are more
         bodies than motors).  A start whose controls match its accelerations leaves
         only the elastic part of the dynamics violated.
+    step : {'quintic', 'cubic'}
+        The rest-to-rest step from ``start`` to ``final``: :func:`quintic_step` (default;
+        zero acceleration at both ends, so the quasi-static deflection vanishes there, where the
+        start state is undeformed and the end conditions ask for the target) or
+        :func:`smooth_step` (cubic; largest acceleration at both ends).
+    deformation : {'quasi_static', 'none'}
+        ``'quasi_static'`` (default; needs ``controls='inverse_dynamics'``): at each instant
+        the bodies take the elastic deflection under the motion's inertial and motor forces,
+        and the torques are solved with it (:func:`quasi_static_deformation`), so the start
+        leaves only the rate of that deflection violated.  ``'none'``: undeformed bodies.
+        Measured on the one-element flexible SCARA (nfe 12, 5 s to the elbow-right pose): the
+        undeformed start violates the dynamics by 5.7 (the root slopes' rows), and Ipopt from it
+        stopped at 1,000 iterations; from the deformed one it converged to the same optimum.
+    warm_up : strategy or None
+        Run by a collocation of a free-final-time problem before its first solve (default
+        :class:`~pyomo_ancf.transcription.warm_up.FixedTimeWarmUp`: the motion's own ``tf``
+        held fixed, minimum control effort).  ``None``: solve the problem from the start
+        directly.  Measured on the same SCARA: without the warm-up, 1 start in 4 of those
+        perturbed by a relative 1e-6 stopped at 1,000 iterations; with it, every perturbed
+        start and OpenBLAS kernel converged in 29 + 32 iterations (``benchmarks/robustness.py``).
     """
 
     start: Any = None
@@ -312,6 +400,9 @@ class RigidMotion:
     path: Optional[Callable] = None
     tf: Optional[float] = None
     controls: str = "inverse_dynamics"
+    step: str = "quintic"
+    deformation: str = "quasi_static"
+    warm_up: Any = FixedTimeWarmUp()
 
     def __post_init__(self):
         if (self.final is None) == (self.path is None):
@@ -322,6 +413,19 @@ class RigidMotion:
             raise ValueError(f"RigidMotion.controls must be 'inverse_dynamics' or 'zero', got {self.controls!r}")
         if self.tf is not None and not (np.isfinite(self.tf) and self.tf > 0):
             raise ValueError(f"RigidMotion.tf must be a positive number [s], got {self.tf!r}")
+        if self.step not in _STEPS:
+            raise ValueError(f"RigidMotion.step must be one of {sorted(_STEPS)}, got {self.step!r}")
+        if self.deformation not in ("quasi_static", "none"):
+            raise ValueError(f"RigidMotion.deformation must be 'quasi_static' or 'none', got {self.deformation!r}")
+        if self.deformation == "quasi_static" and self.controls != "inverse_dynamics":
+            raise ValueError(
+                f"RigidMotion: deformation='quasi_static' solves for the torques that balance the motion, so it "
+                f"needs controls='inverse_dynamics' (got controls={self.controls!r}); give deformation='none' for "
+                "undeformed bodies with zero torques"
+            )
+        if self.warm_up is not None and not callable(getattr(self.warm_up, "solve", None)):
+            raise ValueError(f"RigidMotion.warm_up must be a warm-up strategy (e.g. FixedTimeWarmUp()) or None, "
+                             f"got {self.warm_up!r}")
 
     def _angle_path(self, system, x0):
         if self.path is not None:
@@ -333,11 +437,13 @@ class RigidMotion:
         a0 = _body_angles(system, start, "RigidMotion.start")
         a1 = _body_angles(system, self.final, "RigidMotion.final")
 
+        step = _STEPS[self.step]
+
         def angles(tau):
-            return a0 + smooth_step(tau)[0] * (a1 - a0)
+            return a0 + step(tau)[0] * (a1 - a0)
 
         def rates(tau):
-            s, ds, dds = smooth_step(tau)
+            s, ds, dds = step(tau)
             return ds * (a1 - a0), dds * (a1 - a0)
 
         return angles, rates
@@ -388,6 +494,8 @@ class RigidMotion:
                 G = G_all[r]
                 rhs = G.T @ (M @ A[r] - out["Q"][r])
                 U[r] = np.linalg.lstsq(G.T @ out["Q_u"][r], rhs, rcond=None)[0]
+            if self.deformation == "quasi_static":
+                Q, U = quasi_static_deformation(system, Q, V, A, G_all, U)
         return Solution(
             tau=tau,
             states=np.hstack([Q, V]),
@@ -398,7 +506,7 @@ class RigidMotion:
             xi=np.asarray(system.parameter_values, dtype=float),
             state_names=list(system.state_names),
             control_names=list(system.control_names),
-            method="rigid motion",
+            method="rigid motion" + (", quasi-static deformation" if self.deformation == "quasi_static" else ""),
         )
 
     def trajectory(self, problem, tau):

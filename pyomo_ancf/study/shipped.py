@@ -124,6 +124,11 @@ class PerturbedNodes:
     seed: int
     scale: float
 
+    @property
+    def warm_up(self):
+        """The base guess's warm-up (``RigidMotion.warm_up``), run before the first solve."""
+        return getattr(self.base, "warm_up", None)
+
     def trajectory(self, problem, tau):
         from pyomo_ancf.transcription.initial_guess import Guess, as_guess
 
@@ -195,11 +200,12 @@ def flexible_scara_start(elbow: str, bend: float = 0.0, tf_guess: float = 5.0, s
     scara = flexible_scara(elements_per_arm=int(elements_per_arm))
     problem = time_optimal_problem(scara, "spline", "penalty", int(k), float(tf_guess))
     final = _elbow(elbow)
+    # zero torques cannot balance a deformation: those starts keep the bodies undeformed
+    shape = {"controls": controls, "deformation": "quasi_static" if controls == "inverse_dynamics" else "none"}
     if bend:
-        guess = RigidMotion(path=bent_path((-math.pi / 4, 0.0), final, float(bend)), tf=float(tf_guess),
-                            controls=controls)
+        guess = RigidMotion(path=bent_path((-math.pi / 4, 0.0), final, float(bend)), tf=float(tf_guess), **shape)
     else:
-        guess = RigidMotion(final=final, tf=float(tf_guess), controls=controls)
+        guess = RigidMotion(final=final, tf=float(tf_guess), **shape)
     if perturb:
         guess = PerturbedNodes(guess, int(seed or 0), float(perturb))
     nfe = int(nfe)

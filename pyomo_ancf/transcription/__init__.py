@@ -6,12 +6,14 @@ from pyomo_ancf.transcription.initial_guess import (
     CollocationSimulation,
     ConstantGuess,
     LinearGuess,
+    Perturbed,
     SimulationGuess,
     WarmStart,
 )
 from pyomo_ancf.transcription.proximal import ProximalPoint
 from pyomo_ancf.transcription.refinement import MeshRefinement, refine_mesh
 from pyomo_ancf.transcription.shooting import Shooting
+from pyomo_ancf.transcription.warm_up import FixedTimeWarmUp
 
 __all__ = [
     "Collocation",
@@ -20,10 +22,12 @@ __all__ = [
     "CollocationSimulation",
     "ConstantGuess",
     "LinearGuess",
+    "Perturbed",
     "SimulationGuess",
     "WarmStart",
     "MeshRefinement",
     "ProximalPoint",
+    "FixedTimeWarmUp",
     "refine_mesh",
     "continuation",
 ]

@@ -148,6 +148,9 @@ class CollocationModel:
         self.problem = problem
         self.collocation = collocation
         guess = as_guess(initial_guess)
+        # a start may carry a warm-up (RigidMotion.warm_up): run before the first solve
+        warm_up = getattr(guess, "warm_up", None)
+        self._warm_up = warm_up if warm_up is not None and warm_up.applies_to(problem) else None
         t0 = _time.perf_counter()
         self._build()
         self._initialize(guess)
@@ -350,9 +353,17 @@ class CollocationModel:
         """Set every unknown of the model from ``initial_guess`` again (as :meth:`Collocation.transcribe` does).
 
         For a new start of the same model (a warm start from another solution, the next
-        point of a sweep): the next :meth:`solve` reuses the NLP interface.
+        point of a sweep): the next :meth:`solve` reuses the NLP interface.  A start that
+        carries a warm-up (``RigidMotion.warm_up``) has it run again before the next solve.
         """
-        self._initialize(as_guess(initial_guess))
+        guess = as_guess(initial_guess)
+        warm_up = getattr(guess, "warm_up", None)
+        self._warm_up = warm_up if warm_up is not None and warm_up.applies_to(self.problem) else None
+        self._initialize(guess)
+
+    def quadrature_weights(self) -> dict:
+        """``{tau: w}``: the weight of each active collocation point in ``int_0^1 g dtau ~ sum w g(tau)``."""
+        return dict(self._weights)
 
     # -- solving ---------------------------------------------------------------
     def solve(self, options: IpoptOptions | None = None, warm_start=False,
@@ -391,6 +402,20 @@ class CollocationModel:
             add_path_outputs(self)
         if self.form == "compact":
             keep_rows_of_used_derivatives(self.model)
+        warm_up, self._warm_up = getattr(self, "_warm_up", None), None
+        if warm_up is not None and warm_start is False:
+            # feasibility at fixed tf first (transcription/warm_up.py); then the problem from there
+            first = warm_up.solve(self, options)
+            stage = warm_up.record(first)
+            if not first.optimal:
+                first.message = (f"the {stage['stage']} (tf = {stage['tf']:g} s) ended {first.status} after "
+                                 f"{first.iterations} iterations: {first.message}")
+                first.info["warm_up"] = stage
+                first.info["stage"] = "warm-up"
+                return first
+            sol = self.solve(options)
+            sol.info["warm_up"] = stage
+            return sol
         # a model solved before keeps its NLP interface: unchanged structure, no new NL file
         multipliers, carry, mapped, mapping_seconds, written = None, None, None, 0.0, False
         interface = getattr(self, "_interface", None)

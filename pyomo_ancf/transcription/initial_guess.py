@@ -261,7 +261,10 @@ class CollocationSimulation:
                              f"ncp = {s}; give the transcription's ncp")
         starts, ends = tau[0:-1:s], tau[s::s]
         c = (tau[1:].reshape(-1, s) - starts[:, None]) / (ends - starts)[:, None]
-        if not np.allclose(c, c[0], rtol=0, atol=1e-9) or abs(c[0, -1] - 1.0) > 1e-9:
+        # Pyomo.DAE rounds its points to 6 decimals: on a fine mesh the relative positions
+        # of the points in an element differ by that rounding over the element's width
+        slack = 2e-6 / float(np.min(ends - starts))
+        if not np.allclose(c, c[0], rtol=0, atol=slack) or abs(c[0, -1] - 1.0) > 1e-9:
             raise ValueError(f"CollocationSimulation: the time points are not {s} collocation points per element "
                              f"ending at the element's end (ncp = {s}); give the transcription's ncp")
         return starts, ends - starts, c[0]
@@ -321,6 +324,49 @@ class WarmStart:
         nodes = _nodes_from_controls(problem, s.control_at)
         xi = s.xi if s.xi.size == problem.n_parameters else problem.xi.copy()
         return Guess(x, u, s.tf, np.asarray(xi, dtype=float), nodes)
+
+
+@dataclass(frozen=True)
+class Perturbed:
+    """Another start with every value scaled by ``1 + relative * N(0, 1)`` (a fixed ``seed``).
+
+    For checking that a solve does not depend on the rounding of its start: states,
+    controls, spline nodes, ``tf`` and design parameters are perturbed independently
+    (the fixed initial state stays as the problem gives it).  A warm-up the base start
+    carries (``RigidMotion.warm_up``) is kept.
+
+    Parameters
+    ----------
+    base : initial guess or Solution
+    relative : float
+        Relative standard deviation of the perturbation.
+    seed : int
+    """
+
+    base: Any
+    relative: float = 1e-6
+    seed: int = 0
+
+    def __post_init__(self):
+        if not (isinstance(self.relative, (int, float)) and np.isfinite(self.relative) and self.relative >= 0):
+            raise ValueError(f"Perturbed.relative must be a number >= 0, got {self.relative!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"Perturbed.seed must be an integer >= 0, got {self.seed!r}")
+
+    @property
+    def warm_up(self):
+        return getattr(self.base, "warm_up", None)
+
+    def trajectory(self, problem, tau) -> Guess:
+        g = as_guess(self.base).trajectory(problem, tau)
+        rng = np.random.default_rng(int(self.seed))
+
+        def noisy(a):
+            a = np.asarray(a, dtype=float)
+            return a * (1.0 + self.relative * rng.standard_normal(a.shape))
+
+        nodes = None if g.node_values is None else noisy(g.node_values)
+        return Guess(noisy(g.states), noisy(g.controls), float(noisy(g.tf)), noisy(g.xi), nodes)
 
 
 def as_guess(guess):
