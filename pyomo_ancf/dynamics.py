@@ -106,6 +106,21 @@ class Dynamics(abc.ABC):
         Constraint indexed by ``(t, i)``: the equation for row ``i`` of ``E dx/dt``.
         """
 
+    def state_bounds(self):
+        """Box bounds that every physical state of this model lies in, or ``None``.
+
+        :class:`~pyomo_ancf.transcription.Collocation` puts them on the state variables
+        (``state_bounds=True``, the default), so that Ipopt's steps stay where the model
+        means something.  They are meant never to be active at a solution; the collocation
+        reports when one is.
+
+        Returns
+        -------
+        None or (lo, hi) : ndarray, shape (n_states,) each
+            ``-inf`` / ``inf`` where a state is unbounded.
+        """
+        return None
+
     #: The collocation form this kind of model is measured to solve best in
     #: (``Collocation(form="auto")``; see :class:`~pyomo_ancf.transcription.Collocation`).
     COLLOCATION_FORM: str = "compact"

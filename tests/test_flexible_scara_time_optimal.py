@@ -26,7 +26,8 @@ def test_rigid_motion_guess_is_rest_to_rest_and_reaches_the_target():
     np.testing.assert_allclose(guess.states[5:-5, nq:], fd[5:-5], atol=1e-4)
     from pyomo_ancf.multibody import RigidMotion
 
-    same = RigidMotion(final=(0.0, np.pi / 2), tf=5.0, controls="zero", step="cubic", deformation="none").solution(scara.system, guess.tau, 5.0)
+    same = RigidMotion(final=(0.0, np.pi / 2), tf=5.0, controls="zero", step="cubic", deformation="none")
+    same = same.solution(scara.system, guess.tau, 5.0)
     np.testing.assert_allclose(same.states, guess.states, atol=1e-7)
 
 

@@ -32,7 +32,13 @@ from pyomo_ancf.multibody.layout import MIN_SLOPE_NORM, CoordinateLayout
 from pyomo_ancf.multibody.pointwise import PointFunctions
 from pyomo_ancf.multibody.quantities import SystemQuantities
 
-__all__ = ["FlexibleMultibodySystem", "MIN_SLOPE_NORM"]
+__all__ = ["FlexibleMultibodySystem", "MIN_SLOPE_NORM", "WORKSPACE_REACH_FACTOR", "WORKSPACE_SLOPE_LIMIT"]
+
+#: Node positions lie within this factor times the summed body lengths of a ground support
+#: (:meth:`FlexibleMultibodySystem.state_bounds`).
+WORKSPACE_REACH_FACTOR = 1.25
+#: Bound on each component of a nodal slope vector (1 in norm when unstretched).
+WORKSPACE_SLOPE_LIMIT = 1.5
 
 
 class FlexibleMultibodySystem(SystemQuantities, Dynamics):
@@ -85,6 +91,45 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
         from pyomo_ancf.solver.scaling import Equilibration
 
         return Equilibration()
+
+    def state_bounds(self):
+        """The workspace: box bounds on the nodal coordinates (velocities stay free).
+
+        A node cannot be farther from a ground support than all bodies laid end to end, so
+        every position coordinate lies within ``WORKSPACE_REACH_FACTOR`` times the summed
+        body lengths of the supports' box; every slope component (dimensionless, 1 in norm
+        when unstretched) within ``+-WORKSPACE_SLOPE_LIMIT``.  A system without a ground
+        support has no position bounds.
+
+        Why: from an undeformed rigid-motion start, Ipopt's first steps on the flexible SCARA
+        reached slopes of 1e3 to 1e4, where the elastic forces mean nothing, and whether it
+        came back depended on rounding (1,000 iterations on one machine, 40 on another).
+        Bounded, every perturbed start and OpenBLAS kernel converged to the same optimum
+        (``benchmarks/robustness.py``).
+
+        Returns
+        -------
+        (lo, hi) : ndarray, shape (n_states,) each
+        """
+        model, nq = self.model, self.n_coordinates
+        lo = np.full(2 * nq, -np.inf)
+        hi = np.full(2 * nq, np.inf)
+        supports = [
+            self.model.bodies[j.body_b].reference_node_coordinates(j.node_b)[:2]
+            for j in model.joints.values()
+            if j.kind != "revolute"
+        ]
+        reach = WORKSPACE_REACH_FACTOR * sum(b.length for b in model.bodies.values())
+        box = np.array(supports) if supports else None
+        for i, name in enumerate(self.coordinate_names):
+            coordinate = name.rsplit("_", 1)[1]
+            if coordinate in ("rx", "ry"):
+                if box is not None:
+                    c = 0 if coordinate == "rx" else 1
+                    lo[i], hi[i] = box[:, c].min() - reach, box[:, c].max() + reach
+            else:
+                lo[i], hi[i] = -WORKSPACE_SLOPE_LIMIT, WORKSPACE_SLOPE_LIMIT
+        return lo, hi
 
     def ipopt_settings(self, n_variables=None, n_points: int | None = None) -> dict:
         """The library's Ipopt options for a collocation of this system

@@ -89,6 +89,11 @@ class Collocation:
         ``model.u_moments`` (with the spline's ``k`` moment rows ``model.u_moment_eq``).
         ``'points'``: ``u`` is an unknown at every point, tied to the nodes by one row each
         (``model.u_spline_eq``), so the dynamics rows refer to their own point only.
+    state_bounds : bool
+        Put the dynamics' own box bounds (``Dynamics.state_bounds``: for a flexible
+        multibody system, its workspace) on the state variables at every point (default).
+        They keep Ipopt's steps where the model means something; a solution where one is
+        active says so (``info['active_state_bounds']`` and the message).
     """
 
     nfe: int = 50
@@ -97,6 +102,7 @@ class Collocation:
     form: str = "auto"
     lifted: bool = False
     spline_form: str = "dense"
+    state_bounds: bool = True
 
     def __post_init__(self):
         if not isinstance(self.nfe, (int, np.integer)) or self.nfe < 1:
@@ -111,6 +117,8 @@ class Collocation:
             raise ValueError(f"Collocation.spline_form must be 'dense', 'local' or 'points', got {self.spline_form!r}")
         if not isinstance(self.lifted, bool):
             raise ValueError(f"Collocation.lifted must be True or False, got {self.lifted!r}")
+        if not isinstance(self.state_bounds, bool):
+            raise ValueError(f"Collocation.state_bounds must be True or False, got {self.state_bounds!r}")
 
     def transcribe(self, problem: OptimalControlProblem, initial_guess=None) -> "CollocationModel":
         """Build the Pyomo model (not solved)."""
@@ -246,6 +254,15 @@ class CollocationModel:
         # initial state
         for i in range(n):
             m.x[0.0, i].fix(float(pb.x0[i]))
+        self.state_bounds = dyn.state_bounds() if col.state_bounds else None
+        if self.state_bounds is not None:
+            lo_x, hi_x = (np.asarray(b, dtype=float) for b in self.state_bounds)
+            for i in np.flatnonzero(np.isfinite(lo_x) | np.isfinite(hi_x)):
+                lb = float(lo_x[i]) if np.isfinite(lo_x[i]) else None
+                ub = float(hi_x[i]) if np.isfinite(hi_x[i]) else None
+                for t in tau[1:]:
+                    m.x[float(t), int(i)].setlb(lb)
+                    m.x[float(t), int(i)].setub(ub)
 
         # dynamics, written by the system itself; rows at inactive points are switched off
         compact = form == "compact"
@@ -464,7 +481,41 @@ class CollocationModel:
         if mapped is not None:
             sol.info["multipliers_from_nfe"] = mapped.from_nfe
             sol.info["multipliers_unmatched"] = mapped.unmatched
+        active = self.active_state_bounds(sol.states)
+        if self.state_bounds is not None:
+            sol.info["active_state_bounds"] = active
+        if active:
+            sol.message = (f"{sol.message}; at the state bounds of the dynamics (Dynamics.state_bounds): "
+                           f"{', '.join(active)}: the optimum is the bounded problem's")
         return sol
+
+    def active_state_bounds(self, states=None, rtol: float = 1e-6) -> list:
+        """The states that touch their bound (``Dynamics.state_bounds``) at some point.
+
+        Parameters
+        ----------
+        states : ndarray, shape (N, n), optional
+            Default: the model's current values.
+        rtol : float
+            A state is at its bound within ``rtol`` times the bound's width (or magnitude).
+
+        Returns
+        -------
+        list of str
+            State names, empty when no bound is active or the model has none.
+        """
+        if self.state_bounds is None:
+            return []
+        X = _values(self.model.x, self.tau, self.problem.n_states) if states is None else np.asarray(states)
+        lo, hi = (np.asarray(b, dtype=float) for b in self.state_bounds)
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        width = np.where(finite, hi - lo, 1.0)
+        for b in (lo, hi):
+            width = np.where(~finite & np.isfinite(b), np.maximum(np.abs(b), 1.0), width)
+        with np.errstate(invalid="ignore"):
+            near = (X[1:] - lo <= rtol * width) | (hi - X[1:] <= rtol * width)
+        names = self.problem.dynamics.state_names
+        return [names[i] for i in np.flatnonzero(near.any(axis=0))]
 
     def mesh_multipliers(self):
         """The multipliers of the last solve as functions of time, to start another mesh with.
