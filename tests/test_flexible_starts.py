@@ -110,8 +110,8 @@ def test_quasi_static_rigid_motion_balances_the_equations_of_motion_and_bends_li
         mb.motor("u", "arm")
         mb.point_mass("arm", -1, TIP)
         system = mb.assemble()
-        rigid = RigidMotion(final=[turn], tf=tf, deformation="none").solution(system, tau, tf)
-        bent = RigidMotion(final=[turn], tf=tf).solution(system, tau, tf)
+        rigid = RigidMotion(final=[turn], tf=tf, step="quintic", deformation="none").solution(system, tau, tf)
+        bent = RigidMotion(final=[turn], tf=tf, step="quintic").solution(system, tau, tf)
         nq = system.n_coordinates
         # the accelerations of the rigid motion, by differences of its velocities (interior points)
         a = np.gradient(rigid.states[:, nq:], rigid.t, axis=0, edge_order=2)

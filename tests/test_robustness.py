@@ -22,7 +22,7 @@ from pyomo_ancf.verification.robustness import (
 EXPECTED = {
     "flexible_scara_1_elbow_right": (3.6917672, None),
     "flexible_link_4_turn": (1.5, None),
-    "rigid_scara_collocation_k10": (None, None),
+    "rigid_scara_collocation_k5": (None, None),
 }
 
 

@@ -373,26 +373,29 @@ class RigidMotion:
         ``G = dq/dphi`` (``G^T B u = G^T (M a - Q)``, least squares when there are more
         bodies than motors).  A start whose controls match its accelerations leaves
         only the elastic part of the dynamics violated.
-    step : {'quintic', 'cubic'}
-        The rest-to-rest step from ``start`` to ``final``: :func:`quintic_step` (default;
-        zero acceleration at both ends, so the quasi-static deflection vanishes there, where the
-        start state is undeformed and the end conditions ask for the target) or
-        :func:`smooth_step` (cubic; largest acceleration at both ends).
+    step : {'cubic', 'quintic'}
+        The rest-to-rest step from ``start`` to ``final``: :func:`smooth_step` (cubic, default)
+        or :func:`quintic_step` (zero acceleration at both ends).
     deformation : {'quasi_static', 'none'}
         ``'quasi_static'`` (default; needs ``controls='inverse_dynamics'``): at each instant
         the bodies take the elastic deflection under the motion's inertial and motor forces,
         and the torques are solved with it (:func:`quasi_static_deformation`), so the start
         leaves only the rate of that deflection violated.  ``'none'``: undeformed bodies.
-        Measured on the one-element flexible SCARA (nfe 12, 5 s to the elbow-right pose): the
-        undeformed start violates the dynamics by 5.7 (the root slopes' rows), and Ipopt from it
-        stopped at 1,000 iterations; from the deformed one it converged to the same optimum.
     warm_up : strategy or None
         Run by a collocation of a free-final-time problem before its first solve (default
         :class:`~pyomo_ancf.transcription.warm_up.FixedTimeWarmUp`: the motion's own ``tf``
         held fixed, minimum control effort).  ``None``: solve the problem from the start
-        directly.  Measured on the same SCARA: without the warm-up, 1 start in 4 of those
-        perturbed by a relative 1e-6 stopped at 1,000 iterations; with it, every perturbed
-        start and OpenBLAS kernel converged in 29 + 32 iterations (``benchmarks/robustness.py``).
+        directly.
+
+    Notes
+    -----
+    The defaults were chosen by the robustness matrix (``benchmarks/robustness.py``): the
+    flexible SCARA elbow-right, nfe 12, from this start and from it perturbed by a relative
+    1e-6 (seeds 0-2), with the collocation's workspace bounds.  Cubic, quasi-static, warm-up:
+    1 element per arm 21 + 29 iterations and 4 elements 21 + 27 in every run, the same tf.
+    Without the warm-up, quasi-static: 28-46 (1 element), 46-481 and once another optimum
+    (4 elements); undeformed with inverse-dynamics torques: 30-43 and 37 to more than 620.
+    The quintic step with the warm-up: 142 to 1,000 warm-up iterations (1 element).
     """
 
     start: Any = None
@@ -400,7 +403,7 @@ class RigidMotion:
     path: Optional[Callable] = None
     tf: Optional[float] = None
     controls: str = "inverse_dynamics"
-    step: str = "quintic"
+    step: str = "cubic"
     deformation: str = "quasi_static"
     warm_up: Any = FixedTimeWarmUp()
 

@@ -88,15 +88,17 @@ def _flexible_link_turn(n_elements: int):
     return build
 
 
-def _rigid_scara_collocation():
+def _rigid_scara_collocation(k: int):
+    """case_studies/rigid_scara_time_optimal.py: the first solve of its spline chain, from a linear guess."""
+
     def build():
         from pyomo_ancf.controls import CubicSpline, PenaltyBounds
         from pyomo_ancf.models.rigid_scara import time_optimal_problem
         from pyomo_ancf.solver import IpoptOptions
-        from pyomo_ancf.transcription import Collocation
+        from pyomo_ancf.transcription import Collocation, LinearGuess
 
-        problem = time_optimal_problem(control=CubicSpline(10), bounds=PenaltyBounds(10.0), tf_guess=3.0)
-        return problem, None, Collocation(nfe=100), IpoptOptions(max_iter=1000)
+        problem = time_optimal_problem(control=CubicSpline(k), bounds=PenaltyBounds(10.0))
+        return problem, LinearGuess(), Collocation(nfe=100), IpoptOptions(max_iter=1000)
 
     return build
 
@@ -107,7 +109,7 @@ CASES: dict[str, Callable] = {
     "flexible_scara_1_elbow_up": _flexible_scara(1, "up"),
     "flexible_scara_4_elbow_right": _flexible_scara(4, "right"),
     "flexible_link_4_turn": _flexible_link_turn(4),
-    "rigid_scara_collocation_k10": _rigid_scara_collocation(),
+    "rigid_scara_collocation_k5": _rigid_scara_collocation(5),
 }
 
 
