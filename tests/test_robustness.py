@@ -20,9 +20,12 @@ from pyomo_ancf.verification.robustness import (
 
 #: case -> (tf [s], objective) every run must reach
 EXPECTED = {
-    "flexible_scara_1_elbow_right": (3.6917672, None),
-    "flexible_link_4_turn": (1.5, None),
-    "rigid_scara_collocation_k5": (None, None),
+    # Publication I's flexible SCARA, elbow-right optimum at nfe 12 (the published 3.7289 s is another branch)
+    "flexible_scara_1_elbow_right": (3.69176716, 3.70370697),
+    # docs/flexible_arm.md's link with 4 elements, least effort at nfe 15 [N^2 m^2 s]
+    "flexible_link_4_turn": (1.5, 1.97175463),
+    # the rigid SCARA, k = 5 (shooting and Publication I: 1.94387 s)
+    "rigid_scara_collocation_k5": (1.94386767, 1.95328949),
 }
 
 

@@ -4,12 +4,14 @@ From a start that violates the dynamics (a rigid motion of flexible bodies, say)
 minimum-time collocation asks Ipopt to become feasible and to shorten the motion at once.
 Ipopt's first Newton steps are then long, and where they lead depends on rounding: the
 one-element flexible SCARA (nfe 12, rigid motion in 5 s) converged in 35 iterations on one
-machine and stopped at 1,000 iterations (tf 11.8 s) on another, and a relative perturbation
-of 1e-6 of the start did the same on one machine.  With the final time held at the start's
-value the problem is well posed and near the start (the start is a slow motion that the
-robot can make); its solution is a feasible, dynamically consistent motion, from which the
-free-final-time problem converges in the same 32 iterations under every perturbation and
-OpenBLAS kernel measured (``benchmarks/robustness.py``).
+machine and stopped at 1,000 iterations (tf 11.8 s) on another.  With the final time held at
+the start's value the problem is near the start (a slow motion the robot can make); its
+solution is a feasible, dynamically consistent motion, from which the free-final-time
+problem converges.  Measured with the collocation's workspace bounds and the cubic
+quasi-static ``RigidMotion`` (seeds 0-2 of a relative 1e-6 perturbation and the start
+itself, ``benchmarks/robustness.py``): elbow-right, 1 element per arm 21 + 29 iterations and
+4 elements 21 + 27 in every run.  The warm-up does not make every start robust: elbow-up
+with 1 element needed 215 warm-up iterations (seed 0); the matrix says which cases hold.
 
 :class:`FixedTimeWarmUp` is a strategy: a start that carries one (``RigidMotion.warm_up``)
 has :class:`~pyomo_ancf.transcription.CollocationModel` run it before the first solve of a
