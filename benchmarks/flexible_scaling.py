@@ -15,42 +15,15 @@ iteration and per-iteration ratios against the first count.
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
 import numpy as np
 
-from pyomo_ancf.ancf import BerzeriShabanaBeam
-from pyomo_ancf.controls import FreeControl, HardBounds
+from pyomo_ancf.models.flexible_link import flexible_link, turn_problem
 from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
-from pyomo_ancf.multibody import MultibodyModel, RefinedStart, RigidMotion
-from pyomo_ancf.problem import OptimalControlProblem
+from pyomo_ancf.multibody import RefinedStart, RigidMotion
 from pyomo_ancf.solver import IpoptOptions, mumps_blas
 from pyomo_ancf.transcription import Collocation
-
-BEAM = BerzeriShabanaBeam()
-
-
-def flexible_link(n):
-    mb = MultibodyModel(gravity=None)
-    mb.add_body("arm", BEAM, 1.0, n, (0.0, 0.0), 0.0, rhoA=2.0, EA=300.0, EI=3.0)
-    mb.ground_joint("arm", 0, damping=0.1)
-    mb.motor("u", "arm")
-    mb.point_mass("arm", -1, 0.5)
-    return mb.assemble()
-
-
-def link_problem(link, turn=1.0, tf=1.5):
-    X, nq = link.state_symbols, link.n_coordinates
-    x, y = link.node_position_expressions("arm", -1)
-    vx, vy = link.node_velocity_expressions("arm", -1)
-    sx, sy = (link.coordinate_index("arm", 0, c) for c in ("sx", "sy"))
-    c, s = math.cos(turn), math.sin(turn)
-    return OptimalControlProblem(
-        dynamics=link, x0=link.x0, u_lower=-5.0, u_upper=5.0, control=FreeControl(), bounds=HardBounds(),
-        tf=tf, lagrange=link.control_symbols[0] ** 2,
-        final_constraints=[x - c, y - s, vx, vy, X[sy] * c - X[sx] * s, X[nq + sy] * c - X[nq + sx] * s],
-    )
 
 
 def run(label, counts, build, first_start, nfe, options):
@@ -97,7 +70,7 @@ def compare_scaling(args):
     """Each chain (single link, SCARA) once per ``mumps_scaling`` value, then the ratios against the first."""
     chains = []
     if args.link:
-        chains.append(("single link", args.link, lambda n: (lambda s: (s, link_problem(s)))(flexible_link(n)),
+        chains.append(("single link", args.link, lambda n: (lambda s: (s, turn_problem(s)))(flexible_link(n)),
                        RigidMotion(final=[1.0]), {}))
     if args.scara:
         chains.append(("flexible SCARA", args.scara,
@@ -144,7 +117,7 @@ def main(argv=None):
         compare_scaling(args)
         return
     if args.link:
-        run("single link", args.link, lambda n: (lambda s: (s, link_problem(s)))(flexible_link(n)),
+        run("single link", args.link, lambda n: (lambda s: (s, turn_problem(s)))(flexible_link(n)),
             RigidMotion(final=[1.0]), args.nfe, IpoptOptions(extra=order))
     if args.scara:
         run("flexible SCARA", args.scara,

@@ -100,24 +100,10 @@ def test_an_ancf_system_asks_for_equilibration_on_long_meshes_only():
 
 
 def turn_problem(n_elements):
-    """The single flexible link's rest-to-rest turn of 1 rad in 1.5 s (docs/flexible_arm.md)."""
-    from pyomo_ancf.ancf import BerzeriShabanaBeam
-    from pyomo_ancf.controls import FreeControl, HardBounds
-    from pyomo_ancf.multibody import MultibodyModel
-    from pyomo_ancf.problem import OptimalControlProblem
+    """The single flexible link's rest-to-rest turn of 1 rad in 1.5 s (docs/flexible_arm.md), tip at rest."""
+    from pyomo_ancf.models import flexible_link
 
-    mb = MultibodyModel(gravity=None)
-    mb.add_body("arm", BerzeriShabanaBeam(), 1.0, n_elements, (0.0, 0.0), 0.0, rhoA=2.0, EA=300.0, EI=3.0)
-    mb.ground_joint("arm", 0, damping=0.1)
-    mb.motor("u", "arm")
-    mb.point_mass("arm", -1, 0.5)
-    system = mb.assemble()
-    x, y = system.node_position_expressions("arm", -1)
-    vx, vy = system.node_velocity_expressions("arm", -1)
-    return OptimalControlProblem(
-        dynamics=system, x0=system.x0, u_lower=-5.0, u_upper=5.0, control=FreeControl(), bounds=HardBounds(),
-        tf=1.5, lagrange=system.control_symbols[0] ** 2,
-        final_constraints=[x - math.cos(1.0), y - math.sin(1.0), vx, vy])
+    return flexible_link.turn_problem(flexible_link.flexible_link(n_elements), hub_at_rest=False)
 
 
 def test_solve_pyomo_applies_a_recorded_strategy_below_a_suffix_and_an_option(require_ipopt):

@@ -225,8 +225,7 @@ def rigid_motion_guess(scara_factory, phi_start, phi_final, tf, n=81, **factory_
     phi_start, phi_final = np.asarray(phi_start, float), np.asarray(phi_final, float)
     # the library's rigid motion of the robot built in its start pose (same smooth step)
     system = scara_factory(phi1=phi_start[0], phi2=phi_start[1], **factory_kwargs).system
-    sol = RigidMotion(start=phi_start, final=phi_final, tf=tf, controls="zero", step="cubic",
-                      deformation="none").solution(
+    sol = RigidMotion(start=phi_start, final=phi_final, tf=tf, controls="zero", deformation="none").solution(
         system, np.linspace(0.0, 1.0, n), tf
     )
     sol.method = f"rigid motion {phi_start.tolist()} -> {phi_final.tolist()}"

@@ -139,6 +139,12 @@ def _quadrature_weights(nodes: np.ndarray) -> np.ndarray:
     return np.linalg.solve(V.T, moments)
 
 
+def _warm_up_of(guess, problem):
+    """The warm-up a start carries (``RigidMotion.warm_up``) if it applies to ``problem``, else None."""
+    warm_up = getattr(guess, "warm_up", None)
+    return warm_up if warm_up is not None and warm_up.applies_to(problem) else None
+
+
 class CollocationModel:
     """A transcribed problem: the Pyomo model plus what is needed to read a Solution back.
 
@@ -156,9 +162,7 @@ class CollocationModel:
         self.problem = problem
         self.collocation = collocation
         guess = as_guess(initial_guess)
-        # a start may carry a warm-up (RigidMotion.warm_up): run before the first solve
-        warm_up = getattr(guess, "warm_up", None)
-        self._warm_up = warm_up if warm_up is not None and warm_up.applies_to(problem) else None
+        self._warm_up = _warm_up_of(guess, problem)
         t0 = _time.perf_counter()
         self._build()
         self._initialize(guess)
@@ -374,8 +378,7 @@ class CollocationModel:
         carries a warm-up (``RigidMotion.warm_up``) has it run again before the next solve.
         """
         guess = as_guess(initial_guess)
-        warm_up = getattr(guess, "warm_up", None)
-        self._warm_up = warm_up if warm_up is not None and warm_up.applies_to(self.problem) else None
+        self._warm_up = _warm_up_of(guess, self.problem)
         self._initialize(guess)
 
     def quadrature_weights(self) -> dict:
@@ -508,12 +511,11 @@ class CollocationModel:
             return []
         X = _values(self.model.x, self.tau, self.problem.n_states) if states is None else np.asarray(states)
         lo, hi = (np.asarray(b, dtype=float) for b in self.state_bounds)
-        finite = np.isfinite(lo) & np.isfinite(hi)
-        width = np.where(finite, hi - lo, 1.0)
-        for b in (lo, hi):
-            width = np.where(~finite & np.isfinite(b), np.maximum(np.abs(b), 1.0), width)
-        with np.errstate(invalid="ignore"):
-            near = (X[1:] - lo <= rtol * width) | (hi - X[1:] <= rtol * width)
+        has_lo, has_hi = np.isfinite(lo), np.isfinite(hi)
+        # the width of a two-sided bound, the magnitude (at least 1) of a one-sided one
+        one_side = np.maximum(np.abs(np.where(has_lo, lo, np.where(has_hi, hi, 0.0))), 1.0)
+        tol = rtol * np.where(has_lo & has_hi, hi - lo, one_side)
+        near = (has_lo & (X[1:] - lo <= tol)) | (has_hi & (hi - X[1:] <= tol))
         names = self.problem.dynamics.state_names
         return [names[i] for i in np.flatnonzero(near.any(axis=0))]
 

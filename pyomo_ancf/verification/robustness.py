@@ -57,33 +57,13 @@ def _flexible_link_turn(n_elements: int):
     """docs/flexible_arm.md: one damped link with a tip mass turned 1 rad in 1.5 s, least effort."""
 
     def build():
-        import math
-
-        from pyomo_ancf.ancf import BerzeriShabanaBeam
-        from pyomo_ancf.controls import FreeControl, HardBounds
-        from pyomo_ancf.multibody import MultibodyModel, RigidMotion
-        from pyomo_ancf.problem import OptimalControlProblem
+        from pyomo_ancf.models.flexible_link import flexible_link, turn_problem
+        from pyomo_ancf.multibody import RigidMotion
         from pyomo_ancf.solver import IpoptOptions
         from pyomo_ancf.transcription import Collocation
 
-        turn, tf = 1.0, 1.5
-        mb = MultibodyModel(gravity=None)
-        mb.add_body("arm", BerzeriShabanaBeam(), 1.0, n_elements, (0.0, 0.0), 0.0, rhoA=2.0, EA=300.0, EI=3.0)
-        mb.ground_joint("arm", 0, damping=0.1)
-        mb.motor("u", "arm")
-        mb.point_mass("arm", -1, 0.5)
-        link = mb.assemble()
-        X, nq = link.state_symbols, link.n_coordinates
-        x, y = link.node_position_expressions("arm", -1)
-        vx, vy = link.node_velocity_expressions("arm", -1)
-        sx, sy = (link.coordinate_index("arm", 0, c) for c in ("sx", "sy"))
-        c, s = math.cos(turn), math.sin(turn)
-        problem = OptimalControlProblem(
-            dynamics=link, x0=link.x0, u_lower=-5.0, u_upper=5.0, control=FreeControl(), bounds=HardBounds(),
-            tf=tf, lagrange=link.control_symbols[0] ** 2,
-            final_constraints=[x - c, y - s, vx, vy, X[sy] * c - X[sx] * s, X[nq + sy] * c - X[nq + sx] * s],
-        )
-        return problem, RigidMotion(final=[turn]), Collocation(nfe=15, ncp=3), IpoptOptions(max_iter=1000)
+        problem = turn_problem(flexible_link(n_elements))
+        return problem, RigidMotion(final=[1.0]), Collocation(nfe=15, ncp=3), IpoptOptions(max_iter=1000)
 
     return build
 
