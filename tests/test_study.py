@@ -68,6 +68,22 @@ def dies_on_marker(nfe, marker="", start=None):
     return double_integrator(nfe, start=start)
 
 
+def refines_and_dies(marker="", checkpoint=None):
+    """A mesh refinement nfe 5 -> 40 that kills its worker once nfe 20 is done, while ``marker`` exists."""
+    from pyomo_ancf.models.double_integrator import time_optimal_problem
+    from pyomo_ancf.study import Outcome
+    from pyomo_ancf.transcription import LinearGuess, refine_mesh
+
+    def log(line):
+        if marker and os.path.exists(marker) and "nfe =   20:" in line:
+            os._exit(3)
+
+    chain = refine_mesh(time_optimal_problem(), LinearGuess(), coarsest=5, min_nfe=40, max_nfe=40,
+                        checkpoint=checkpoint, log=log)
+    return Outcome(solution=chain.solution, record={"meshes": [st.nfe for st in chain.steps],
+                                                    "kept": [st.nfe for st in chain.steps if st.kept]})
+
+
 def tf_guess_start(tf_guess, seed=0):
     from pyomo_ancf.models.double_integrator import time_optimal_problem
     from pyomo_ancf.transcription import Collocation, LinearGuess
@@ -228,6 +244,26 @@ def test_a_killed_worker_loses_nothing_else_and_the_study_resumes(tmp_path, clie
 
 
 @needs_dask
+def test_a_worker_that_dies_on_the_last_mesh_keeps_the_meshes_before_and_the_rerun_goes_on_from_them(
+        tmp_path, client, require_ipopt):
+    marker = tmp_path / "kill-me"
+    marker.write_text("")
+    study = Study("di_kill_mesh", refines_and_dies, ListOf([{"marker": str(marker)}]))
+    res = run_study(study, tmp_path / "s", client=client, stream=quiet())
+    assert [r["status"] for r in res.records] == ["lost"]
+    steps = list((tmp_path / "s" / "runs").glob("*_steps"))
+    assert len(steps) == 1 and sorted(p.name for p in steps[0].glob("nfe*.json")) == [
+        "nfe10.json", "nfe20.json", "nfe5.json"]
+    marker.unlink()
+    again = run_study(study, tmp_path / "s", client=client, stream=quiet())
+    rec = again.records[0]
+    assert again.ran == 1 and rec["status"] == "optimal"
+    assert rec["record"]["kept"] == [5, 10, 20] and rec["record"]["meshes"] == [5, 10, 20, 40]
+    assert rec["tf"] == pytest.approx(2.0, rel=1e-6)
+    assert not steps[0].exists()  # the record holds the result now
+
+
+@needs_dask
 @pytest.mark.slow
 def test_a_chain_whose_worker_dies_resumes_from_its_last_finished_step(tmp_path, client, require_ipopt):
     marker = tmp_path / "kill-me"
@@ -301,6 +337,8 @@ def test_unknown_and_missing_parameter_names(tmp_path):
         run_study(Study("bad", double_integrator, Grid(ncp=[2])), tmp_path / "s", workers=0)
     with pytest.raises(StudyError, match=r"has no parameter 'start'"):
         run_study(Study("bad", sometimes_raises, Chain(nfe=[4, 8])), tmp_path / "s", workers=0)
+    with pytest.raises(StudyError, match=r"'checkpoint' is reserved for the folder the study gives a run"):
+        run_study(Study("bad", refines_and_dies, ListOf([{"checkpoint": "x"}])), tmp_path / "s", workers=0)
     assert _no_runs(tmp_path / "s")
 
 

@@ -35,7 +35,7 @@ from pyomo_ancf.study.parameters import ListOf as ListOf
 from pyomo_ancf.study.parameters import ParameterSet
 from pyomo_ancf.study.parameters import RandomStarts as RandomStarts
 from pyomo_ancf.study.parameters import settled as settled
-from pyomo_ancf.study.plain_data import START, StudyError, check_plain
+from pyomo_ancf.study.plain_data import CHECKPOINT, START, StudyError, check_plain
 from pyomo_ancf.study.plain_data import plain as plain
 from pyomo_ancf.study.plain_data import short as _short
 
@@ -167,8 +167,12 @@ class Study:
         fname = getattr(self.run, "__qualname__", repr(self.run))
         if START in params:
             raise StudyError(f"{where}: {START!r} is reserved for the warm start of a chain step; rename the parameter")
+        if CHECKPOINT in params:
+            raise StudyError(f"{where}: {CHECKPOINT!r} is reserved for the folder the study gives a run for its own "
+                             "finished steps; rename the parameter")
         takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in ps.values())
-        accepted = [n for n, p in ps.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and n != START]
+        accepted = [n for n, p in ps.items()
+                    if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and n not in (START, CHECKPOINT)]
         if not takes_any:
             unknown = [n for n in params if n not in accepted]
             if unknown:
@@ -176,7 +180,7 @@ class Study:
                     f"{where}: unknown parameter {unknown[0]!r} = {_short(params[unknown[0]])}; "
                     f"{fname}() takes {accepted}"
                 )
-        missing = [n for n, p in ps.items() if p.default is p.empty and n != START
+        missing = [n for n, p in ps.items() if p.default is p.empty and n not in (START, CHECKPOINT)
                    and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and n not in params]
         if missing:
             raise StudyError(f"{where}: parameter {missing[0]!r} is missing ({fname}() needs {missing})")

@@ -10,6 +10,9 @@ import math
 
 #: The keyword a chain step gets its warm start under.
 START = "start"
+#: The keyword a run function that takes it gets a folder under, to keep its own finished
+#: steps in (a mesh refinement's meshes): a rerun after a crash gets the same folder.
+CHECKPOINT = "checkpoint"
 
 
 class StudyError(ValueError):

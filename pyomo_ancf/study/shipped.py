@@ -320,7 +320,7 @@ def _flexible_options(max_iter):
 
 def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-right", k: int = 10, nfe: int = 96,
                                  max_nfe: int = 768, rtol: float = 1e-4, ncp: int = 3, max_iter: int = 1000,
-                                 start=None, carry_nfe: int = COARSEST_NFE):
+                                 start=None, carry_nfe: int = COARSEST_NFE, checkpoint=None):
     """One element count of the convergence chain, mesh-refined until tf settles.
 
     The first count starts from the rigid motion into ``guess`` on nfe = 12; a later one
@@ -330,7 +330,10 @@ def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-righ
     handed to the next count is the one on the first mesh of at least ``carry_nfe``
     elements (default 12, the coarsest: every count runs the whole chain of meshes; with
     192, the eight-element count starts on nfe 192 from the four-element optimum there,
-    the route of docs/flexible_scara.md's mesh-converged table).
+    the route of docs/flexible_scara.md's mesh-converged table).  ``checkpoint``: the folder
+    the study gives the run; every optimal mesh is kept there as it ends, and a rerun after a
+    crash (a lost worker on nfe 768) goes on after the last one
+    (:func:`~pyomo_ancf.transcription.refine_mesh`).
     """
     if int(carry_nfe) != carry_nfe or carry_nfe < 1:
         raise ValueError(f"flexible_scara_element_count: carry_nfe must be a positive integer, got {carry_nfe!r}")
@@ -353,7 +356,7 @@ def flexible_scara_element_count(elements_per_arm: int, guess: str = "elbow-righ
     # one line per mesh (a count's meshes take up to half an hour): on the console serially,
     # in the worker's output on a cluster
     chain = refine_mesh(problem, first, coarsest=coarsest, min_nfe=int(nfe), max_nfe=max(int(max_nfe), coarsest),
-                        rtol=float(rtol), ncp=int(ncp), options=_flexible_options(max_iter),
+                        rtol=float(rtol), ncp=int(ncp), options=_flexible_options(max_iter), checkpoint=checkpoint,
                         log=lambda line: print(f"  [{int(elements_per_arm)} element(s) per arm]{line}", flush=True))
     sol = chain.solution
     meshes = [st.as_dict() for st in chain.steps]  # the store's JSON keeps the first mesh's NaN change

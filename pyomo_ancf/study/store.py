@@ -139,6 +139,15 @@ class StudyStore:
             return None if what == "solution" else self.load_solution(rec, "solution")
         return Solution.load(self.runs / name)
 
+    def checkpoint_path(self, key: str) -> Path:
+        """The folder a run keeps its own finished steps in (``Study`` runs taking ``checkpoint``)."""
+        return self.runs / f"{key}_steps"
+
+    def discard_checkpoint(self, key: str):
+        import shutil
+
+        shutil.rmtree(self.checkpoint_path(key), ignore_errors=True)
+
     # -- which runs are in flight: a marker file, written before a run starts ------------------
     def running_path(self, key: str) -> Path:
         return self.runs / f".{key}.running"

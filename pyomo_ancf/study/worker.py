@@ -11,6 +11,7 @@ messages go to the scheduler under the event topic :data:`TOPIC`.
 
 from __future__ import annotations
 
+import inspect
 import os
 import pickle
 import socket
@@ -19,7 +20,7 @@ import traceback
 from dataclasses import dataclass
 
 from pyomo_ancf.study.api import Outcome
-from pyomo_ancf.study.plain_data import START, plain
+from pyomo_ancf.study.plain_data import CHECKPOINT, START, plain
 from pyomo_ancf.study.store import FAILED, StudyStore
 
 #: Event topic of the progress messages workers send.
@@ -120,6 +121,7 @@ def run_unit(task: UnitTask, emit=None) -> list:
         run = pickle.loads(run)
     stop = pickle.loads(task.stop) if isinstance(task.stop, bytes) else task.stop
     records, start, stopped = [], None, False
+    takes_checkpoint = _takes(run, CHECKPOINT)
     for params, key in zip(task.steps, task.keys):
         rec = None if stopped else store.complete(key, task.redo)
         if rec is not None:
@@ -147,6 +149,8 @@ def run_unit(task: UnitTask, emit=None) -> list:
                 kwargs = dict(params)
                 if task.chained:
                     kwargs[START] = start
+                if takes_checkpoint:
+                    kwargs[CHECKPOINT] = str(store.checkpoint_path(key))
                 out = _outcome(run(**kwargs))
                 rec = _record_of(task.study_name, params, out, time.perf_counter() - t0, started,
                                  time.process_time() - c0)
@@ -159,6 +163,8 @@ def run_unit(task: UnitTask, emit=None) -> list:
                 rec["error"] = _error_text(err)
                 sol = carry = None
             rec = _write(store, key, rec, sol, carry)
+            if takes_checkpoint and rec["status"] == "optimal" and "_unwritten" not in rec:
+                store.discard_checkpoint(key)  # the record holds the result now
             records.append(rec)
             emit({"event": "end", "key": key, "status": rec["status"], "params": plain(params),
                   "tf": rec["tf"], "objective": rec["objective"], "wall": rec["wall_seconds"],
@@ -175,6 +181,14 @@ def run_unit(task: UnitTask, emit=None) -> list:
                     rec["stop_error"] = _error_text(err)
                     stopped = True
     return records
+
+
+def _takes(run, name: str) -> bool:
+    """Whether the run function has a parameter ``name`` (False where its signature is unknown)."""
+    try:
+        return name in inspect.signature(run).parameters
+    except (TypeError, ValueError):
+        return False
 
 
 def _write(store, key, rec, sol, carry):

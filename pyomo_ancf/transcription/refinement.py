@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
+from pyomo_ancf import fileio
 from pyomo_ancf.solver import IpoptOptions
 from pyomo_ancf.solver.pyomo_solve import WARM_START_BARRIER
 from pyomo_ancf.transcription.collocation import Collocation
@@ -40,6 +42,8 @@ class MeshStep:
     #: the iteration at which a solve started at the carried multipliers entered Ipopt's restoration
     #: and was replaced by one from Ipopt's estimate (``None``: not abandoned); its time is included
     warm_start_abandoned_at: int | None = None
+    #: taken from ``refine_mesh``'s checkpoint folder, not solved in this call
+    kept: bool = False
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -61,7 +65,7 @@ class MeshRefinement:
 
 def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4, ncp=3, scheme="radau",
                 options: IpoptOptions | None = None, log=None, first_options: IpoptOptions | None = None,
-                carry_multipliers: bool = True, warm_extra: dict | None = None):
+                carry_multipliers: bool = True, warm_extra: dict | None = None, checkpoint=None):
     """Solve ``problem`` on meshes ``coarsest, 2*coarsest, ...`` until the result settles.
 
     Parameters
@@ -88,6 +92,15 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         Ipopt options of those solves on top of ``options`` (default
         :data:`~pyomo_ancf.solver.pyomo_solve.WARM_START_BARRIER`: the barrier from
         ``mu_init = 1e-6``).
+    checkpoint : path, optional
+        A folder that keeps every optimal mesh as soon as it is solved (``nfe{N}.json`` and
+        ``.npz``, :meth:`Solution.save <pyomo_ancf.solution.Solution.save>`, written whole or
+        not at all).  A later call with the same folder takes the meshes found there instead
+        of solving them again and goes on after the last one, from its solution; that mesh's
+        multipliers are not kept, so the next mesh starts from Ipopt's estimate
+        (``MeshStep.kept`` marks the meshes taken from the folder).  The folder belongs to one
+        refinement: a ``refinement.json`` in it names the problem and the mesh family, and
+        another is refused.
 
     Returns
     -------
@@ -109,40 +122,51 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         raise ValueError(f"refine_mesh: warm_extra must be a dict of Ipopt options, got {warm_extra!r}")
     options = options or IpoptOptions()
     warm_options = options.replace(extra={**options.extra, **warm_extra})
+    folder = None if checkpoint is None else _checkpoint_folder(checkpoint, problem, coarsest, ncp, scheme)
     out = MeshRefinement()
     guess, nfe, prev, carried = start, int(coarsest), None, False
     while True:
         t0 = time.perf_counter()
-        opts = first_options if (prev is None and first_options is not None) else options
-        cm = Collocation(nfe=nfe, ncp=ncp, scheme=scheme).transcribe(problem, guess)
-        abandoned = None
-        if carried is not False:
-            sol = cm.solve(warm_options, warm_start=carried, abandon_on_restoration=True)
-            if sol.status == "abandoned_in_restoration":
-                # the coarse mesh did not resolve what the fine one does: its multipliers do not
-                # fit here, so start again from the same point with Ipopt's own estimate
-                abandoned = (sol.iterations, sol.solve_seconds, sol.handover_seconds)
-                cm.initialize(guess)
-                sol = cm.solve(opts)
-                sol.solve_seconds += abandoned[1]
-                sol.handover_seconds += abandoned[2]
+        kept = None if folder is None else _kept_mesh(folder, nfe)
+        if kept is not None:
+            sol, step, cm = kept[0], kept[1], None
         else:
-            sol = cm.solve(opts)
+            opts = first_options if (prev is None and first_options is not None) else options
+            cm = Collocation(nfe=nfe, ncp=ncp, scheme=scheme).transcribe(problem, guess)
+            abandoned = None
+            if carried is not False:
+                sol = cm.solve(warm_options, warm_start=carried, abandon_on_restoration=True)
+                if sol.status == "abandoned_in_restoration":
+                    # the coarse mesh did not resolve what the fine one does: its multipliers do not
+                    # fit here, so start again from the same point with Ipopt's own estimate
+                    abandoned = (sol.iterations, sol.solve_seconds, sol.handover_seconds)
+                    cm.initialize(guess)
+                    sol = cm.solve(opts)
+                    sol.solve_seconds += abandoned[1]
+                    sol.handover_seconds += abandoned[2]
+            else:
+                sol = cm.solve(opts)
         watched = sol.tf if problem.free_final_time else sol.objective
         change = float("nan") if prev is None else abs(watched - prev) / max(abs(watched), 1e-12)
-        step = MeshStep(nfe, sol.tf, sol.objective, sol.status, sol.iterations, sol.build_seconds,
-                        sol.handover_seconds, sol.solve_seconds, change, sol.info.get("nlp_scaling"),
-                        sol.info.get("multipliers_from_nfe"), None if abandoned is None else abandoned[0])
+        if kept is None:
+            step = MeshStep(nfe, sol.tf, sol.objective, sol.status, sol.iterations, sol.build_seconds,
+                            sol.handover_seconds, sol.solve_seconds, change, sol.info.get("nlp_scaling"),
+                            sol.info.get("multipliers_from_nfe"), None if abandoned is None else abandoned[0])
+            if folder is not None and sol.optimal:
+                sol.info["mesh_step"] = step.as_dict()
+                sol.save(folder / f"nfe{nfe}")
         out.steps.append(step)
         out.solution = sol
         out.solutions.append(sol)
         if log:
+            abandoned_at = step.warm_start_abandoned_at
             log(
                 f"    nfe = {nfe:4d}: tf = {sol.tf:.6f} s, objective {sol.objective:.6g} ({sol.status}, "
                 f"{sol.iterations} it., {time.perf_counter() - t0:.1f} s)"
                 f"{'' if prev is None else f', change {change:.1e}'}"
                 f"{'' if step.multipliers_from_nfe is None else f', multipliers from nfe {step.multipliers_from_nfe}'}"
-                f"{'' if abandoned is None else f', warm start abandoned at iteration {abandoned[0]}'}"
+                f"{'' if abandoned_at is None else f', warm start abandoned at iteration {abandoned_at}'}"
+                f"{', kept from the checkpoint' if step.kept else ''}"
             )
         if not sol.optimal:
             return out
@@ -152,5 +176,37 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         if 2 * nfe > max_nfe:
             return out
         prev, guess, nfe = watched, sol, 2 * nfe
-        carried = cm.mesh_multipliers() if carry_multipliers else False
+        # a mesh taken from the checkpoint has no model, hence no multipliers to carry
+        carried = cm.mesh_multipliers() if carry_multipliers and cm is not None else False
         del cm  # its NLP (the ASL structures) is not needed for the next mesh
+
+
+def _checkpoint_folder(checkpoint, problem, coarsest, ncp, scheme) -> Path:
+    """The checkpoint folder, created with its ``refinement.json``; refuse one of another refinement."""
+    folder = Path(checkpoint)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"refine_mesh: checkpoint {str(folder)!r} exists and is not a folder")
+    identity = {"problem": problem.name, "n_states": problem.n_states, "n_controls": problem.n_controls,
+                "coarsest": int(coarsest), "ncp": int(ncp), "scheme": scheme}
+    manifest = folder / "refinement.json"
+    if manifest.exists():
+        have = fileio.read_json(manifest, expect=dict, what="refine_mesh checkpoint")
+        for key, value in identity.items():
+            if have.get(key) != value:
+                raise ValueError(f"refine_mesh: checkpoint {str(folder)!r} holds another refinement: its {key} is "
+                                 f"{have.get(key)!r}, this one's {value!r}; give another folder")
+    else:
+        folder.mkdir(parents=True, exist_ok=True)
+        fileio.write_json(manifest, identity)
+    return folder
+
+
+def _kept_mesh(folder: Path, nfe: int):
+    """``(Solution, MeshStep)`` of mesh ``nfe`` from the checkpoint folder, or None."""
+    from pyomo_ancf.solution import Solution
+
+    if not (folder / f"nfe{nfe}.json").exists():
+        return None
+    sol = Solution.load(folder / f"nfe{nfe}")
+    step = MeshStep(**{**sol.info["mesh_step"], "kept": True})
+    return sol, step
