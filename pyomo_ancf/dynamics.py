@@ -111,8 +111,9 @@ class Dynamics(abc.ABC):
 
         :class:`~pyomo_ancf.transcription.Collocation` puts them on the state variables
         (``state_bounds=True``, the default), so that Ipopt's steps stay where the model
-        means something.  They are meant never to be active at a solution; the collocation
-        reports when one is.
+        means something: the domain of the model, not limits of the task (those are path
+        constraints).  A point on one is no solution of the model, and the collocation gives it
+        the status ``'at_state_bounds'``.
 
         Returns
         -------

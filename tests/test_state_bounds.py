@@ -47,14 +47,15 @@ def test_collocation_puts_the_bounds_on_every_state_but_the_fixed_initial_one():
 
 
 class SpeedLimitedIntegrator(SymbolicDynamics):
-    """x'' = u with a speed limit |v| <= 0.4 given as the model's state bounds."""
+    """x'' = u whose model holds for |v| <= 0.4 only (its state bounds)."""
 
     def state_bounds(self):
         return np.array([-np.inf, -0.4]), np.array([np.inf, 0.4])
 
 
-def test_an_active_state_bound_is_reported_and_the_bounded_optimum_is_the_physics_one(require_ipopt):
-    # rest to rest over 1 m with |u| <= 1 and |v| <= 0.4: accelerate 0.4 s, cruise 2.1 s, brake 0.4 s
+def test_a_point_on_a_state_bound_is_not_called_optimal_and_names_the_state(require_ipopt):
+    # rest to rest over 1 m with |u| <= 1 wants v = 1 at half time; held to |v| <= 0.4 the NLP's optimum
+    # accelerates 0.4 s, cruises 2.1 s and brakes 0.4 s: optimal for the NLP, outside the model's domain
     x, v, u = sp.symbols("x v u")
     problem = OptimalControlProblem(
         SpeedLimitedIntegrator([x, v], [u], [v, u]), x0=[0.0, 0.0], u_lower=-1.0, u_upper=1.0,
@@ -62,10 +63,11 @@ def test_an_active_state_bound_is_reported_and_the_bounded_optimum_is_the_physic
         lagrange=1, final_constraints=[x - 1.0, v],
     )
     sol = Collocation(nfe=40, ncp=3).solve(problem)
-    assert sol.status == "optimal"
+    assert sol.status == "at_state_bounds" and not sol.optimal
     assert sol.tf == pytest.approx(2.9, rel=1e-3)
     assert sol.info["active_state_bounds"] == ["v"]
-    assert "at the state bounds of the dynamics" in sol.message and "v" in sol.message
+    assert sol.message.startswith("Ipopt ended optimal, but on the state bounds of the dynamics "
+                                  "(Dynamics.state_bounds: v)")
     free = Collocation(nfe=40, ncp=3, state_bounds=False).solve(problem)
-    assert free.tf == pytest.approx(2.0, rel=1e-3)  # the bang-bang optimum without the limit
+    assert free.optimal and free.tf == pytest.approx(2.0, rel=1e-3)  # the bang-bang optimum without the limit
     assert "active_state_bounds" not in free.info

@@ -92,8 +92,9 @@ class Collocation:
     state_bounds : bool
         Put the dynamics' own box bounds (``Dynamics.state_bounds``: for a flexible
         multibody system, its workspace) on the state variables at every point (default).
-        They keep Ipopt's steps where the model means something; a solution where one is
-        active says so (``info['active_state_bounds']`` and the message).
+        They keep Ipopt's steps where the model means something; a point where one is active
+        is no solution of the model: its status is ``'at_state_bounds'`` (the states in
+        ``info['active_state_bounds']`` and the message).
     """
 
     nfe: int = 50
@@ -488,8 +489,12 @@ class CollocationModel:
         if self.state_bounds is not None:
             sol.info["active_state_bounds"] = active
         if active:
-            sol.message = (f"{sol.message}; at the state bounds of the dynamics (Dynamics.state_bounds): "
-                           f"{', '.join(active)}: the optimum is the bounded problem's")
+            # the bounds only keep Ipopt's steps inside the model's domain (Dynamics.state_bounds):
+            # a point on one is no solution of the model, whatever Ipopt says of the bounded NLP
+            sol.message = (f"Ipopt ended {sol.status}, but on the state bounds of the dynamics "
+                           f"(Dynamics.state_bounds: {', '.join(active)}), which a solution of the model does "
+                           f"not touch; Ipopt: {sol.message}")
+            sol.status = "at_state_bounds"
         return sol
 
     def active_state_bounds(self, states=None, rtol: float = 1e-6) -> list:
