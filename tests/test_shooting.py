@@ -181,3 +181,11 @@ def test_case_study_exits_nonzero_when_not_optimal(require_ipopt, tmp_path):
     assert proc.returncode != 0, proc.stdout + proc.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "max_iterations" and summary["iterations"] == 2
+
+
+def test_the_quasi_newton_settings_are_checked_before_anything_runs():
+    with pytest.raises(ValueError, match=r"Shooting.lbfgs_initialization must be one of \('scalar1', .*got 'scalar9'"):
+        Shooting(lbfgs_initialization="scalar9")
+    with pytest.raises(ValueError, match="Shooting.lbfgs_history must be a positive integer, got 0"):
+        Shooting(lbfgs_history=0)
+    assert Shooting().lbfgs_initialization == "scalar2"

@@ -51,6 +51,10 @@ from pyomo_ancf.solver import CallbackNLP, IpoptOptions
 __all__ = ["Shooting", "ShootingNLP"]
 
 
+#: Ipopt's choices of ``limited_memory_initialization``.
+_LBFGS_INITIALIZATIONS = ("scalar1", "scalar2", "scalar3", "scalar4", "constant")
+
+
 @dataclass(frozen=True)
 class Shooting:
     """Single-shooting settings.
@@ -77,6 +81,13 @@ class Shooting:
         is nearly bang-bang: on the rigid SCARA, k = 10 from k = 5 takes 144
         iterations with 6 pairs and 69 with 30; k = 20 from k = 10 stalls with 30
         (dual infeasibility ~1e-3 after 200 iterations) and converges in 83 with 100.
+    lbfgs_initialization : str
+        Ipopt's ``limited_memory_initialization`` unless the options set it: how the
+        quasi-Newton matrix is scaled before the stored pairs are applied.  ``'scalar2'``
+        (default; ``s^T y / s^T s`` of the last pair, Byrd, Nocedal and Schnabel 1994) instead of
+        Ipopt's ``'scalar1'``: on the rigid SCARA, k = 50 from the k = 20 solution took 309
+        iterations (1,612 function evaluations) with ``'scalar1'``, the dual infeasibility hovering
+        at 1e-5 to 1e-4 for 170 of them, and 133 (314) with ``'scalar2'``, at the same tf.
     """
 
     gradient: Any = "auto"
@@ -85,6 +96,7 @@ class Shooting:
     intervals: Optional[int] = None
     output_points: int = 401
     lbfgs_history: int = 100
+    lbfgs_initialization: str = "scalar2"
 
     def __post_init__(self):
         as_method(self.gradient, NAMES, what="Shooting.gradient")  # validates the name / type
@@ -94,6 +106,9 @@ class Shooting:
             raise ValueError(f"Shooting.intervals must be a positive integer, got {self.intervals!r}")
         if not isinstance(self.lbfgs_history, (int, np.integer)) or self.lbfgs_history < 1:
             raise ValueError(f"Shooting.lbfgs_history must be a positive integer, got {self.lbfgs_history!r}")
+        if self.lbfgs_initialization not in _LBFGS_INITIALIZATIONS:
+            raise ValueError(f"Shooting.lbfgs_initialization must be one of {_LBFGS_INITIALIZATIONS}, "
+                             f"got {self.lbfgs_initialization!r}")
 
     def transcribe(self, problem: OptimalControlProblem) -> "ShootingNLP":
         return ShootingNLP(problem, self)
@@ -263,10 +278,10 @@ class ShootingNLP(CallbackNLP):
             When the initial point itself cannot be simulated.
         """
         options = options or IpoptOptions()
-        if "limited_memory_max_history" not in options.extra:
-            options = options.replace(
-                extra={**options.extra, "limited_memory_max_history": int(self.settings.lbfgs_history)}
-            )
+        # the settings' quasi-Newton choices, under the user's own
+        quasi_newton = {"limited_memory_max_history": int(self.settings.lbfgs_history),
+                        "limited_memory_initialization": self.settings.lbfgs_initialization}
+        options = options.replace(extra={**quasi_newton, **options.extra})
         lay = self.layout
         z0 = self.initial_point(initial_guess)
         self.trial_values(z0)  # a start that cannot be simulated raises here, saying where it broke
