@@ -1,6 +1,6 @@
 """Does a solve hold on any machine?  The robustness matrix: perturbed starts and BLAS kernels.
 
-A collocation solve that converges from one start on one machine may wander off from the
+A solve that converges from one start on one machine may wander off from the
 same start rounded differently (another CPU's OpenBLAS kernel, another library version).
 This module solves a named case
 
@@ -13,8 +13,9 @@ and reports per run the status, the Ipopt iterations and tf.  A case is robust w
 run is optimal and all tf agree to ``rtol`` (:func:`is_robust`).
 
 ``benchmarks/robustness.py`` prints the whole matrix; ``tests/test_robustness.py`` runs a
-part of it in the suite.  A case is a function returning ``(problem, start, collocation,
-options)``; :data:`CASES` holds the shipped ones.  From the command line, one run, as JSON:
+part of it in the suite.  A case is a function returning ``(problem, start, transcription,
+options)``, the transcription a ``Collocation`` or ``Shooting``; :data:`CASES` holds the
+shipped ones.  From the command line, one run, as JSON:
 
     python -m pyomo_ancf.verification.robustness CASE [--seed S]
 """
@@ -83,13 +84,32 @@ def _rigid_scara_collocation(k: int):
     return build
 
 
-#: The shipped cases: name -> function returning ``(problem, start, collocation, options)``.
+def _rigid_scara_shooting(k: int):
+    """case_studies/rigid_scara_shooting.py: single shooting with adjoint gradients from u = 0, tf = 3 s."""
+
+    def build():
+        from pyomo_ancf.adjoint import AdjointGradient
+        from pyomo_ancf.controls import CubicSpline, PenaltyBounds
+        from pyomo_ancf.models.rigid_scara import time_optimal_problem
+        from pyomo_ancf.simulation import Adaptive
+        from pyomo_ancf.solver import IpoptOptions
+        from pyomo_ancf.transcription import Shooting
+
+        problem = time_optimal_problem(control=CubicSpline(k), bounds=PenaltyBounds(10.0), tf_guess=3.0)
+        shooting = Shooting(gradient=AdjointGradient(), integrator=Adaptive(rtol=1e-10, atol=1e-12))
+        return problem, None, shooting, IpoptOptions(tol=1e-8)
+
+    return build
+
+
+#: The shipped cases: name -> function returning ``(problem, start, transcription, options)``.
 CASES: dict[str, Callable] = {
     "flexible_scara_1_elbow_right": _flexible_scara(1, "right"),
     "flexible_scara_1_elbow_up": _flexible_scara(1, "up"),
     "flexible_scara_4_elbow_right": _flexible_scara(4, "right"),
     "flexible_link_4_turn": _flexible_link_turn(4),
     "rigid_scara_collocation_k5": _rigid_scara_collocation(5),
+    "rigid_scara_shooting_k5": _rigid_scara_shooting(5),
 }
 
 
@@ -133,11 +153,11 @@ def run_case(name: str, seed: Optional[int] = None, relative: float = PERTURBATI
 
     if name not in CASES:
         raise ValueError(f"run_case: unknown case {name!r}; cases: {sorted(CASES)}")
-    problem, start, collocation, options = CASES[name]()
+    problem, start, transcription, options = CASES[name]()
     if seed is not None:
         start = Perturbed(start, relative=relative, seed=int(seed))
     t0 = time.perf_counter()
-    sol = collocation.solve(problem, start, options)
+    sol = transcription.solve(problem, start, options)
     warm_up = sol.info.get("warm_up")
     return RunResult(case=name, perturbation="none" if seed is None else f"seed {seed}", status=sol.status,
                      iterations=int(sol.iterations), tf=float(sol.tf), objective=float(sol.objective),
