@@ -1,7 +1,10 @@
 """Transcriptions of an optimal control problem into a finite-dimensional NLP."""
 
+from pyomo_ancf.transcription.adaptive import AdaptiveMesh, MeshPass
 from pyomo_ancf.transcription.collocation import Collocation, CollocationModel
 from pyomo_ancf.transcription.continuation import continuation
+from pyomo_ancf.transcription.mesh_error import MeshError, estimate_mesh_error
+from pyomo_ancf.transcription.switches import ControlEvent, SingularArc, control_events, switching_functions
 from pyomo_ancf.transcription.initial_guess import (
     CollocationSimulation,
     ConstantGuess,
@@ -18,6 +21,14 @@ from pyomo_ancf.transcription.warm_up import FixedTimeWarmUp
 __all__ = [
     "Collocation",
     "CollocationModel",
+    "AdaptiveMesh",
+    "MeshPass",
+    "MeshError",
+    "estimate_mesh_error",
+    "ControlEvent",
+    "SingularArc",
+    "control_events",
+    "switching_functions",
     "Shooting",
     "CollocationSimulation",
     "ConstantGuess",

@@ -44,6 +44,8 @@ from pyomo_ancf.dynamics import PointScale, scale_at
 from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import IpoptOptions, solve_pyomo
+from pyomo_ancf.transcription import phases
+from pyomo_ancf.transcription.adaptive import AdaptiveMesh
 from pyomo_ancf.transcription.compact_form import compact_derivative, keep_rows_of_used_derivatives
 from pyomo_ancf.transcription.initial_guess import as_guess
 from pyomo_ancf.transcription.linear_rows import assign_from_equations, solve_linear_rows
@@ -58,8 +60,22 @@ class Collocation:
 
     Parameters
     ----------
-    nfe : int
-        Number of finite elements (equidistant in ``tau``).
+    nfe : int, optional
+        Number of finite elements, equidistant in ``tau``: a fixed mesh.  Neither ``nfe``
+        nor ``mesh`` given (the default): :meth:`solve` refines the mesh adaptively to
+        ``adaptive``'s tolerance (:class:`~pyomo_ancf.transcription.adaptive.AdaptiveMesh`).
+    mesh : sequence of float, optional
+        The finite elements' boundaries in ``tau``, increasing from 0 to 1: a fixed mesh
+        that need not be equidistant (``nfe`` is then ``len(mesh) - 1``).
+    free_knots : sequence of float
+        Boundaries of ``mesh`` (interior ones) whose physical times are unknowns: between two
+        knots, time runs at its own rate ``dt/dtau = D_k / (kappa_{k+1} - kappa_k)`` with the
+        phase durations ``model.phase_duration[k] >= 0`` summing to ``tf``.  With the knots on
+        a bang-bang control's switches, the switch times are solved for exactly
+        (``info['knot_times']``).  The Solution is returned in the physical time
+        ``tau = t / tf``.  Free controls only.
+    adaptive : AdaptiveMesh
+        The refinement :meth:`solve` runs when no mesh is given.
     ncp : int
         Collocation points per element.
     scheme : {'radau', 'legendre'}
@@ -97,17 +113,46 @@ class Collocation:
         ``info['active_state_bounds']`` and the message).
     """
 
-    nfe: int = 50
+    nfe: int | None = None
     ncp: int = 3
     scheme: str = "radau"
     form: str = "auto"
     lifted: bool = False
     spline_form: str = "dense"
     state_bounds: bool = True
+    mesh: tuple | None = None
+    free_knots: tuple = ()
+    adaptive: AdaptiveMesh = AdaptiveMesh()
 
     def __post_init__(self):
-        if not isinstance(self.nfe, (int, np.integer)) or self.nfe < 1:
+        if self.mesh is not None:
+            try:
+                mesh = tuple(float(b) for b in self.mesh)
+            except (TypeError, ValueError):
+                raise ValueError(f"Collocation.mesh must be a sequence of numbers, got {self.mesh!r}") from None
+            if len(mesh) < 2 or mesh[0] != 0.0 or mesh[-1] != 1.0 or not np.all(np.diff(mesh) > 0):
+                raise ValueError(f"Collocation.mesh must increase strictly from 0 to 1, got {self.mesh!r}")
+            if self.nfe is not None and self.nfe != len(mesh) - 1:
+                raise ValueError(f"Collocation.nfe ({self.nfe!r}) does not match mesh, which has {len(mesh) - 1} "
+                                 "elements")
+            object.__setattr__(self, "mesh", mesh)
+            object.__setattr__(self, "nfe", len(mesh) - 1)
+        if self.nfe is not None and (not isinstance(self.nfe, (int, np.integer)) or self.nfe < 1):
             raise ValueError(f"Collocation.nfe must be a positive integer, got {self.nfe!r}")
+        try:
+            knots = tuple(float(k) for k in self.free_knots)
+        except (TypeError, ValueError):
+            raise ValueError(f"Collocation.free_knots must be a sequence of numbers, got {self.free_knots!r}") from None
+        if knots:
+            inner = set(self.mesh[1:-1]) if self.mesh is not None else set()
+            missing = [k for k in knots if k not in inner]
+            if missing:
+                raise ValueError(f"Collocation.free_knots must be interior boundaries of mesh, got {missing!r}")
+            if self.lifted:
+                raise ValueError("Collocation.free_knots cannot be combined with lifted=True")
+        object.__setattr__(self, "free_knots", tuple(sorted(knots)))
+        if not isinstance(self.adaptive, AdaptiveMesh):
+            raise ValueError(f"Collocation.adaptive must be an AdaptiveMesh, got {self.adaptive!r}")
         if not isinstance(self.ncp, (int, np.integer)) or not 1 <= self.ncp <= 10:
             raise ValueError(f"Collocation.ncp must be an integer in 1..10, got {self.ncp!r}")
         if self.scheme not in _SCHEMES:
@@ -121,14 +166,40 @@ class Collocation:
         if not isinstance(self.state_bounds, bool):
             raise ValueError(f"Collocation.state_bounds must be True or False, got {self.state_bounds!r}")
 
+    @property
+    def is_adaptive(self) -> bool:
+        """No mesh given: :meth:`solve` refines one (``adaptive``)."""
+        return self.nfe is None
+
+    @property
+    def boundaries(self) -> np.ndarray:
+        """The finite elements' boundaries in ``tau``, shape ``(nfe + 1,)`` (a fixed mesh only)."""
+        if self.nfe is None:
+            raise ValueError("Collocation.boundaries: an adaptive collocation has no mesh before it is solved")
+        return np.array(self.mesh) if self.mesh is not None else np.linspace(0.0, 1.0, self.nfe + 1)
+
+    def replace(self, **changes) -> "Collocation":
+        """A copy with ``changes`` (``mesh=`` replaces ``nfe``, and the reverse)."""
+        fields = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        if "mesh" in changes and "nfe" not in changes:
+            fields["nfe"] = None
+        if "nfe" in changes and "mesh" not in changes:
+            fields["mesh"] = None
+            fields["free_knots"] = ()
+        fields.update(changes)
+        return Collocation(**fields)
+
     def transcribe(self, problem: OptimalControlProblem, initial_guess=None) -> "CollocationModel":
-        """Build the Pyomo model (not solved)."""
-        return CollocationModel(problem, self, initial_guess)
+        """Build the Pyomo model (not solved); an adaptive collocation on its first mesh."""
+        col = self.replace(nfe=self.adaptive.initial_nfe) if self.is_adaptive else self
+        return CollocationModel(problem, col, initial_guess)
 
     def solve(
         self, problem: OptimalControlProblem, initial_guess=None, options: IpoptOptions | None = None
     ) -> Solution:
-        """Transcribe and solve in one call."""
+        """Transcribe and solve in one call; without a mesh, refine one adaptively (``adaptive``)."""
+        if self.is_adaptive:
+            return self.adaptive.solve(self, problem, initial_guess, options)
         return self.transcribe(problem, initial_guess).solve(options)
 
 
@@ -179,7 +250,8 @@ class CollocationModel:
         n, mc, p = pb.n_states, pb.n_controls, pb.n_parameters
         m = pyo.ConcreteModel(name=pb.name)
         self.model = m
-        m.tau = dae.ContinuousSet(bounds=(0.0, 1.0))
+        # a given mesh is the set's initial points, which dae.collocation keeps as its elements
+        m.tau = dae.ContinuousSet(bounds=(0.0, 1.0), initialize=None if col.mesh is None else list(col.mesh))
         m.x = pyo.Var(m.tau, range(n), initialize=0.0)
         m.dx = dae.DerivativeVar(m.x, wrt=m.tau, initialize=0.0)
         # a running cost that is a number c (minimum time) integrates to c tf: in the compact
@@ -238,6 +310,12 @@ class CollocationModel:
                 E_, rule=lambda _m, e: _m.tf_elem[e] == (_m.tf if e == 0 else _m.tf_elem[e - 1])
             )
             scale = PointScale({t: m.tf_elem[e] for t, e in elem_of.items()})
+        if col.free_knots:
+            if pb.control.name != "free":
+                raise ProblemError(f"Collocation.free_knots: needs a free control, the problem's is "
+                                   f"{pb.control.name!r}")
+            self.knots = np.array([0.0, *col.free_knots, 1.0])
+            scale = phases.add_phases(m, self.knots, tau, pb.tf)
         xi0 = pb.xi
         lo, hi = pb.xi_bounds
         m.xi = pyo.Var(
@@ -313,6 +391,12 @@ class CollocationModel:
         m.obj = pyo.Objective(expr=running + E(*mayer_args))
         m.dual = pyo.Suffix(direction=pyo.Suffix.IMPORT)
 
+    def physical_tau(self) -> np.ndarray:
+        """``t / tf`` of every point (``tau`` itself without free knots), shape ``(N,)``."""
+        if not self.collocation.free_knots:
+            return self.tau.copy()
+        return phases.physical_tau(self.model, self.knots, self.tau)
+
     def _initialize(self, guess):
         import pyomo.environ as pyo
 
@@ -325,6 +409,9 @@ class CollocationModel:
             if hasattr(m, "tf_elem"):
                 for e in m.tf_elem:
                     m.tf_elem[e].set_value(tf)
+        if hasattr(m, "phase_duration"):
+            # the guess is read at the model's points as physical times: start at the identity map
+            phases.initialize_phases(m, self.knots)
         if pb.design:
             for l in range(p):
                 m.xi[l].set_value(float(g.xi[l]))
@@ -552,7 +639,7 @@ class CollocationModel:
         xi = np.array([pyo.value(m.xi[l]) for l in range(pb.n_parameters)])
         col = self.collocation
         return Solution(
-            tau=tau,
+            tau=self.physical_tau(),
             states=X,
             controls=U,
             tf=float(pyo.value(m.tf)),
@@ -565,8 +652,21 @@ class CollocationModel:
             control_names=list(pb.dynamics.control_names),
             control=pb.control.name,
             method=f"collocation {col.scheme} nfe={col.nfe} ncp={col.ncp}",
-            info={"finite_elements": self.finite_elements.tolist()},
+            info=self._mesh_info(),
         )
+
+    def _mesh_info(self) -> dict:
+        col = self.collocation
+        info = {"finite_elements": self.finite_elements.tolist(), "scheme": col.scheme, "ncp": int(col.ncp)}
+        if self.collocation.free_knots:
+            import pyomo.environ as pyo
+
+            # the costates need no change: lambda(t) is the same function of time in either tau
+            info["finite_elements"] = phases.physical_tau(self.model, self.knots, self.finite_elements).tolist()
+            info["model_finite_elements"] = self.finite_elements.tolist()
+            tf = float(pyo.value(self.model.tf))
+            info["knot_times"] = (tf * phases.physical_tau(self.model, self.knots, self.knots[1:-1])).tolist()
+        return info
 
     def costates(self, X=None, xi=None) -> np.ndarray:
         """Costates ``lambda(tau)`` implied by the multipliers of the collocated ODE, shape ``(N, n)``.

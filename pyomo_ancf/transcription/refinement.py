@@ -133,25 +133,13 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         else:
             opts = first_options if (prev is None and first_options is not None) else options
             cm = Collocation(nfe=nfe, ncp=ncp, scheme=scheme).transcribe(problem, guess)
-            abandoned = None
-            if carried is not False:
-                sol = cm.solve(warm_options, warm_start=carried, abandon_on_restoration=True)
-                if sol.status == "abandoned_in_restoration":
-                    # the coarse mesh did not resolve what the fine one does: its multipliers do not
-                    # fit here, so start again from the same point with Ipopt's own estimate
-                    abandoned = (sol.iterations, sol.solve_seconds, sol.handover_seconds)
-                    cm.initialize(guess)
-                    sol = cm.solve(opts)
-                    sol.solve_seconds += abandoned[1]
-                    sol.handover_seconds += abandoned[2]
-            else:
-                sol = cm.solve(opts)
+            sol, abandoned = solve_on_mesh(cm, guess, opts, warm_options, carried)
         watched = sol.tf if problem.free_final_time else sol.objective
         change = float("nan") if prev is None else abs(watched - prev) / max(abs(watched), 1e-12)
         if kept is None:
             step = MeshStep(nfe, sol.tf, sol.objective, sol.status, sol.iterations, sol.build_seconds,
                             sol.handover_seconds, sol.solve_seconds, change, sol.info.get("nlp_scaling"),
-                            sol.info.get("multipliers_from_nfe"), None if abandoned is None else abandoned[0])
+                            sol.info.get("multipliers_from_nfe"), abandoned)
             if folder is not None and sol.optimal:
                 sol.info["mesh_step"] = step.as_dict()
                 sol.save(folder / f"nfe{nfe}")
@@ -179,6 +167,28 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         # a mesh taken from the checkpoint has no model, hence no multipliers to carry
         carried = cm.mesh_multipliers() if carry_multipliers and cm is not None else False
         del cm  # its NLP (the ASL structures) is not needed for the next mesh
+
+
+def solve_on_mesh(cm, guess, options, warm_options, carried) -> tuple:
+    """Solve a refined mesh ``cm``, from the previous mesh's multipliers ``carried`` where there are any.
+
+    Returns ``(solution, abandoned_at)``: where the carried multipliers led Ipopt into its
+    restoration phase, the solve is repeated from ``guess`` with Ipopt's own estimate and
+    ``abandoned_at`` is the iteration it was abandoned at (its time is included), else None.
+    """
+    if carried is False or carried is None:
+        return cm.solve(options), None
+    sol = cm.solve(warm_options, warm_start=carried, abandon_on_restoration=True)
+    if sol.status != "abandoned_in_restoration":
+        return sol, None
+    # the coarse mesh did not resolve what the fine one does: its multipliers do not fit
+    # here, so start again from the same point with Ipopt's own estimate
+    abandoned = (sol.iterations, sol.solve_seconds, sol.handover_seconds)
+    cm.initialize(guess)
+    sol = cm.solve(options)
+    sol.solve_seconds += abandoned[1]
+    sol.handover_seconds += abandoned[2]
+    return sol, abandoned[0]
 
 
 def _checkpoint_folder(checkpoint, problem, coarsest, ncp, scheme) -> Path:

@@ -1,0 +1,319 @@
+"""Adaptive collocation meshes: refine where the error is, put boundaries on the switches.
+
+:class:`AdaptiveMesh` is what ``Collocation()`` runs when no mesh is given.  Each pass
+solves one mesh and reads three things off the solution:
+
+* the relative state error of every element (:mod:`~pyomo_ancf.transcription.mesh_error`);
+* the switches of bounded free controls and their entries and exits of the bounds, from
+  the switching functions of the collocation's own costates
+  (:mod:`~pyomo_ancf.transcription.switches`), and the arcs where a switching function
+  stays near zero (singular or chattering arcs);
+* whether the solve was optimal.
+
+The next mesh splits every element whose error is above the tolerance into
+``ceil((e / tol)^(1 / (ncp + 1)))`` pieces (2 to ``max_split``: the interpolant's order),
+merges pairs of neighbours whose error is far below it, and puts a boundary on every
+event.  Once two passes agree on the number of events, the boundaries on them become free
+knots (:mod:`~pyomo_ancf.transcription.phases`): the switch times are unknowns of the NLP,
+so a bang-bang control is represented exactly without refining around its switches.
+
+The degree ``ncp`` is one for the whole mesh: Pyomo.DAE's ``dae.collocation`` gives a
+ContinuousSet one degree, so the refinement is in ``h``; a smooth problem reaches the
+tolerance in fewer points with a higher ``Collocation(ncp=...)``.
+
+The loop stops when every element is within the tolerance (status ``'optimal'``), when a
+solve is not optimal (its own status), or when the passes, the mesh size or the error's
+progress run out (``'mesh_not_converged'``, with the history in
+``info['mesh_history']``).  Then :func:`~pyomo_ancf.verification.verify` judges the
+result (``info['verification']``); an ``'inconsistent'`` verdict makes the status
+``'pontryagin_inconsistent'``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+
+@dataclass
+class MeshPass:
+    """One mesh of an adaptive solve (plain data)."""
+
+    nfe: int
+    points: int
+    tf: float
+    objective: float
+    status: str
+    iterations: int
+    seconds: float
+    max_error: float
+    events: list = field(default_factory=list)
+    singular_arcs: list = field(default_factory=list)
+    split: int = 0
+    merged: int = 0
+    multipliers_from_nfe: Optional[int] = None
+    warm_start_abandoned_at: Optional[int] = None
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class AdaptiveMesh:
+    """Error-controlled mesh refinement, the default of :class:`~pyomo_ancf.transcription.Collocation`.
+
+    Parameters
+    ----------
+    tolerance : float
+        Largest relative state error allowed in any element
+        (:func:`~pyomo_ancf.transcription.mesh_error.estimate_mesh_error`).
+    initial_nfe : int
+        Elements of the first, equidistant mesh.
+    max_passes : int
+        Meshes solved at most.
+    max_nfe : int
+        Elements a mesh may have.
+    max_split : int
+        Pieces an element is split into at most in one pass.
+    coarsen : bool
+        Merge neighbours whose error is far below the tolerance.
+    switches : bool
+        Put mesh boundaries on the switches and saturation changes of bounded free controls.
+    verify : bool
+        Judge the result by Pontryagin's principle (:func:`~pyomo_ancf.verification.verify`).
+    carry_multipliers : bool
+        Start each mesh at the previous one's multipliers carried by time.
+    log : callable(str), optional
+        Progress, one line per pass.
+    """
+
+    tolerance: float = 1e-6
+    initial_nfe: int = 10
+    max_passes: int = 12
+    max_nfe: int = 2000
+    max_split: int = 8
+    coarsen: bool = True
+    switches: bool = True
+    verify: bool = True
+    carry_multipliers: bool = True
+    log: Optional[Callable] = None
+
+    def __post_init__(self):
+        if not (isinstance(self.tolerance, (int, float)) and 0 < self.tolerance < 1):
+            raise ValueError(f"AdaptiveMesh.tolerance must be a number in (0, 1), got {self.tolerance!r}")
+        for name in ("initial_nfe", "max_passes", "max_nfe"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"AdaptiveMesh.{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.max_split, (int, np.integer)) or self.max_split < 2:
+            raise ValueError(f"AdaptiveMesh.max_split must be an integer >= 2, got {self.max_split!r}")
+        if self.max_nfe < self.initial_nfe:
+            raise ValueError(f"AdaptiveMesh.max_nfe ({self.max_nfe}) is below initial_nfe ({self.initial_nfe})")
+        for name in ("coarsen", "switches", "verify", "carry_multipliers"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"AdaptiveMesh.{name} must be True or False, got {getattr(self, name)!r}")
+        if self.log is not None and not callable(self.log):
+            raise ValueError(f"AdaptiveMesh.log must be callable or None, got {self.log!r}")
+
+    # -- the loop ---------------------------------------------------------------
+    def solve(self, collocation, problem, initial_guess=None, options=None):
+        """Solve ``problem`` on meshes refined until every element is within ``tolerance``.
+
+        Parameters
+        ----------
+        collocation : Collocation
+            Scheme, degree and the other settings of every mesh (its own mesh is ignored).
+        problem : OptimalControlProblem
+        initial_guess : optional
+            The start of the first mesh; every later mesh starts from the one before.
+        options : IpoptOptions, optional
+
+        Returns
+        -------
+        Solution
+            The last mesh's, with ``info['mesh_history']`` (a list of :class:`MeshPass`
+            dicts), ``info['mesh_error']``, ``info['control_events']``,
+            ``info['singular_arcs']`` and ``info['verification']``.
+        """
+        from pyomo_ancf.solver import IpoptOptions
+        from pyomo_ancf.solver.pyomo_solve import WARM_START_BARRIER
+        from pyomo_ancf.transcription.mesh_error import estimate_mesh_error
+        from pyomo_ancf.transcription.refinement import solve_on_mesh
+
+        options = options or IpoptOptions()
+        warm_options = options.replace(extra={**options.extra, **WARM_START_BARRIER})
+        ncp = int(collocation.ncp)
+        track = self.switches and problem.control.name == "free" and _has_bounded_controls(problem)
+        mesh = np.linspace(0.0, 1.0, self.initial_nfe + 1)
+        guess, carried = initial_guess, False
+        history, sol, stop = [], None, None
+        for _ in range(self.max_passes):
+            t0 = time.perf_counter()
+            col = collocation.replace(mesh=tuple(mesh))
+            cm = col.transcribe(problem, guess)
+            sol, abandoned = solve_on_mesh(cm, guess, options, warm_options, carried)
+            record = MeshPass(nfe=col.nfe, points=int(sol.tau.size), tf=sol.tf, objective=sol.objective,
+                              status=sol.status, iterations=sol.iterations, seconds=0.0, max_error=float("nan"),
+                              multipliers_from_nfe=sol.info.get("multipliers_from_nfe"),
+                              warm_start_abandoned_at=abandoned)
+            history.append(record)
+            if not sol.optimal:
+                record.seconds = time.perf_counter() - t0
+                self._progress(record)
+                stop = "solve"
+                break
+            err = estimate_mesh_error(sol, problem)
+            events, arcs = _events(sol, problem) if track else ([], [])
+            record.max_error = err.max_error
+            record.events = [ev.as_dict() for ev in events]
+            record.singular_arcs = [arc.as_dict() for arc in arcs]
+            sol.info["mesh_error"] = err.as_dict()
+            if err.max_error <= self.tolerance and self._switches_resolved(events):
+                record.seconds = time.perf_counter() - t0
+                self._progress(record)
+                stop = "converged"
+                break
+            if _stalled(history):
+                record.seconds = time.perf_counter() - t0
+                self._progress(record)
+                stop = "stalled"
+                break
+            mesh, record.split, record.merged = self._next_mesh(err, events, ncp)
+            record.seconds = time.perf_counter() - t0
+            self._progress(record)
+            if mesh.size - 1 > self.max_nfe:
+                stop = "max_nfe"
+                break
+            guess = sol
+            carried = cm.mesh_multipliers() if self.carry_multipliers else False
+            del cm
+        else:
+            stop = "max_passes"
+        return self._finish(sol, problem, history, stop)
+
+    @staticmethod
+    def _switches_resolved(events) -> bool:
+        """Every switch of a bang-bang control is a jump across a mesh boundary."""
+        return all(ev.boundary is not None for ev in events if ev.kind == "switch")
+
+    def _progress(self, r: MeshPass) -> None:
+        if self.log is None:
+            return
+        ev = f", {len(r.events)} events" if r.events else ""
+        self.log(f"    mesh of {r.nfe:4d} elements: tf = {r.tf:.8g} s, objective "
+                 f"{r.objective:.8g} ({r.status}, {r.iterations} it.), max error {r.max_error:.1e}{ev}, "
+                 f"{r.seconds:.1f} s")
+
+    def _next_mesh(self, err, events, ncp: int):
+        """Boundaries of the next mesh and the counts of elements split and merged."""
+        fe, e = err.boundaries, err.errors
+        tol = self.tolerance
+        holds_event = np.zeros(e.size, dtype=bool)
+        for ev in events:
+            if ev.boundary is None and 0.0 < ev.tau < 1.0:
+                holds_event[min(np.searchsorted(fe, ev.tau, side="right") - 1, e.size - 1)] = True
+            elif ev.boundary is not None:
+                k = int(np.argmin(np.abs(fe - ev.boundary)))
+                holds_event[max(k - 1, 0)] = holds_event[min(k, e.size - 1)] = True
+        pieces = np.ones(e.size, dtype=int)
+        high = (e > tol) & ~holds_event
+        pieces[high] = np.clip(np.ceil((e[high] / tol) ** (1.0 / (ncp + 1))), 2, self.max_split).astype(int)
+        keep = np.ones(fe.size, dtype=bool)
+        merged = 0
+        if self.coarsen:
+            # a merged element's error grows by 2^(ncp+1): merge only where that stays far below tol
+            low = e < tol / (10.0 * 2.0 ** (ncp + 1))
+            k = 1
+            while k < fe.size - 1:
+                if low[k - 1] and low[k] and not (holds_event[k - 1] or holds_event[k]):
+                    keep[k] = False
+                    merged += 1
+                    k += 2
+                else:
+                    k += 1
+        points = []
+        for i in range(e.size):
+            a, b = fe[i], fe[i + 1]
+            if keep[i] or i == 0:
+                points.append(a)
+            points.extend(a + (b - a) * np.arange(1, pieces[i]) / pieces[i])
+        points.append(1.0)
+        points = np.array(points)
+        for ev in events:
+            if ev.boundary is not None:
+                # the control jumps at a boundary that its integral puts elsewhere: move it
+                points[int(np.argmin(np.abs(points - ev.boundary)))] = ev.tau
+        for t in (ev.tau for ev in events if ev.boundary is None and 0.0 < ev.tau < 1.0):
+            # an event near a boundary moves it there; elsewhere it is a new boundary
+            j = int(np.argmin(np.abs(points - t)))
+            width = np.diff(points)[min(j, points.size - 2)] if 0 < j < points.size - 1 else 0.0
+            if 0 < j < points.size - 1 and abs(points[j] - t) < 0.3 * width:
+                points[j] = t
+            else:
+                points = np.sort(np.append(points, t))
+        points = np.unique(points)
+        # never a sliver: boundaries closer than 1e-9 merge (an event's wins)
+        gap = np.diff(points) > 1e-9
+        points = points[np.concatenate([[True], gap])]
+        points[-1] = 1.0
+        return points, int(np.sum(pieces[high] - 1)), merged
+
+    def _finish(self, sol, problem, history, stop):
+        sol.info["mesh_history"] = [r.as_dict() for r in history]
+        sol.info["mesh_tolerance"] = self.tolerance
+        last = history[-1]
+        sol.info["control_events"] = last.events
+        sol.info["singular_arcs"] = last.singular_arcs
+        if stop == "solve":
+            sol.message = f"mesh pass {len(history)} ({last.nfe} elements) ended {sol.status}: {sol.message}"
+            return sol
+        if stop != "converged":
+            reason = {"stalled": "the error stopped falling", "max_nfe": f"the next mesh exceeds {self.max_nfe} "
+                      "elements", "max_passes": f"{self.max_passes} passes were solved"}[stop]
+            arcs = "".join(f"; the switching function of control {a['control']} is near zero on "
+                           f"[{a['start']:.6g}, {a['end']:.6g}] s: a singular or chattering arc, which a finer mesh "
+                           f"does not resolve" for a in last.singular_arcs)
+            sol.message = (f"mesh not converged: {reason}, with a largest element error {last.max_error:.2e} "
+                           f"above the tolerance {self.tolerance:g}{arcs}; Ipopt: {sol.message}")
+            sol.status = "mesh_not_converged"
+        if self.verify:
+            _verify_into(sol, problem)
+        return sol
+
+
+def _has_bounded_controls(problem) -> bool:
+    lo, hi = np.asarray(problem.u_lower, dtype=float), np.asarray(problem.u_upper, dtype=float)
+    return bool(np.any(np.isfinite(lo) & np.isfinite(hi)))
+
+
+def _events(sol, problem):
+    from pyomo_ancf.transcription.switches import control_events
+
+    if sol.costates is None or not np.any(np.isfinite(sol.costates)):
+        return [], []
+    return control_events(sol, problem)
+
+
+def _stalled(history) -> bool:
+    """Three passes without halving the error (a mesh refined around what it cannot resolve)."""
+    errs = [r.max_error for r in history if math.isfinite(r.max_error)]
+    return len(errs) >= 4 and errs[-1] > 0.5 * errs[-4]
+
+
+def _verify_into(sol, problem) -> None:
+    from pyomo_ancf.verification import verify
+
+    try:
+        report = verify(sol, problem)
+    except Exception as exc:  # the re-simulation can fail on a poor result: say so, keep the solution
+        sol.info["verification"] = {"verdict": "failed", "reasons": [f"{type(exc).__name__}: {exc}"]}
+        return
+    sol.info["verification"] = {"verdict": report.verdict, "reasons": list(report.reasons)}
+    if report.verdict == "inconsistent" and sol.status == "optimal":
+        sol.message = ("every element is within the mesh tolerance, but the solution is inconsistent with "
+                       "Pontryagin's principle: " + "; ".join(report.reasons))
+        sol.status = "pontryagin_inconsistent"
