@@ -3,8 +3,6 @@
 from pyomo_ancf.transcription.adaptive import AdaptiveMesh, MeshPass
 from pyomo_ancf.transcription.collocation import Collocation, CollocationModel
 from pyomo_ancf.transcription.continuation import continuation
-from pyomo_ancf.transcription.mesh_error import MeshError, estimate_mesh_error
-from pyomo_ancf.transcription.switches import ControlEvent, SingularArc, control_events, switching_functions
 from pyomo_ancf.transcription.initial_guess import (
     CollocationSimulation,
     ConstantGuess,
@@ -13,9 +11,11 @@ from pyomo_ancf.transcription.initial_guess import (
     SimulationGuess,
     WarmStart,
 )
+from pyomo_ancf.transcription.mesh_error import MeshError, estimate_mesh_error
 from pyomo_ancf.transcription.proximal import ProximalPoint
 from pyomo_ancf.transcription.refinement import MeshRefinement, refine_mesh
 from pyomo_ancf.transcription.shooting import Shooting
+from pyomo_ancf.transcription.switches import ControlEvent, SingularArc, control_events, switching_functions
 from pyomo_ancf.transcription.warm_up import FixedTimeWarmUp
 
 __all__ = [
