@@ -13,9 +13,11 @@ solves one mesh and reads three things off the solution:
 The next mesh splits every element whose error is above the tolerance into
 ``ceil((e / tol)^(1 / (ncp + 1)))`` pieces (2 to ``max_split``: the interpolant's order),
 merges pairs of neighbours whose error is far below it, and puts a boundary on every
-event.  Once two passes agree on the number of events, the boundaries on them become free
-knots (:mod:`~pyomo_ancf.transcription.phases`): the switch times are unknowns of the NLP,
-so a bang-bang control is represented exactly without refining around its switches.
+event.  A switch inside an element is placed where a bang-bang control has the collocated
+control's integral over the element (which fixes the states' change there); a switch that
+the collocated control already makes across a boundary moves that boundary the same way.
+A problem is resolved when every element is within the tolerance and every switch is a
+jump across a boundary.
 
 The degree ``ncp`` is one for the whole mesh: Pyomo.DAE's ``dae.collocation`` gives a
 ContinuousSet one degree, so the refinement is in ``h``; a smooth problem reaches the
@@ -214,22 +216,21 @@ class AdaptiveMesh:
         tol = self.tolerance
         holds_event = np.zeros(e.size, dtype=bool)
         for ev in events:
+            # an element with a switch inside gets a boundary there, not more of the same pieces
             if ev.boundary is None and 0.0 < ev.tau < 1.0:
                 holds_event[min(np.searchsorted(fe, ev.tau, side="right") - 1, e.size - 1)] = True
-            elif ev.boundary is not None:
-                k = int(np.argmin(np.abs(fe - ev.boundary)))
-                holds_event[max(k - 1, 0)] = holds_event[min(k, e.size - 1)] = True
         pieces = np.ones(e.size, dtype=int)
         high = (e > tol) & ~holds_event
         pieces[high] = np.clip(np.ceil((e[high] / tol) ** (1.0 / (ncp + 1))), 2, self.max_split).astype(int)
         keep = np.ones(fe.size, dtype=bool)
+        on_switch = {int(np.argmin(np.abs(fe - ev.boundary))) for ev in events if ev.boundary is not None}
         merged = 0
         if self.coarsen:
             # a merged element's error grows by 2^(ncp+1): merge only where that stays far below tol
             low = e < tol / (10.0 * 2.0 ** (ncp + 1))
             k = 1
             while k < fe.size - 1:
-                if low[k - 1] and low[k] and not (holds_event[k - 1] or holds_event[k]):
+                if low[k - 1] and low[k] and not (holds_event[k - 1] or holds_event[k]) and k not in on_switch:
                     keep[k] = False
                     merged += 1
                     k += 2

@@ -44,7 +44,6 @@ from pyomo_ancf.dynamics import PointScale, scale_at
 from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import IpoptOptions, solve_pyomo
-from pyomo_ancf.transcription import phases
 from pyomo_ancf.transcription.adaptive import AdaptiveMesh
 from pyomo_ancf.transcription.compact_form import compact_derivative, keep_rows_of_used_derivatives
 from pyomo_ancf.transcription.initial_guess import as_guess
@@ -67,13 +66,6 @@ class Collocation:
     mesh : sequence of float, optional
         The finite elements' boundaries in ``tau``, increasing from 0 to 1: a fixed mesh
         that need not be equidistant (``nfe`` is then ``len(mesh) - 1``).
-    free_knots : sequence of float
-        Boundaries of ``mesh`` (interior ones) whose physical times are unknowns: between two
-        knots, time runs at its own rate ``dt/dtau = D_k / (kappa_{k+1} - kappa_k)`` with the
-        phase durations ``model.phase_duration[k] >= 0`` summing to ``tf``.  With the knots on
-        a bang-bang control's switches, the switch times are solved for exactly
-        (``info['knot_times']``).  The Solution is returned in the physical time
-        ``tau = t / tf``.  Free controls only.
     adaptive : AdaptiveMesh
         The refinement :meth:`solve` runs when no mesh is given.
     ncp : int
@@ -121,7 +113,6 @@ class Collocation:
     spline_form: str = "dense"
     state_bounds: bool = True
     mesh: tuple | None = None
-    free_knots: tuple = ()
     adaptive: AdaptiveMesh = AdaptiveMesh()
 
     def __post_init__(self):
@@ -139,18 +130,6 @@ class Collocation:
             object.__setattr__(self, "nfe", len(mesh) - 1)
         if self.nfe is not None and (not isinstance(self.nfe, (int, np.integer)) or self.nfe < 1):
             raise ValueError(f"Collocation.nfe must be a positive integer, got {self.nfe!r}")
-        try:
-            knots = tuple(float(k) for k in self.free_knots)
-        except (TypeError, ValueError):
-            raise ValueError(f"Collocation.free_knots must be a sequence of numbers, got {self.free_knots!r}") from None
-        if knots:
-            inner = set(self.mesh[1:-1]) if self.mesh is not None else set()
-            missing = [k for k in knots if k not in inner]
-            if missing:
-                raise ValueError(f"Collocation.free_knots must be interior boundaries of mesh, got {missing!r}")
-            if self.lifted:
-                raise ValueError("Collocation.free_knots cannot be combined with lifted=True")
-        object.__setattr__(self, "free_knots", tuple(sorted(knots)))
         if not isinstance(self.adaptive, AdaptiveMesh):
             raise ValueError(f"Collocation.adaptive must be an AdaptiveMesh, got {self.adaptive!r}")
         if not isinstance(self.ncp, (int, np.integer)) or not 1 <= self.ncp <= 10:
@@ -185,7 +164,6 @@ class Collocation:
             fields["nfe"] = None
         if "nfe" in changes and "mesh" not in changes:
             fields["mesh"] = None
-            fields["free_knots"] = ()
         fields.update(changes)
         return Collocation(**fields)
 
@@ -310,12 +288,6 @@ class CollocationModel:
                 E_, rule=lambda _m, e: _m.tf_elem[e] == (_m.tf if e == 0 else _m.tf_elem[e - 1])
             )
             scale = PointScale({t: m.tf_elem[e] for t, e in elem_of.items()})
-        if col.free_knots:
-            if pb.control.name != "free":
-                raise ProblemError(f"Collocation.free_knots: needs a free control, the problem's is "
-                                   f"{pb.control.name!r}")
-            self.knots = np.array([0.0, *col.free_knots, 1.0])
-            scale = phases.add_phases(m, self.knots, tau, pb.tf)
         xi0 = pb.xi
         lo, hi = pb.xi_bounds
         m.xi = pyo.Var(
@@ -391,12 +363,6 @@ class CollocationModel:
         m.obj = pyo.Objective(expr=running + E(*mayer_args))
         m.dual = pyo.Suffix(direction=pyo.Suffix.IMPORT)
 
-    def physical_tau(self) -> np.ndarray:
-        """``t / tf`` of every point (``tau`` itself without free knots), shape ``(N,)``."""
-        if not self.collocation.free_knots:
-            return self.tau.copy()
-        return phases.physical_tau(self.model, self.knots, self.tau)
-
     def _initialize(self, guess):
         import pyomo.environ as pyo
 
@@ -409,9 +375,6 @@ class CollocationModel:
             if hasattr(m, "tf_elem"):
                 for e in m.tf_elem:
                     m.tf_elem[e].set_value(tf)
-        if hasattr(m, "phase_duration"):
-            # the guess is read at the model's points as physical times: start at the identity map
-            phases.initialize_phases(m, self.knots)
         if pb.design:
             for l in range(p):
                 m.xi[l].set_value(float(g.xi[l]))
@@ -639,7 +602,7 @@ class CollocationModel:
         xi = np.array([pyo.value(m.xi[l]) for l in range(pb.n_parameters)])
         col = self.collocation
         return Solution(
-            tau=self.physical_tau(),
+            tau=tau,
             states=X,
             controls=U,
             tf=float(pyo.value(m.tf)),
@@ -658,14 +621,6 @@ class CollocationModel:
     def _mesh_info(self) -> dict:
         col = self.collocation
         info = {"finite_elements": self.finite_elements.tolist(), "scheme": col.scheme, "ncp": int(col.ncp)}
-        if self.collocation.free_knots:
-            import pyomo.environ as pyo
-
-            # the costates need no change: lambda(t) is the same function of time in either tau
-            info["finite_elements"] = phases.physical_tau(self.model, self.knots, self.finite_elements).tolist()
-            info["model_finite_elements"] = self.finite_elements.tolist()
-            tf = float(pyo.value(self.model.tf))
-            info["knot_times"] = (tf * phases.physical_tau(self.model, self.knots, self.knots[1:-1])).tolist()
         return info
 
     def costates(self, X=None, xi=None) -> np.ndarray:

@@ -87,15 +87,6 @@ def switching_functions(solution, problem) -> tuple:
     return solution.tau[keep], sigma
 
 
-def _on_knot(event: ControlEvent, tau_before: float, knots: np.ndarray, tf: float) -> ControlEvent:
-    """An event right after a free knot is at that knot: there the collocated control jumps."""
-    at = np.flatnonzero(np.abs(knots - tau_before) <= 1e-12)
-    if not at.size:
-        return event
-    t = float(knots[at[0]])
-    return ControlEvent(event.control, t, tf * t, event.kind)
-
-
 def _sigma_root(tau, sigma, fe, k: int) -> float:
     """The root of ``sigma`` nearest boundary ``fe[k]``, from a cubic through the two neighbouring elements."""
     a, b = fe[k - 1], fe[k + 1]
@@ -159,9 +150,6 @@ def control_events(solution, problem, *, saturation_tol: float = 0.02, switching
     min_points : int
         Consecutive points with ``sigma ~ 0`` and the control inside its bounds that make an arc.
 
-    An event between two points with a free knot of the mesh (``info['knot_times']``) at
-    the first of them is at that knot: there the collocated control jumps.
-
     Returns
     -------
     events : list of ControlEvent
@@ -172,7 +160,6 @@ def control_events(solution, problem, *, saturation_tol: float = 0.02, switching
     tau, sigma = switching_functions(solution, problem)
     U = solution.controls[np.all(np.isfinite(solution.costates), axis=1)]
     tf = float(solution.tf)
-    knots = np.asarray(solution.info.get("knot_times", []), dtype=float) / tf
     fe = np.asarray(solution.info["finite_elements"], dtype=float)
     events, arcs = [], []
     for j in range(U.shape[1]):
@@ -199,26 +186,26 @@ def control_events(solution, problem, *, saturation_tol: float = 0.02, switching
                 # between the two points (it fixes the states' change there)
                 t = _switch_from_integral(solution, tau[r1], tau[r2], j, hi[j] if a > 0 else lo[j],
                                           hi[j] if b > 0 else lo[j])
-                events.append(_on_knot(ControlEvent(j, t, tf * t, "switch"), tau[r1], knots, tf))
+                events.append(ControlEvent(j, t, tf * t, "switch"))
             elif r2 > r1 + 1:
                 # leaves the bound and comes back to it: where the control crosses the band
                 level = hi[j] - band if a > 0 else lo[j] + band
                 t = _crossing(tau[r1], tau[r1 + 1], U[r1, j], U[r1 + 1, j], level)
-                events.append(_on_knot(ControlEvent(j, t, tf * t, "saturation"), tau[r1], knots, tf))
+                events.append(ControlEvent(j, t, tf * t, "saturation"))
                 t = _crossing(tau[r2 - 1], tau[r2], U[r2 - 1, j], U[r2, j], level)
-                events.append(_on_knot(ControlEvent(j, t, tf * t, "saturation"), tau[r2 - 1], knots, tf))
+                events.append(ControlEvent(j, t, tf * t, "saturation"))
         if sat.size and sat.size < state.size:
             # the first entry of a bound from the interior, the last exit into it
             if sat[0] > 0:
                 r = sat[0] - 1
                 level = hi[j] - band if state[sat[0]] > 0 else lo[j] + band
                 t = _crossing(tau[r], tau[r + 1], U[r, j], U[r + 1, j], level)
-                events.append(_on_knot(ControlEvent(j, t, tf * t, "saturation"), tau[r], knots, tf))
+                events.append(ControlEvent(j, t, tf * t, "saturation"))
             if sat[-1] < state.size - 1:
                 r = sat[-1]
                 level = hi[j] - band if state[r] > 0 else lo[j] + band
                 t = _crossing(tau[r], tau[r + 1], U[r, j], U[r + 1, j], level)
-                events.append(_on_knot(ControlEvent(j, t, tf * t, "saturation"), tau[r], knots, tf))
+                events.append(ControlEvent(j, t, tf * t, "saturation"))
         smax = float(np.max(np.abs(s))) if s.size else 0.0
         if smax > 0:
             small = (np.abs(s) <= switching_tol * smax) & (state == 0)
