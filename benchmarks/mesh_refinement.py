@@ -1,0 +1,69 @@
+"""Adaptive meshes beside uniform ones, in one run: final time, its error, collocation points, wall time.
+
+    python benchmarks/mesh_refinement.py              # double integrator, brachistochrone, rigid SCARA
+    python benchmarks/mesh_refinement.py --flexible   # and the flexible SCARA, 4 elements per arm (long)
+
+Uniform rows are fixed meshes (``Collocation(nfe=N)``); the adaptive row is
+``Collocation()`` with the tolerance given.  The reference is the closed form where there
+is one (2 s, the cycloid's time), else the problem's own best known value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from pyomo_ancf.controls import FreeControl, HardBounds
+from pyomo_ancf.models import brachistochrone, double_integrator
+from pyomo_ancf.models.rigid_scara import time_optimal_problem as rigid_scara_problem
+from pyomo_ancf.transcription import AdaptiveMesh, Collocation, LinearGuess
+
+#: The rigid SCARA's hard-bounded free-control optimum [s] (the target the adaptive mesh is held to).
+RIGID_SCARA_HARD_TF = 1.833518
+
+
+def _row(case, label, sol, seconds, reference):
+    err = abs(sol.tf - reference)
+    print(f"{case:28s} {label:26s} {sol.status:20s} {sol.tf:14.9f} {err:10.2e} {sol.tau.size:7d} {seconds:8.1f}")
+
+
+def _compare(case, problem, start, reference, uniform, tolerance):
+    for nfe in uniform:
+        t0 = time.perf_counter()
+        sol = Collocation(nfe=nfe).solve(problem, start)
+        _row(case, f"uniform nfe={nfe}", sol, time.perf_counter() - t0, reference)
+    t0 = time.perf_counter()
+    sol = Collocation(adaptive=AdaptiveMesh(tolerance=tolerance)).solve(problem, start)
+    _row(case, f"adaptive tol={tolerance:g}", sol, time.perf_counter() - t0, reference)
+    switches = [f"{ev['time']:.6f}" for ev in sol.info["control_events"] if ev["kind"] == "switch"]
+    if switches:
+        print(f"{'':28s} switches [s]: {', '.join(switches)}; passes {len(sol.info['mesh_history'])}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--flexible", action="store_true", help="also the flexible SCARA, 4 elements per arm")
+    args = ap.parse_args(argv)
+    print(f"{'case':28s} {'mesh':26s} {'status':20s} {'tf [s]':>14s} {'|tf-ref|':>10s} {'points':>7s} {'wall s':>8s}")
+    _compare("double integrator", double_integrator.time_optimal_problem(), None, double_integrator.TF_OPTIMAL,
+             (20, 100), 1e-9)
+    _compare("brachistochrone", brachistochrone.time_optimal_problem(), LinearGuess(),
+             brachistochrone.cycloid_time(), (10, 20, 40), 1e-6)
+    warm = Collocation(nfe=50).solve(rigid_scara_problem(), LinearGuess())
+    hard = rigid_scara_problem(control=FreeControl(), bounds=HardBounds("points"))
+    for tol in (1e-6, 1e-8):
+        _compare("rigid SCARA, hard bounds", hard, warm, RIGID_SCARA_HARD_TF, (100, 200) if tol == 1e-6 else (),
+                 tol)
+    if args.flexible:
+        from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
+        from pyomo_ancf.multibody import RigidMotion
+
+        # the uniform chain's nfe-768 value; the spline control has no switches
+        problem = time_optimal_problem(flexible_scara(elements_per_arm=4), "spline", "penalty", 10, 5.0)
+        _compare("flexible SCARA, 4 el./arm", problem, RigidMotion(final=ELBOW_RIGHT, tf=5.0), 3.655718, (96,),
+                 1e-6)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
