@@ -105,6 +105,81 @@ def plot_controls(solutions, path, u_lower=None, u_upper=None, labels=None, titl
     return save_figure(fig, path)
 
 
+def plot_mesh(solution, path, problem=None, title=None):
+    """An adaptive solve's mesh: the controls on it, the error of every element, the passes.
+
+    Parameters
+    ----------
+    solution : Solution
+        With ``info['mesh_error']`` (every adaptive solve; else
+        :func:`~pyomo_ancf.transcription.estimate_mesh_error` it first) and, where there
+        is one, ``info['mesh_history']``, ``info['mesh_tolerance']`` and
+        ``info['control_events']`` (drawn dotted on their control).
+    path : str or Path
+        PNG file to write.
+    problem : OptimalControlProblem, optional
+        Supplies the control bounds, drawn dashed.
+    title : str, optional
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    info = solution.info
+    if "mesh_error" not in info:
+        raise ValueError("plot_mesh: the solution has no info['mesh_error'] (an adaptive solve stores it; "
+                         "else pass the solution through estimate_mesh_error first)")
+    plt = pyplot()
+    err = info["mesh_error"]
+    fe = np.asarray(err["boundaries"], dtype=float) * solution.tf
+    e = np.asarray(err["errors"], dtype=float)
+    history = info.get("mesh_history") or []
+    m = solution.controls.shape[1]
+    rows = m + 1 + (1 if history else 0)
+    fig, axes = plt.subplots(rows, 1, figsize=(7, 1.9 * rows + 0.6), squeeze=False)
+    axes = axes[:, 0]
+    events = info.get("control_events") or []
+    for j in range(m):
+        switches = [solution.tf * (ev["boundary"] if ev.get("boundary") is not None else ev["tau"])
+                    for ev in events if ev["control"] == j]
+        ax = axes[j]
+        ax.step(solution.t, solution.controls[:, j], where="pre", lw=1.2)
+        for b in fe[1:-1]:
+            ax.axvline(b, color="0.85", lw=0.5, zorder=0)
+        for ts in switches:
+            ax.axvline(ts, color="C3", lw=0.8, ls=":")
+        if problem is not None:
+            for bound in (problem.u_lower[j], problem.u_upper[j]):
+                if np.isfinite(bound):
+                    ax.axhline(bound, ls="--", color="k", lw=0.8)
+        name = solution.control_names[j] if solution.control_names else f"u{j + 1}"
+        ax.set_ylabel(name)
+        ax.set_xlim(0.0, solution.tf)
+    ax = axes[m]
+    ax.stairs(np.maximum(e, 1e-16), fe, baseline=None, lw=1.2, label="element error")
+    if "mesh_tolerance" in info:
+        ax.axhline(info["mesh_tolerance"], color="C3", ls="--", lw=0.8, label="tolerance")
+    ax.set_yscale("log")
+    ax.set_xlim(0.0, solution.tf)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("relative error")
+    ax.legend(fontsize=8)
+    if history:
+        ax = axes[m + 1]
+        meshes = [r for r in history if r.get("kind", "mesh") == "mesh"]
+        ax.semilogy(range(1, len(meshes) + 1), [r["max_error"] for r in meshes], "o-", label="largest error")
+        ax.set_xlabel("mesh pass")
+        ax.set_ylabel("largest error")
+        twin = ax.twinx()
+        twin.plot(range(1, len(meshes) + 1), [r["nfe"] for r in meshes], "s--", color="C1", ms=4)
+        twin.set_ylabel("elements", color="C1")
+        ax.xaxis.get_major_locator().set_params(integer=True)
+    axes[0].set_title(title or f"{solution.method}: tf = {solution.tf:.8g} s ({solution.status})", fontsize=9)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def plot_path(paths, path, target=None, labels=None, title="TCP path", base=(0.0, 0.0)):
     """Planar paths ``(N, 2)`` of a point (the TCP), with the target marked."""
     plt = pyplot()

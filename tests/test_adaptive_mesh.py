@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 
 from pyomo_ancf.models import brachistochrone, double_integrator
-from pyomo_ancf.transcription import AdaptiveMesh, Collocation, LinearGuess, estimate_mesh_error
+from pyomo_ancf.transcription import (
+    AdaptiveMesh,
+    Collocation,
+    ControlEvent,
+    LinearGuess,
+    SwitchTimes,
+    estimate_mesh_error,
+    switch_structure,
+)
 
 
 @pytest.mark.parametrize("ncp", [2, 3])
@@ -35,12 +43,57 @@ def test_the_double_integrators_switch_is_found_and_put_on_a_boundary(require_ip
     problem = double_integrator.time_optimal_problem()
     sol = Collocation(adaptive=AdaptiveMesh(initial_nfe=7, tolerance=1e-9)).solve(problem)
     assert sol.status == "optimal", sol.message
-    assert len(sol.info["mesh_history"]) >= 2
+    kinds = [r["kind"] for r in sol.info["mesh_history"]]
+    # refine until the switch is a jump across a boundary; its time as an unknown; the free check
+    assert kinds[-2:] == ["switch_times", "mesh"] and len(kinds) >= 4
     (switch,) = sol.info["control_events"]
     assert switch["kind"] == "switch" and switch["boundary"] is not None
     assert switch["boundary"] * sol.tf == pytest.approx(1.0, abs=1e-8)
+    # u = +-1 on the two phases: the collocation integrates x'' = u exactly, so the time is exact
+    assert sol.info["switch_times"] == pytest.approx([1.0], abs=1e-10)
+    assert sol.tf == pytest.approx(double_integrator.TF_OPTIMAL, abs=1e-10)
+    assert np.all(np.abs(sol.controls) == 1.0)
+    # the mesh the free controls were checked on keeps the switch: tf there to Ipopt's tolerance
+    assert sol.info["free_control_check"]["tf"] == pytest.approx(2.0, abs=1e-6)
+    assert np.any(np.isclose(sol.info["finite_elements"], 0.5, rtol=0, atol=1e-12))
+
+
+def test_without_the_switch_time_pass_the_boundary_stays_where_the_mesh_put_it(require_ipopt):
+    problem = double_integrator.time_optimal_problem()
+    sol = Collocation(adaptive=AdaptiveMesh(initial_nfe=7, tolerance=1e-9, switch_times=False)).solve(problem)
+    assert sol.status == "optimal", sol.message
+    assert "switch_times" not in sol.info
+    assert all(r["kind"] == "mesh" for r in sol.info["mesh_history"])
     assert sol.tf == pytest.approx(double_integrator.TF_OPTIMAL, abs=1e-7)
-    assert np.any(np.isclose(sol.info["finite_elements"], switch["boundary"], rtol=0, atol=1e-15))
+
+
+def test_switch_times_are_only_solved_for_bang_bang_controls(require_ipopt):
+    problem = double_integrator.time_optimal_problem()
+    sol = Collocation(mesh=(0.0, 0.25, 0.5, 0.75, 1.0)).solve(problem)
+    events = [ControlEvent(control=0, tau=0.5, time=1.0, kind="switch", boundary=0.5)]
+    structure = switch_structure(sol, events, problem)
+    assert structure.boundaries == (0.5,) and structure.arcs == ((0, 0, 1.0), (0, 1, -1.0))
+    # a control in the middle of its range on a phase: no switch-time pass, and why
+    sol.controls[(sol.tau > 0.5) & (sol.tau < 0.75)] = 0.0
+    assert "control 0 is off its bounds" in switch_structure(sol, events, problem)
+    assert switch_structure(sol, [], problem) == "no switch is on a mesh boundary"
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(boundaries=()), "boundaries"), (dict(boundaries=(0.5, 0.4)), "boundaries"),
+    (dict(boundaries=(0.5,), arcs=((0, 2, 1.0),)), "arcs"), (dict(boundaries=(0.5,), arcs=("up",)), "arcs"),
+    (dict(boundaries=(0.5,), trust=1.0), "trust"),
+])
+def test_bad_switch_times_are_refused_naming_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=f"SwitchTimes.{field}"):
+        SwitchTimes(**kwargs)
+
+
+def test_switch_times_need_a_mesh_with_their_boundaries():
+    with pytest.raises(ValueError, match="Collocation.switch_times needs a mesh"):
+        Collocation(switch_times=SwitchTimes(boundaries=(0.5,)))
+    with pytest.raises(ValueError, match="0.3 is no boundary of the mesh"):
+        Collocation(mesh=(0.0, 0.5, 1.0), switch_times=SwitchTimes(boundaries=(0.3,)))
 
 
 def test_a_mesh_that_cannot_reach_the_tolerance_says_so_with_its_history(require_ipopt):
@@ -66,7 +119,20 @@ def test_bad_meshes_are_refused_naming_the_field(kwargs, field):
 @pytest.mark.parametrize("kwargs, field", [
     (dict(tolerance=0.0), "tolerance"), (dict(initial_nfe=0), "initial_nfe"), (dict(max_split=1), "max_split"),
     (dict(max_nfe=5, initial_nfe=10), "max_nfe"), (dict(verify="yes"), "verify"), (dict(log=3), "log"),
+    (dict(switch_times=1), "switch_times"),
 ])
 def test_bad_adaptive_settings_are_refused_naming_the_field(kwargs, field):
     with pytest.raises(ValueError, match=f"AdaptiveMesh.{field}"):
         AdaptiveMesh(**kwargs)
+
+
+def test_the_mesh_figure_shows_controls_errors_and_passes(require_ipopt, tmp_path):
+    from pyomo_ancf.plots import plot_mesh
+
+    problem = double_integrator.time_optimal_problem()
+    sol = Collocation(adaptive=AdaptiveMesh(initial_nfe=7, tolerance=1e-9)).solve(problem)
+    out = plot_mesh(sol, tmp_path / "mesh.png", problem=problem)
+    assert out.stat().st_size > 10_000
+    fixed = Collocation(nfe=4).solve(problem)
+    with pytest.raises(ValueError, match="no info\\['mesh_error'\\]"):
+        plot_mesh(fixed, tmp_path / "fixed.png")

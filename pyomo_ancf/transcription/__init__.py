@@ -15,6 +15,7 @@ from pyomo_ancf.transcription.mesh_error import MeshError, estimate_mesh_error
 from pyomo_ancf.transcription.proximal import ProximalPoint
 from pyomo_ancf.transcription.refinement import MeshRefinement, refine_mesh
 from pyomo_ancf.transcription.shooting import Shooting
+from pyomo_ancf.transcription.switch_times import SwitchTimes, switch_structure
 from pyomo_ancf.transcription.switches import ControlEvent, SingularArc, control_events, switching_functions
 from pyomo_ancf.transcription.warm_up import FixedTimeWarmUp
 
@@ -29,6 +30,8 @@ __all__ = [
     "SingularArc",
     "control_events",
     "switching_functions",
+    "SwitchTimes",
+    "switch_structure",
     "Shooting",
     "CollocationSimulation",
     "ConstantGuess",

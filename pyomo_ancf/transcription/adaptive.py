@@ -16,8 +16,14 @@ merges pairs of neighbours whose error is far below it, and puts a boundary on e
 event.  A switch inside an element is placed where a bang-bang control has the collocated
 control's integral over the element (which fixes the states' change there); a switch that
 the collocated control already makes across a boundary moves that boundary the same way.
-A problem is resolved when every element is within the tolerance and every switch is a
-jump across a boundary.
+When every element is within the tolerance and every switch is a jump across a boundary,
+the boundaries are on the switches only as well as the mesh places them: tf is stationary
+in a switch time, so a boundary off the switch by ``delta`` changes tf by about
+``delta^2`` and no error estimate sees it.  One pass then solves the switch times as
+unknowns (:mod:`~pyomo_ancf.transcription.switch_times`: phase durations free, each
+control fixed on its saturated arcs), and the mesh it leaves, with boundaries on the
+optimal switches, is solved again with free controls.  The problem is resolved when that
+mesh is within the tolerance with its switches still jumps across boundaries.
 
 The degree ``ncp`` is one for the whole mesh: Pyomo.DAE's ``dae.collocation`` gives a
 ContinuousSet one degree, so the refinement is in ``h``; a smooth problem reaches the
@@ -59,6 +65,9 @@ class MeshPass:
     merged: int = 0
     multipliers_from_nfe: Optional[int] = None
     warm_start_abandoned_at: Optional[int] = None
+    #: 'mesh' (a solve with the mesh fixed) or 'switch_times' (the phase durations free)
+    kind: str = "mesh"
+    switch_times: Optional[list] = None
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -85,6 +94,9 @@ class AdaptiveMesh:
         Merge neighbours whose error is far below the tolerance.
     switches : bool
         Put mesh boundaries on the switches and saturation changes of bounded free controls.
+    switch_times : bool
+        Once the switches are jumps across boundaries, solve their times as unknowns in one
+        pass and put the boundaries there (needs ``switches``).
     verify : bool
         Judge the result by Pontryagin's principle (:func:`~pyomo_ancf.verification.verify`).
     carry_multipliers : bool
@@ -100,6 +112,7 @@ class AdaptiveMesh:
     max_split: int = 8
     coarsen: bool = True
     switches: bool = True
+    switch_times: bool = True
     verify: bool = True
     carry_multipliers: bool = True
     log: Optional[Callable] = None
@@ -115,7 +128,7 @@ class AdaptiveMesh:
             raise ValueError(f"AdaptiveMesh.max_split must be an integer >= 2, got {self.max_split!r}")
         if self.max_nfe < self.initial_nfe:
             raise ValueError(f"AdaptiveMesh.max_nfe ({self.max_nfe}) is below initial_nfe ({self.initial_nfe})")
-        for name in ("coarsen", "switches", "verify", "carry_multipliers"):
+        for name in ("coarsen", "switches", "switch_times", "verify", "carry_multipliers"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"AdaptiveMesh.{name} must be True or False, got {getattr(self, name)!r}")
         if self.log is not None and not callable(self.log):
@@ -139,7 +152,10 @@ class AdaptiveMesh:
         Solution
             The last mesh's, with ``info['mesh_history']`` (a list of :class:`MeshPass`
             dicts), ``info['mesh_error']``, ``info['control_events']``,
-            ``info['singular_arcs']`` and ``info['verification']``.
+            ``info['singular_arcs']`` and ``info['verification']``.  Where the switch times
+            were solved as unknowns, it is that pass's solution (controls on their bounds,
+            boundaries on the switches: ``info['switch_times']`` [s]), and
+            ``info['free_control_check']`` holds the same mesh solved with free controls.
         """
         from pyomo_ancf.solver import IpoptOptions
         from pyomo_ancf.solver.pyomo_solve import WARM_START_BARRIER
@@ -151,7 +167,7 @@ class AdaptiveMesh:
         ncp = int(collocation.ncp)
         track = self.switches and problem.control.name == "free" and _has_bounded_controls(problem)
         mesh = np.linspace(0.0, 1.0, self.initial_nfe + 1)
-        guess, carried = initial_guess, False
+        guess, carried, aligned = initial_guess, False, False
         history, sol, stop = [], None, None
         for _ in range(self.max_passes):
             t0 = time.perf_counter()
@@ -177,8 +193,22 @@ class AdaptiveMesh:
             if err.max_error <= self.tolerance and self._switches_resolved(events):
                 record.seconds = time.perf_counter() - t0
                 self._progress(record)
-                stop = "converged"
-                break
+                if aligned:
+                    # the free controls keep the switch times' structure on their mesh: the
+                    # switch-time solution (exactly on its bounds, boundaries on the switches) stands
+                    sol = _checked(moved, sol, err, problem)
+                    stop = "converged"
+                    break
+                moved = self._switch_time_pass(collocation, problem, sol, events, options, history) \
+                    if self.switch_times else None
+                if moved is None:
+                    stop = "converged"
+                    break
+                # the mesh with its boundaries on the optimal switches, solved with free controls
+                mesh, guess, carried, aligned = moved.info["finite_elements"], moved, False, True
+                del cm
+                continue
+            aligned = False
             if _stalled(history):
                 record.seconds = time.perf_counter() - t0
                 self._progress(record)
@@ -197,6 +227,34 @@ class AdaptiveMesh:
             stop = "max_passes"
         return self._finish(sol, problem, history, stop)
 
+    def _switch_time_pass(self, collocation, problem, sol, events, options, history):
+        """Solve the switch times of ``sol`` as unknowns; its Solution, or None when there is nothing to move.
+
+        A pass that is not optimal, or whose phases end on their trust region, is recorded
+        and leaves ``sol`` as the result (its boundaries are where the mesh put them).
+        """
+        from pyomo_ancf.transcription.switch_times import switch_structure
+
+        structure = switch_structure(sol, events, problem)
+        if isinstance(structure, str):
+            sol.info["switch_time_pass"] = f"not solved: {structure}"
+            return None
+        t0 = time.perf_counter()
+        col = collocation.replace(mesh=tuple(sol.info["finite_elements"]), switch_times=structure)
+        moved = col.transcribe(problem, sol).solve(options)
+        trust = moved.info.get("switch_times_at_trust_bound", [])
+        record = MeshPass(nfe=col.nfe, points=int(moved.tau.size), tf=moved.tf, objective=moved.objective,
+                          status=moved.status, iterations=moved.iterations, seconds=time.perf_counter() - t0,
+                          max_error=float("nan"), kind="switch_times",
+                          switch_times=moved.info.get("switch_times"))
+        history.append(record)
+        self._progress(record)
+        if not moved.optimal or trust:
+            why = f"ended {moved.status}" if not moved.optimal else f"phases {trust} ended on the trust region"
+            sol.info["switch_time_pass"] = f"the switch times as unknowns {why}: kept the mesh's boundaries"
+            return None
+        return moved
+
     @staticmethod
     def _switches_resolved(events) -> bool:
         """Every switch of a bang-bang control is a jump across a mesh boundary."""
@@ -206,6 +264,11 @@ class AdaptiveMesh:
         if self.log is None:
             return
         ev = f", {len(r.events)} events" if r.events else ""
+        if r.kind == "switch_times":
+            times = ", ".join(f"{t:.6f}" for t in (r.switch_times or []))
+            self.log(f"    switch times as unknowns on {r.nfe:4d} elements: tf = {r.tf:.8g} s ({r.status}, "
+                     f"{r.iterations} it.), switches at [{times}] s, {r.seconds:.1f} s")
+            return
         self.log(f"    mesh of {r.nfe:4d} elements: tf = {r.tf:.8g} s, objective "
                  f"{r.objective:.8g} ({r.status}, {r.iterations} it.), max error {r.max_error:.1e}{ev}, "
                  f"{r.seconds:.1f} s")
@@ -266,8 +329,11 @@ class AdaptiveMesh:
     def _finish(self, sol, problem, history, stop):
         sol.info["mesh_history"] = [r.as_dict() for r in history]
         sol.info["mesh_tolerance"] = self.tolerance
-        last = history[-1]
+        last = next(r for r in reversed(history) if r.kind == "mesh")
         sol.info["control_events"] = last.events
+        moved = [r for r in history if r.kind == "switch_times" and r.status == "optimal"]
+        if moved and stop == "converged":
+            sol.info["switch_times"] = moved[-1].switch_times
         sol.info["singular_arcs"] = last.singular_arcs
         if stop == "solve":
             sol.message = f"mesh pass {len(history)} ({last.nfe} elements) ended {sol.status}: {sol.message}"
@@ -284,6 +350,16 @@ class AdaptiveMesh:
         if self.verify:
             _verify_into(sol, problem)
         return sol
+
+
+def _checked(moved, free, err, problem):
+    """The switch-time solution ``moved``, with its own error estimate and the free-control check ``free``."""
+    from pyomo_ancf.transcription.mesh_error import estimate_mesh_error
+
+    moved.info["mesh_error"] = estimate_mesh_error(moved, problem).as_dict()
+    moved.info["free_control_check"] = {"tf": free.tf, "objective": free.objective, "status": free.status,
+                                        "iterations": free.iterations, "max_error": err.max_error}
+    return moved
 
 
 def _has_bounded_controls(problem) -> bool:

@@ -48,6 +48,7 @@ from pyomo_ancf.transcription.adaptive import AdaptiveMesh
 from pyomo_ancf.transcription.compact_form import compact_derivative, keep_rows_of_used_derivatives
 from pyomo_ancf.transcription.initial_guess import as_guess
 from pyomo_ancf.transcription.linear_rows import assign_from_equations, solve_linear_rows
+from pyomo_ancf.transcription.switch_times import SwitchTimes
 
 _SCHEMES = {"radau": "LAGRANGE-RADAU", "legendre": "LAGRANGE-LEGENDRE"}
 _FORMS = ("auto", "compact", "classic")
@@ -90,6 +91,12 @@ class Collocation:
         Every row then touches only its own element, the KKT matrix is banded, and the
         sparse factorization has no dense columns to carry through the whole mesh.
         ``model.tf`` and ``model.u_nodes`` stay the problem's unknowns (linked to element 0).
+    switch_times : SwitchTimes, optional
+        Phases of a free control's bang-bang solution, whose durations are unknowns
+        (``model.phase_duration``), with the controls of their saturated arcs fixed
+        (:mod:`~pyomo_ancf.transcription.switch_times`; the adaptive mesh's last pass).
+        Needs a ``mesh`` whose boundaries include the phases'.  The Solution's points are
+        where the phases put them (``tau = time / tf``), with ``info['switch_times']``.
     spline_form : {'dense', 'local', 'points'}
         How a spline control enters the rows (the same spline and optimum in each).
         ``'dense'`` (default): ``u`` at a point is an Expression of all ``k`` nodes.
@@ -114,6 +121,7 @@ class Collocation:
     state_bounds: bool = True
     mesh: tuple | None = None
     adaptive: AdaptiveMesh = AdaptiveMesh()
+    switch_times: SwitchTimes | None = None
 
     def __post_init__(self):
         if self.mesh is not None:
@@ -144,6 +152,14 @@ class Collocation:
             raise ValueError(f"Collocation.lifted must be True or False, got {self.lifted!r}")
         if not isinstance(self.state_bounds, bool):
             raise ValueError(f"Collocation.state_bounds must be True or False, got {self.state_bounds!r}")
+        if self.switch_times is not None:
+            if not isinstance(self.switch_times, SwitchTimes):
+                raise ValueError(f"Collocation.switch_times must be a SwitchTimes, got {self.switch_times!r}")
+            if self.mesh is None:
+                raise ValueError("Collocation.switch_times needs a mesh whose boundaries include the phases'")
+            if self.lifted:
+                raise ValueError("Collocation.switch_times and lifted=True cannot be combined")
+            self.switch_times.phase_edges(self.mesh)
 
     @property
     def is_adaptive(self) -> bool:
@@ -209,6 +225,9 @@ class CollocationModel:
     def __init__(self, problem: OptimalControlProblem, collocation: Collocation, initial_guess=None):
         if not isinstance(problem, OptimalControlProblem):
             raise ProblemError(f"problem: expected an OptimalControlProblem, got {type(problem).__name__}")
+        if collocation.switch_times is not None and problem.control.name != "free":
+            raise ProblemError(f"Collocation.switch_times: needs a FreeControl, the problem's control is "
+                               f"{problem.control.name!r}")
         self.problem = problem
         self.collocation = collocation
         guess = as_guess(initial_guess)
@@ -288,6 +307,8 @@ class CollocationModel:
                 E_, rule=lambda _m, e: _m.tf_elem[e] == (_m.tf if e == 0 else _m.tf_elem[e - 1])
             )
             scale = PointScale({t: m.tf_elem[e] for t, e in elem_of.items()})
+        if col.switch_times is not None:
+            scale = col.switch_times.add_to_pyomo(m, tau, elem, fe, pb.tf)
         xi0 = pb.xi
         lo, hi = pb.xi_bounds
         m.xi = pyo.Var(
@@ -305,6 +326,8 @@ class CollocationModel:
         )
         self.mesh = mesh
         ctrl.add_to_pyomo(m, mesh, mc)
+        if col.switch_times is not None:
+            col.switch_times.fix_controls(m, tau, elem, fe)
 
         # initial state
         for i in range(n):
@@ -385,6 +408,10 @@ class CollocationModel:
                 if not m.x[t, i].fixed:
                     m.x[t, i].set_value(float(g.states[r, i]))
         pb.control.initialize_pyomo(m, self.mesh, g)
+        sw = self.collocation.switch_times
+        if sw is not None:
+            sw.initialize(m, self.finite_elements, tf)
+            sw.fix_controls(m, tau, self.element_of_point, self.finite_elements)
         # Derivative Vars from the discretization itself, never from the guess: a guess's own
         # derivative (a spline's, a finite difference) leaves every collocation equation
         # violated, and Ipopt's first steps then throw a good warm start away.  (Derivative
@@ -601,6 +628,8 @@ class CollocationModel:
         nodes = pb.control.read_pyomo(m, self.mesh, U)
         xi = np.array([pyo.value(m.xi[l]) for l in range(pb.n_parameters)])
         col = self.collocation
+        if col.switch_times is not None:
+            tau, _ = col.switch_times.physical_tau(m, tau, self.element_of_point, self.finite_elements)
         return Solution(
             tau=tau,
             states=X,
@@ -620,7 +649,14 @@ class CollocationModel:
 
     def _mesh_info(self) -> dict:
         col = self.collocation
-        info = {"finite_elements": self.finite_elements.tolist(), "scheme": col.scheme, "ncp": int(col.ncp)}
+        fe = self.finite_elements
+        info = {"scheme": col.scheme, "ncp": int(col.ncp)}
+        if col.switch_times is not None:
+            m = self.model
+            _, fe = col.switch_times.physical_tau(m, self.tau, self.element_of_point, fe)
+            info["switch_times"] = col.switch_times.times(m).tolist()
+            info["switch_times_at_trust_bound"] = col.switch_times.at_trust_bound(m)
+        info["finite_elements"] = np.asarray(fe).tolist()
         return info
 
     def costates(self, X=None, xi=None) -> np.ndarray:
