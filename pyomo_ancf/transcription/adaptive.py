@@ -167,7 +167,7 @@ class AdaptiveMesh:
         ncp = int(collocation.ncp)
         track = self.switches and problem.control.name == "free" and _has_bounded_controls(problem)
         mesh = np.linspace(0.0, 1.0, self.initial_nfe + 1)
-        guess, carried, aligned = initial_guess, False, False
+        guess, carried, aligned, moved = initial_guess, False, False, None
         history, sol, stop = [], None, None
         for _ in range(self.max_passes):
             t0 = time.perf_counter()
