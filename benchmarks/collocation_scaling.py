@@ -14,8 +14,8 @@ iterations, build + hand-over + solve, and compact / classic).
 import argparse
 import time
 
+from pyomo_ancf import CubicSpline, FreeControl, HardBounds, PenaltyBounds
 from pyomo_ancf.case_study import format_table
-from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds
 from pyomo_ancf.models.rigid_scara import time_optimal_problem
 from pyomo_ancf.transcription import Collocation, LinearGuess
 

@@ -63,7 +63,7 @@ def run_pyomo_ancf(nfe: int, form: str) -> dict:
     import pyomo.environ  # noqa: F401
     from pyomo.contrib.pynumero.interfaces import cyipopt_interface, pyomo_nlp  # noqa: F401
 
-    from pyomo_ancf.controls import FreeControl, HardBounds
+    from pyomo_ancf import FreeControl, HardBounds
     from pyomo_ancf.models.rigid_scara import time_optimal_problem
     from pyomo_ancf.solver import IpoptOptions, check_pynumero
     from pyomo_ancf.transcription import Collocation, LinearGuess
@@ -98,7 +98,7 @@ def write_casadi_model(path: str) -> None:
     import sympy as sp
     from sympy.printing.lambdarepr import lambdarepr
 
-    from pyomo_ancf.controls import FreeControl, HardBounds
+    from pyomo_ancf import FreeControl, HardBounds
     from pyomo_ancf.models.rigid_scara import time_optimal_problem
 
     pb = time_optimal_problem(FreeControl(), HardBounds())
@@ -276,7 +276,7 @@ def measure(tool: str, nfe: int, model_path: str, form: str) -> dict:
 def nlp_sizes(nfe_rigid, nfe_flex=48, flex_elements=(1, 4)) -> list:
     from pyomo.contrib.pynumero.interfaces.pyomo_nlp import PyomoNLP
 
-    from pyomo_ancf.controls import FreeControl, HardBounds
+    from pyomo_ancf import FreeControl, HardBounds
     from pyomo_ancf.models import flexible_scara as fs
     from pyomo_ancf.models.rigid_scara import time_optimal_problem
     from pyomo_ancf.multibody import RigidMotion

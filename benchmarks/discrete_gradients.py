@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pyomo_ancf.discrete import Adjoint, Auto, DiscreteShooting, ExplicitEuler, FiniteDifference, Forward
+from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler
+from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward
 
 
 def _pendulum(k):
@@ -78,13 +79,13 @@ def bench(nlp, z, repeat=3) -> dict:
         "simulate": _time(sim, repeat),
         "adjoint": _time(grad(Adjoint()), repeat),
         "forward": _time(grad(Forward()), repeat),
-        "fd": _time(grad(FiniteDifference()), 1),
+        "fd": _time(grad(FiniteDifference(scheme="forward")), 1),
     }
     _cold(nlp)
     row["auto"] = nlp.resolve_auto(z, Auto()).name
     _, dca = nlp.derivatives(z, Adjoint())
     _, dcf = nlp.derivatives(z, Forward())
-    _, dcd = nlp.derivatives(z, FiniteDifference())
+    _, dcd = nlp.derivatives(z, FiniteDifference(scheme="forward"))
     scale = np.max(np.abs(dca))
     row["adjoint_vs_forward"] = float(np.max(np.abs(dca - dcf)) / scale)
     row["adjoint_vs_fd"] = float(np.max(np.abs(dca - dcd)) / scale)
@@ -116,7 +117,7 @@ def main(argv=None) -> int:
             flush=True,
         )
     if args.json:
-        from pyomo_ancf.solution import write_json
+        from pyomo_ancf.fileio import write_json
 
         write_json(Path(args.json), rows)
     return 0

@@ -28,7 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
-from pyomo_ancf.controls import FreeControl, HardBounds  # noqa: E402
+from pyomo_ancf import FreeControl, HardBounds  # noqa: E402
 from pyomo_ancf.models import flexible_scara as fs  # noqa: E402
 from pyomo_ancf.models.rigid_scara import time_optimal_problem  # noqa: E402
 from pyomo_ancf.multibody import RigidMotion  # noqa: E402

@@ -32,7 +32,7 @@ IMPORT = "import pyomo_ancf, sys; print('RESULT', 'scipy.stats' in sys.modules)"
 RIGID = """
 import time, sys
 t0 = time.perf_counter()
-from pyomo_ancf.controls import FreeControl, HardBounds
+from pyomo_ancf import FreeControl, HardBounds
 from pyomo_ancf.models.rigid_scara import time_optimal_problem
 from pyomo_ancf.transcription import Collocation, LinearGuess
 t1 = time.perf_counter()

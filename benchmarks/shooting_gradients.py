@@ -25,9 +25,9 @@ import time
 
 import numpy as np
 
+from pyomo_ancf import CubicSpline, PenaltyBounds
 from pyomo_ancf.adjoint import DecisionLayout, ShootingFunctions, evaluate
 from pyomo_ancf.case_study import format_table
-from pyomo_ancf.controls import CubicSpline, PenaltyBounds
 from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.rigid_scara import time_optimal_problem
 from pyomo_ancf.simulation import Adaptive

@@ -31,7 +31,8 @@ import time
 
 import numpy as np
 
-from pyomo_ancf.discrete import Adjoint, Auto, DiscreteShooting, FiniteDifference, Forward, ImplicitEuler
+from pyomo_ancf.discrete import DiscreteShooting, ImplicitEuler
+from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward
 from pyomo_ancf.models.sizing import sizing_problem
 
 DISCRETIZATIONS = ("published", "resolved")
@@ -66,7 +67,8 @@ def run(quick: bool, skip_fd: bool = False, which: str = "published") -> dict:
     t0 = time.perf_counter()
     nlp.values(z)
     out["simulation"] = time.perf_counter() - t0
-    modes = [("adjoint", Adjoint()), ("forward", Forward())] + ([] if skip_fd else [("fd", FiniteDifference())])
+    fd = [] if skip_fd else [("fd", FiniteDifference(scheme="forward"))]
+    modes = [("adjoint", Adjoint()), ("forward", Forward())] + fd
     for name, mode in modes:
         nlp.clear_cache()
         t0 = time.perf_counter()

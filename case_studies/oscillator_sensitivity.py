@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from pyomo_ancf.case_study import output_directory, positive_float, say, write_summary
-from pyomo_ancf.discrete import Adjoint, DiscreteShooting, ExplicitEuler, FiniteDifference, Forward
+from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler
 from pyomo_ancf.fileio import atomic_output
+from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.oscillator import PAPER_DT, PAPER_M, PAPER_NODES, sensitivity_problem
 
 
@@ -80,8 +81,8 @@ def main(argv=None) -> int:
     for name, mode in (
         ("adjoint", Adjoint()),
         ("forward", Forward()),
-        ("fd_central", FiniteDifference(step=1e-6, central=True)),
-        ("fd_forward", FiniteDifference()),
+        ("fd_central", FiniteDifference(step=1e-6, scheme="central")),
+        ("fd_forward", FiniteDifference(scheme="forward")),
     ):
         nlp.clear_cache()  # time each mode from the same cold start (simulation included)
         t0 = time.perf_counter()

@@ -29,13 +29,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from pyomo_ancf.adjoint import AdjointGradient, FiniteDifferenceGradient, ForwardGradient
+from pyomo_ancf import CubicSpline, PenaltyBounds
 from pyomo_ancf.case_study import format_table, int_at_least, output_directory, positive_float, say
-from pyomo_ancf.controls import CubicSpline, PenaltyBounds
+from pyomo_ancf.fileio import write_json
+from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.rigid_scara import PUBLISHED_TF, tcp_path, time_optimal_problem
 from pyomo_ancf.plots import plot_controls, plot_path
 from pyomo_ancf.simulation import Adaptive
-from pyomo_ancf.solution import write_json
 from pyomo_ancf.solver import IpoptOptions
 from pyomo_ancf.transcription import Shooting, continuation
 
@@ -48,11 +48,11 @@ INTEGRATOR = Adaptive(rtol=1e-10, atol=1e-12)
 def gradient_strategy(name: str):
     """The strategy for a --gradient name; FD is forward differences as in Publication I."""
     if name == "adjoint":
-        return AdjointGradient()
+        return Adjoint()
     if name == "forward":
-        return ForwardGradient()
+        return Forward()
     # step ~ sqrt of the integration noise (which sits well below rtol)
-    return FiniteDifferenceGradient(step=1e-7, scheme="forward")
+    return FiniteDifference(step=1e-7, scheme="forward")
 
 
 def problem_for(k: int):

@@ -32,7 +32,8 @@ import numpy as np
 
 from pyomo_ancf import plots
 from pyomo_ancf.case_study import format_table, int_at_least, output_directory, positive_float, say, write_summary
-from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler, FiniteDifference, gradient_mode
+from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler
+from pyomo_ancf.gradients import FiniteDifference, as_method
 from pyomo_ancf.models.spring_pendulum import (
     DT,
     L_MAX,
@@ -49,7 +50,9 @@ from pyomo_ancf.solver import IpoptOptions
 
 def discrete_run(k, gradient, dt, M, options, fd_central=False, log=say):
     problem = energy_optimal_problem(k)
-    mode = FiniteDifference(central=True) if (gradient == "fd" and fd_central) else gradient_mode(gradient)
+    # forward differences unless asked otherwise: the baseline of Publication III's run times
+    fd = FiniteDifference(scheme="central" if fd_central else "forward")
+    mode = fd if gradient == "fd" else as_method(gradient)
     nlp = DiscreteShooting(ExplicitEuler(), dt=dt, macro_intervals=M, gradient=mode).transcribe(problem)
     sol = nlp.solve(None, options)
     idx = nlp.grid.macro_indices

@@ -8,7 +8,8 @@ __version__ = "0.1.0"
 from pyomo_ancf.solver import IpoptOptions, SolverUnavailable
 
 # isort: split
-from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds, PiecewiseConstant
+from pyomo_ancf.bounds import HardBounds, PenaltyBounds
+from pyomo_ancf.controls import CubicSpline, FreeControl, PiecewiseConstant
 from pyomo_ancf.dynamics import Dynamics, SymbolicDynamics
 from pyomo_ancf.problem import OptimalControlProblem, ProblemError
 from pyomo_ancf.solution import Solution

@@ -1,4 +1,4 @@
-"""Control parameterizations; the bound types are re-exported from :mod:`pyomo_ancf.bounds`.
+"""Control parameterizations (the bound types are in :mod:`pyomo_ancf.bounds`).
 
 Each parameterization is a small frozen dataclass that carries its behaviour, so that no
 engine asks which type it is: it adds itself to a Pyomo collocation model (its unknowns,
@@ -18,13 +18,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-# the bound types and the spline maths lived here: their names stay importable from this module
-from pyomo_ancf.bounds import BoundHandling as BoundHandling
-from pyomo_ancf.bounds import HardBounds as HardBounds
-from pyomo_ancf.bounds import PenaltyBounds as PenaltyBounds
 from pyomo_ancf.signals import PiecewiseConstantSignal, SampledSignal, Signal, SplineSignal
-from pyomo_ancf.spline import spline_local_form as spline_local_form
-from pyomo_ancf.spline import spline_matrix
+from pyomo_ancf.spline import spline_local_form, spline_matrix
 
 __all__ = [
     "CollocationMesh",
@@ -105,7 +100,7 @@ class ControlParameterization:
         """Add the control's unknowns and ``model.u[t, j]`` at every point of the discretized ``model``."""
 
     def bound_pyomo(self, model, mesh: CollocationMesh, lower, upper, where: str) -> None:
-        """Impose ``lower <= u <= upper`` (arrays of shape ``(m,)``) as :class:`HardBounds` (``where``) asks."""
+        """Impose ``lower <= u <= upper`` (arrays of shape ``(m,)``) as ``HardBounds(where=...)`` asks."""
         raise NotImplementedError(f"{type(self).__name__} cannot be bounded in a Pyomo model")
 
     def initialize_pyomo(self, model, mesh: CollocationMesh, guess) -> None:

@@ -41,9 +41,8 @@ Methods:
 * :class:`FiniteDifference`: ``nz`` (forward) or ``2 nz`` (central) probes.
 * :class:`Auto`: picks :class:`Adjoint` or :class:`Forward` (see its docstring for the rule).
 
-Old names stay importable for one release: ``pyomo_ancf.adjoint.AdjointGradient``,
-``ForwardGradient``, ``FiniteDifferenceGradient`` and ``pyomo_ancf.discrete.Adjoint``,
-``Forward``, ``FiniteDifference``, ``Auto``.
+Every engine reads a method given by name from the one table :data:`METHODS`: a name
+means its class with the default arguments, whichever engine it is given to.
 """
 
 from __future__ import annotations
@@ -220,7 +219,7 @@ class Auto(GradientMethod):
         forward sweep at the point (``nlp.time_sweeps``) and keep the faster; both give
         the same numbers, so only the wall time depends on the choice.  The count
         ignores how well each sweep vectorizes, the clock does not.  The continuous
-        shooting transcription's ``gradient='auto'`` means ``Auto('count')``.
+        shooting transcription defaults to ``Auto('count')``.
     """
 
     policy: str = "timed"
@@ -256,25 +255,34 @@ class Auto(GradientMethod):
         return self.resolve(nlp, z)(nlp, z)
 
 
-#: Method classes by name (``'auto'`` gives ``Auto()``, the timed policy).
+#: The gradient methods by name, one table for every engine: a name means its class with the
+#: default arguments (``'fd'``: central differences with the step from the NLP's value noise;
+#: ``'auto'``: ``Auto()``, the timed policy).  Other settings are passed as objects.
 METHODS = {"adjoint": Adjoint, "forward": Forward, "fd": FiniteDifference, "auto": Auto}
 
 
-def as_method(value, names: Optional[dict] = None, what: str = "gradient") -> GradientMethod:
-    """A method object from a method or its name ``'adjoint'``, ``'forward'``, ``'fd'``, ``'auto'``.
+def as_method(value, what: str = "gradient") -> GradientMethod:
+    """A method object from a method or its name in :data:`METHODS`.
 
-    ``names`` maps a name to a factory (default :data:`METHODS`); an engine passes its own
-    table where a name keeps an old meaning (the continuous shooting's ``'auto'`` is
-    ``Auto('count')``, its ``'fd'`` central differences with step ``1e-5``).
+    Parameters
+    ----------
+    value : GradientMethod or str
+        A method, returned as it is, or one of ``'adjoint'``, ``'forward'``, ``'fd'``, ``'auto'``.
+    what : str
+        The setting named in the error message.
+
+    Raises
+    ------
+    ValueError
+        For anything else; the message lists the valid names.
     """
-    names = METHODS if names is None else names
     if isinstance(value, GradientMethod):
         return value
-    if isinstance(value, str) and value in names:
-        return names[value]()
+    if isinstance(value, str) and value in METHODS:
+        return METHODS[value]()
     raise ValueError(
         f"{what}: expected Adjoint(), Forward(), FiniteDifference(step, scheme), Auto(policy) "
-        f"or one of {sorted(names)}; got {value!r}"
+        f"or one of the names {sorted(METHODS)}; got {value!r}"
     )
 
 

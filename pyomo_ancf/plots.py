@@ -430,11 +430,3 @@ def verification_figure(report, title: Optional[str] = None):
     fig.suptitle((f"{title}: " if title else "") + f"verdict {report.verdict}", fontsize=10)
     return fig
 
-
-def __getattr__(name):
-    # the sizing figures live with their model (pyomo_ancf.models.sizing.figures); the old names stay
-    if name in ("plot_sizing", "plot_sizing_stress"):
-        from pyomo_ancf.models.sizing import figures
-
-        return getattr(figures, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -24,7 +24,8 @@ import numpy as np
 from pyomo.common.dependencies import attempt_import
 
 from pyomo_ancf import sympy_bridge
-from pyomo_ancf.controls import BoundHandling, ControlParameterization, FreeControl, HardBounds
+from pyomo_ancf.bounds import BoundHandling, HardBounds
+from pyomo_ancf.controls import ControlParameterization, FreeControl
 from pyomo_ancf.dynamics import Dynamics
 
 # deferred: sympy costs a quarter of a second to import, and `import pyomo_ancf` should not pay it
@@ -32,19 +33,12 @@ sp, _ = attempt_import("sympy")  # deferred (Pyomo's default)
 
 
 def tf_symbol():
-    """The final time as a sympy symbol (``tf``, positive), for Mayer terms; also ``problem.TF``.
+    """The final time as a sympy symbol (``tf``, positive), for Mayer terms; also ``pyomo_ancf.TF``.
 
     A function, so that importing this module does not import sympy; sympy returns the
     same symbol for the same name and assumptions, so every call gives ``TF``.
     """
     return sp.Symbol("tf", positive=True)
-
-
-def __getattr__(name):
-    # ``TF`` (the final-time symbol) is made on first use: it needs sympy
-    if name == "TF":
-        return tf_symbol()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class ProblemError(ValueError):

@@ -279,7 +279,3 @@ def _jsonable(value):
     """JSON-ready ``value`` (kept for callers of the old name; see :func:`pyomo_ancf.fileio.jsonable`)."""
     return fileio.jsonable(value)
 
-
-def write_json(path, data) -> Path:
-    """Write a JSON file atomically (used for case-study summaries); see :func:`pyomo_ancf.fileio.write_json`."""
-    return fileio.write_json(path, data)

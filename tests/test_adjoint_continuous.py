@@ -5,14 +5,8 @@ import pytest
 import sympy as sp
 
 from pyomo_ancf import TF, CubicSpline, OptimalControlProblem, PenaltyBounds, PiecewiseConstant, SymbolicDynamics
-from pyomo_ancf.adjoint import (
-    AdjointGradient,
-    DecisionLayout,
-    FiniteDifferenceGradient,
-    ForwardGradient,
-    choose_gradient,
-    evaluate,
-)
+from pyomo_ancf.adjoint import DecisionLayout, evaluate
+from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward, as_method
 from pyomo_ancf.models.rigid_scara import time_optimal_problem
 from pyomo_ancf.simulation import Adaptive
 
@@ -35,7 +29,7 @@ def scara_gradients():
     layout = DecisionLayout(pb)
     z = layout.join(1.9, NODES_K5)
     out = {}
-    for method in (AdjointGradient(), ForwardGradient(), FiniteDifferenceGradient(step=1e-5)):
+    for method in (Adjoint(), Forward(), FiniteDifference(step=1e-5)):
         ev = evaluate(pb, z, layout=layout, gradient=method, integrator=TIGHT)
         out[method.name] = ev
     return pb, layout, z, out
@@ -129,7 +123,7 @@ def test_design_parameters_mayer_and_lagrange_terms(control, intervals, free_tf)
     nodes = np.array([[1.4, -0.5, 0.8, -1.2]])[:, : layout.nb]
     z = layout.join(2.5, nodes, [1.2, 0.3])
     G = {}
-    for method in (AdjointGradient(), ForwardGradient(), FiniteDifferenceGradient(step=1e-5)):
+    for method in (Adjoint(), Forward(), FiniteDifference(step=1e-5)):
         ev = evaluate(pb, z, layout=layout, gradient=method, integrator=TIGHT)
         G[method.name] = np.vstack([ev.grad_J, ev.jac_phi])
     assert G["adjoint"].shape == (3, layout.size)
@@ -138,16 +132,16 @@ def test_design_parameters_mayer_and_lagrange_terms(control, intervals, free_tf)
 
 
 def test_auto_picks_adjoint_for_many_variables():
-    assert isinstance(choose_gradient("auto", n_variables=11, n_functions=5), AdjointGradient)
-    assert isinstance(choose_gradient("auto", n_variables=5, n_functions=5), ForwardGradient)
-    assert isinstance(choose_gradient("fd", 3, 5), FiniteDifferenceGradient)
+    assert isinstance(Auto("count").choose_by_count(n_variables=11, adjoint_rows=5), Adjoint)
+    assert isinstance(Auto("count").choose_by_count(n_variables=5, adjoint_rows=5), Forward)
+    assert isinstance(as_method("fd"), FiniteDifference)
     pb = time_optimal_problem(control=CubicSpline(5))
-    ev = evaluate(pb, DecisionLayout(pb).join(1.9, NODES_K5), gradient="auto", keep_adjoint=True)
+    ev = evaluate(pb, DecisionLayout(pb).join(1.9, NODES_K5), keep_adjoint=True)  # default Auto("count")
     assert ev.method == "adjoint" and ev.adjoint is not None
     with pytest.raises(ValueError, match="gradient: expected"):
-        choose_gradient("exact", 3, 5)
+        as_method("exact")
     with pytest.raises(ValueError, match="step"):
-        FiniteDifferenceGradient(step=-1.0)
+        FiniteDifference(step=-1.0)
 
 
 def test_bad_decision_vectors_are_named():
@@ -173,11 +167,11 @@ def test_forward_differences_are_first_order(scara_gradients):
     ref = np.vstack([out["adjoint"].grad_J, out["adjoint"].jac_phi])
     errs = []
     for step in (1e-4, 1e-5):
-        ev = evaluate(pb, z, layout=layout, gradient=FiniteDifferenceGradient(step, scheme="forward"), integrator=TIGHT)
+        ev = evaluate(pb, z, layout=layout, gradient=FiniteDifference(step, scheme="forward"), integrator=TIGHT)
         assert ev.simulations == 1 + layout.size
         errs.append(np.abs(np.vstack([ev.grad_J, ev.jac_phi]) - ref).max())
     # error ~ step: ten times smaller step, about ten times smaller error
     assert 5 < errs[0] / errs[1] < 20
     assert np.all(_digits(np.vstack([ev.grad_J, ev.jac_phi]), ref) > 4.5)
     with pytest.raises(ValueError, match="scheme"):
-        FiniteDifferenceGradient(scheme="backward")
+        FiniteDifference(scheme="backward")

@@ -222,7 +222,7 @@ def test_infeasible_problem_is_not_called_optimal(require_ipopt):
 
 def test_warm_start_across_k_and_meshes(require_ipopt):
     """A Solution is a valid initial guess for a finer spline on another mesh, and helps."""
-    from pyomo_ancf.controls import PenaltyBounds
+    from pyomo_ancf import PenaltyBounds
     from pyomo_ancf.models.rigid_scara import time_optimal_problem
 
     coarse = Collocation(nfe=30, ncp=3).solve(time_optimal_problem(CubicSpline(5), PenaltyBounds(10.0)), LinearGuess())
@@ -274,7 +274,7 @@ def test_warm_start_on_the_same_mesh_reproduces_the_solution_exactly(require_ipo
     derivatives from a spline and started a fine-mesh flexible SCARA with primal
     infeasibility ~8, which Ipopt never recovered from.
     """
-    from pyomo_ancf.controls import PenaltyBounds
+    from pyomo_ancf import PenaltyBounds
     from pyomo_ancf.models.rigid_scara import time_optimal_problem
 
     pb = time_optimal_problem(CubicSpline(5), PenaltyBounds(10.0))
@@ -307,7 +307,7 @@ def test_collocation_solution_interpolates_with_its_own_polynomials(require_ipop
 
 def test_collocation_interpolant_derivative_matches_finite_differences(require_ipopt):
     """The element-polynomial derivative of ``state_at`` against central differences, inside elements."""
-    from pyomo_ancf.controls import PenaltyBounds
+    from pyomo_ancf import PenaltyBounds
     from pyomo_ancf.models.rigid_scara import time_optimal_problem
 
     sol = Collocation(nfe=10, ncp=3).solve(time_optimal_problem(CubicSpline(5), PenaltyBounds(10.0)), LinearGuess())

@@ -4,7 +4,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from pyomo_ancf.controls import CubicSpline, PenaltyBounds
+from pyomo_ancf import CubicSpline, PenaltyBounds
 from pyomo_ancf.models.rigid_scara import PUBLISHED_TF, time_optimal_problem
 from pyomo_ancf.transcription import Collocation, LinearGuess, continuation
 

@@ -6,15 +6,8 @@ import re
 import numpy as np
 import pytest
 
-from pyomo_ancf.controls import (
-    BoundHandling,
-    ControlParameterization,
-    CubicSpline,
-    FreeControl,
-    HardBounds,
-    PenaltyBounds,
-    PiecewiseConstant,
-)
+from pyomo_ancf.bounds import BoundHandling, HardBounds, PenaltyBounds
+from pyomo_ancf.controls import ControlParameterization, CubicSpline, FreeControl, PiecewiseConstant
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "pyomo_ancf"
 TYPES = r"(FreeControl|PiecewiseConstant|CubicSpline|HardBounds|PenaltyBounds)"

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from pyomo_ancf.controls import CubicSpline, HardBounds, PenaltyBounds, spline_matrix
+from pyomo_ancf.bounds import HardBounds, PenaltyBounds
+from pyomo_ancf.controls import CubicSpline
+from pyomo_ancf.spline import spline_matrix
 
 
 @pytest.mark.parametrize("k", [2, 3, 5, 10, 50])

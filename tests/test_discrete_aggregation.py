@@ -8,16 +8,8 @@ gives one row ``KS = (1/rho) ln sum_j exp(rho h_j)``, with ``max_j h_j <= KS <= 
 import numpy as np
 import pytest
 
-from pyomo_ancf.discrete import (
-    Adjoint,
-    DiscreteShooting,
-    ExplicitEuler,
-    FiniteDifference,
-    Forward,
-    ImplicitEuler,
-    KSInTime,
-    Trapezoidal,
-)
+from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler, ImplicitEuler, KSInTime, Trapezoidal
+from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.oscillator import sensitivity_problem
 from pyomo_ancf.solver import IpoptOptions
 
@@ -90,7 +82,7 @@ def test_aggregated_rows_and_their_gradient_four_ways(scheme):
 
     _, d_adj = aggregated.derivatives(z, Adjoint())
     _, d_fwd = aggregated.derivatives(z, Forward())
-    _, d_fd = aggregated.derivatives(z, FiniteDifference(step=1e-6, central=True))
+    _, d_fd = aggregated.derivatives(z, FiniteDifference(step=1e-6, scheme="central"))
     # chain rule through the sampled NLP's Jacobian
     _, d_s = sampled.derivatives(z, Adjoint())
     chain = np.einsum("jr,jrz->rz", KSInTime(5.0).weights(H), d_s[q:].reshape(M1, r, -1))

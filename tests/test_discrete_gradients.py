@@ -8,19 +8,11 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from pyomo_ancf.controls import CubicSpline, HardBounds
-from pyomo_ancf.discrete import (
-    Adjoint,
-    Auto,
-    CompiledDynamics,
-    DiscreteShooting,
-    ExplicitEuler,
-    FiniteDifference,
-    Forward,
-    ImplicitEuler,
-    Trapezoidal,
-)
+from pyomo_ancf import CubicSpline, HardBounds
+from pyomo_ancf.compiled_dynamics import CompiledDynamics
+from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler, ImplicitEuler, Trapezoidal
 from pyomo_ancf.dynamics import Dynamics, SymbolicDynamics
+from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward
 from pyomo_ancf.models.oscillator import sensitivity_problem
 from pyomo_ancf.models.spring_pendulum import energy_optimal_problem
 from pyomo_ancf.problem import OptimalControlProblem
@@ -72,7 +64,7 @@ def test_oscillator_adjoint_matches_central_differences_step_study(oscillator_nl
     assert np.all(dc[0] == 0.0)  # h_0 = -f_max at x0 = 0 does not depend on u
     errors = {}
     for h in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6):
-        _, dfd = nlp.derivatives(z, FiniteDifference(step=h, central=True))
+        _, dfd = nlp.derivatives(z, FiniteDifference(step=h, scheme="central"))
         errors[h] = rel(dfd, dc)
     # the oscillator is linear in the nodes: central differences are exact up to round-off for every step
     assert max(errors.values()) < 1e-7, errors
@@ -124,14 +116,14 @@ def test_pendulum_adjoint_matches_finite_differences_of_the_discrete_map(scheme)
     z = pendulum_z(nlp)
     dJ, dc = nlp.derivatives(z, Adjoint())
     steps = np.array([1e-2, 1e-3, 1e-4, 1e-5, 1e-6])
-    errors = np.array([rel(nlp.derivatives(z, FiniteDifference(step=h, central=True))[1], dc) for h in steps])
+    errors = np.array([rel(nlp.derivatives(z, FiniteDifference(step=h, scheme="central"))[1], dc) for h in steps])
     # truncation error of central differences falls like h^2 until round-off takes over
     assert errors.min() < 1e-7, dict(zip(steps, errors))
     big = steps >= 1e-4
     slope = np.polyfit(np.log(steps[big]), np.log(errors[big]), 1)[0]
     assert 1.7 < slope < 2.3, (slope, dict(zip(steps, errors)))
     # objective gradient the same way
-    dJfd = nlp.derivatives(z, FiniteDifference(step=1e-5, central=True))[0]
+    dJfd = nlp.derivatives(z, FiniteDifference(step=1e-5, scheme="central"))[0]
     assert rel(dJfd, dJ) < 1e-7
 
 
@@ -163,7 +155,7 @@ def test_design_parameter_gradients(scheme):
     assert nlp.nz == 3 + 3 and nlp.objective_depends_on_state
     dJa, dca = nlp.derivatives(z, Adjoint())
     dJf, dcf = nlp.derivatives(z, Forward())
-    dJd, dcd = nlp.derivatives(z, FiniteDifference(step=1e-5, central=True))
+    dJd, dcd = nlp.derivatives(z, FiniteDifference(step=1e-5, scheme="central"))
     assert rel(dca, dcf) < 1e-12 and rel(dJa, dJf) < 1e-12
     assert rel(dcd, dca) < 1e-7 and rel(dJd, dJa) < 1e-7
     # E = diag(1, m) depends on xi only: one LU factorization per parameter value
@@ -177,7 +169,7 @@ def test_constant_mass_matrix_is_factorized_once_per_parameter_value():
     nlp.derivatives(z, Adjoint())
     nlp.derivatives(z, Forward())
     assert nlp.cd.stats["factorizations"] == before + 1
-    nlp.derivatives(z, FiniteDifference(central=True))  # 3 xi x 2 new values; node steps reuse z's xi
+    nlp.derivatives(z, FiniteDifference(scheme="central"))  # 3 xi x 2 new values; node steps reuse z's xi
     assert nlp.cd.stats["factorizations"] == before + 1 + 6
 
 
@@ -216,7 +208,7 @@ def test_state_dependent_mass_matrix():
         z = nlp.join([0.3, -1.0, 2.0, 0.5], [0.7])
         dJa, dca = nlp.derivatives(z, Adjoint())
         dJf, dcf = nlp.derivatives(z, Forward())
-        dJd, dcd = nlp.derivatives(z, FiniteDifference(step=1e-5, central=True))
+        dJd, dcd = nlp.derivatives(z, FiniteDifference(step=1e-5, scheme="central"))
         assert rel(dca, dcf) < 1e-12 and rel(dJa, dJf) < 1e-12
         assert rel(dcd, dca) < 1e-7 and rel(dJd, dJa) < 1e-7
 
@@ -317,7 +309,7 @@ def test_running_cost_quadrature_is_selectable():
         J[quad] = nlp.values(z)[0]
         dJ_adj, _ = nlp.derivatives(z, Adjoint())
         dJ_fwd, _ = nlp.derivatives(z, Forward())
-        dJ_fd, _ = nlp.derivatives(z, FiniteDifference(step=1e-5, central=True))
+        dJ_fd, _ = nlp.derivatives(z, FiniteDifference(step=1e-5, scheme="central"))
         # every mode differentiates the chosen sum
         assert rel(dJ_adj, dJ_fwd) < 1e-12 and rel(dJ_adj, dJ_fd) < 1e-7
     u0, uN = PAPER_NODES[0], PAPER_NODES[-1]  # the spline passes through its end nodes

@@ -4,14 +4,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from pyomo_ancf.controls import CubicSpline
-from pyomo_ancf.discrete import (
-    CompiledDynamics,
-    ExplicitEuler,
-    ImplicitEuler,
-    NewtonConvergenceError,
-    Trapezoidal,
-)
+from pyomo_ancf import CubicSpline
+from pyomo_ancf.compiled_dynamics import CompiledDynamics
+from pyomo_ancf.discrete import ExplicitEuler, ImplicitEuler, NewtonConvergenceError, Trapezoidal
 from pyomo_ancf.models.oscillator import oscillator_dynamics
 from pyomo_ancf.models.spring_pendulum import X0, spring_pendulum_dynamics
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pyomo_ancf.controls import FreeControl, HardBounds, PenaltyBounds
+from pyomo_ancf import FreeControl, HardBounds, PenaltyBounds
 from pyomo_ancf.discrete import (
     DesignOutOfBounds,
     DiscreteShooting,
@@ -69,10 +69,10 @@ def test_penalty_bounds_enter_the_objective():
     z = np.array([10.0, 6.0, 2.0])
     lo, hi = nlp.variable_bounds()
     assert np.all(np.isinf(lo)) and np.all(np.isinf(hi))
-    from pyomo_ancf.discrete import Adjoint, FiniteDifference
+    from pyomo_ancf.gradients import Adjoint, FiniteDifference
 
     dJ = nlp.derivatives(z, Adjoint())[0]
-    dJfd = nlp.derivatives(z, FiniteDifference(step=1e-6, central=True))[0]
+    dJfd = nlp.derivatives(z, FiniteDifference(step=1e-6, scheme="central"))[0]
     np.testing.assert_allclose(dJ, dJfd, rtol=1e-7)
 
 

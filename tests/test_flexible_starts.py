@@ -172,7 +172,7 @@ def test_carried_solution_has_a_small_collocation_residual(require_ipopt):
         system = link(n)
         x, y = system.node_position_expressions("arm", -1)
         vx, vy = system.node_velocity_expressions("arm", -1)
-        from pyomo_ancf.controls import FreeControl, HardBounds
+        from pyomo_ancf import FreeControl, HardBounds
         from pyomo_ancf.problem import OptimalControlProblem
 
         c, s = math.cos(1.0), math.sin(1.0)

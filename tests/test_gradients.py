@@ -8,9 +8,8 @@ tests/test_discrete_gradients.py.
 import numpy as np
 import pytest
 
-from pyomo_ancf import gradients
+from pyomo_ancf import CubicSpline, PenaltyBounds, gradients
 from pyomo_ancf.adjoint import DecisionLayout, ShootingFunctions, evaluate
-from pyomo_ancf.controls import CubicSpline, PenaltyBounds
 from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler, ImplicitEuler
 from pyomo_ancf.gradients import Adjoint, Auto, DifferentiableNLP, FiniteDifference, Forward
 from pyomo_ancf.models.oscillator import sensitivity_problem
@@ -140,25 +139,27 @@ def test_taylor_remainder_through_the_protocol(scara):
     assert np.polyfit(np.log(eps / 20), np.log(rem_bad), 1)[0] < 1.3
 
 
-def test_old_names_still_work():
-    from pyomo_ancf import adjoint, discrete
+def test_one_name_table_for_every_engine():
+    from pyomo_ancf import discrete
+    from pyomo_ancf.transcription.shooting import Shooting
 
-    assert adjoint.AdjointGradient is Adjoint and adjoint.ForwardGradient is Forward
-    assert discrete.Adjoint is Adjoint and discrete.Forward is Forward and discrete.Auto is Auto
-    # each family keeps its old finite-difference default
-    old_c = adjoint.FiniteDifferenceGradient()
-    assert isinstance(old_c, FiniteDifference) and old_c.step == 1e-5 and old_c.central
-    old_d = discrete.FiniteDifference()
-    assert isinstance(old_d, FiniteDifference) and old_d.step is None and not old_d.central
-    assert discrete.FiniteDifference(step=1e-6, central=True).scheme == "central"
-    np.testing.assert_allclose(old_d.steps(np.array([0.0, -3.0])), np.sqrt(np.finfo(float).eps) * np.array([1, 4]))
-    assert adjoint.choose_gradient("fd", 3, 5) == adjoint.FiniteDifferenceGradient()
-    assert adjoint.choose_gradient("auto", 11, 5) == Adjoint()
-    assert discrete.gradient_mode("fd") == discrete.FiniteDifference()
-    assert discrete.gradient_mode("auto") == Auto()
-    # and the new names are accepted by both engines
+    # a name means its class with the default arguments, whichever engine reads it
+    assert gradients.as_method("fd") == FiniteDifference() and FiniteDifference().central
+    assert FiniteDifference().step is None and gradients.as_method("auto") == Auto() and Auto().policy == "timed"
+    assert {name: cls() for name, cls in gradients.METHODS.items()} == {
+        "adjoint": Adjoint(), "forward": Forward(), "fd": FiniteDifference(), "auto": Auto()}
+    for name, cls in gradients.METHODS.items():
+        assert DiscreteShooting(gradient=name).gradient == cls()
+        assert cls.name == name
+    assert Shooting().gradient == Auto("count")  # the continuous engine's default, an object
     assert DiscreteShooting(gradient=Forward()).gradient == Forward()
-    assert discrete.gradient_mode(FiniteDifference(scheme="forward")).name == "fd"
+    assert gradients.as_method(FiniteDifference(scheme="forward")).name == "fd"
+    for engine in (DiscreteShooting, Shooting):
+        with pytest.raises(ValueError, match=r"one of the names \['adjoint', 'auto', 'fd', 'forward'\]; got 'central'"):
+            engine(gradient="central")
+    # forward differences by argument: the default step sqrt(eps) relative to max(1, |z|)
+    np.testing.assert_allclose(FiniteDifference(scheme="forward").steps(np.array([0.0, -3.0])),
+                               np.sqrt(np.finfo(float).eps) * np.array([1, 3]))
     # a NewtonConvergenceError is a SimulationError (one except clause in the engines)
     assert issubclass(discrete.NewtonConvergenceError, SimulationError)
 

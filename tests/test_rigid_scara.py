@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pyomo_ancf.controls import CubicSpline, PenaltyBounds
+from pyomo_ancf import CubicSpline, PenaltyBounds
 from pyomo_ancf.models.rigid_scara import PUBLISHED_TF, rigid_scara_dynamics, tcp_path, time_optimal_problem
 from pyomo_ancf.transcription import Collocation, LinearGuess
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from pyomo_ancf import CubicSpline, FreeControl, HardBounds, PenaltyBounds, PiecewiseConstant, ProblemError
-from pyomo_ancf.adjoint import AdjointGradient, FiniteDifferenceGradient, ForwardGradient
+from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward
 from pyomo_ancf.models import double_integrator as di
 from pyomo_ancf.models.rigid_scara import PUBLISHED_TF, time_optimal_problem
 from pyomo_ancf.solver import IpoptOptions
@@ -15,7 +15,7 @@ from pyomo_ancf.verification import verify
 @pytest.fixture(scope="module")
 def scara_k5(require_ipopt):
     pb = time_optimal_problem(control=CubicSpline(5), bounds=PenaltyBounds(10.0), tf_guess=3.0)
-    sol = Shooting(gradient=AdjointGradient()).solve(pb, None, IpoptOptions(tol=1e-8))
+    sol = Shooting(gradient=Adjoint()).solve(pb, None, IpoptOptions(tol=1e-8))
     return pb, sol
 
 
@@ -57,18 +57,18 @@ def _di_spline(k=6):
     return di.time_optimal_problem(control=CubicSpline(k), bounds=PenaltyBounds(20.0), tf_guess=2.5)
 
 
-@pytest.mark.parametrize("gradient", [ForwardGradient(), FiniteDifferenceGradient(step=1e-6), "auto"])
+@pytest.mark.parametrize("gradient", [Forward(), FiniteDifference(step=1e-6), Auto("count")])
 @pytest.mark.slow
 def test_gradient_modes_reach_the_same_optimum(require_ipopt, gradient):
     pb = _di_spline()
-    ref = Shooting(gradient=AdjointGradient()).solve(pb)
+    ref = Shooting(gradient=Adjoint()).solve(pb)
     sol = Shooting(gradient=gradient).solve(pb)
     assert ref.status == "optimal" and sol.status == "optimal"
     assert sol.tf == pytest.approx(ref.tf, rel=1e-7)
     np.testing.assert_allclose(sol.node_values, ref.node_values, atol=1e-5)
     # accurate gradients of either kind give Ipopt the same path
     assert abs(sol.iterations - ref.iterations) <= 2
-    if isinstance(gradient, FiniteDifferenceGradient):
+    if isinstance(gradient, FiniteDifference):
         nz = 1 + 6
         # FD pays two function values per perturbed point on top of Ipopt's own calls
         extra = (
@@ -76,7 +76,7 @@ def test_gradient_modes_reach_the_same_optimum(require_ipopt, gradient):
         )
         assert extra == 2 * 2 * nz * sol.info["fd_gradients"]
         assert sol.info["fd_gradients"] <= sol.info["ipopt_gradient_calls"]
-    assert sol.info["gradient"] == ("adjoint" if gradient == "auto" else gradient.name)
+    assert sol.info["gradient"] == ("adjoint" if isinstance(gradient, Auto) else gradient.name)
 
 
 def test_node_bounds_are_variable_bounds(require_ipopt):

@@ -12,7 +12,6 @@ from pyomo_ancf import (
     PiecewiseConstant,
     SymbolicDynamics,
 )
-from pyomo_ancf.controls import spline_matrix
 from pyomo_ancf.models import double_integrator as di
 from pyomo_ancf.simulation import (
     RK4,
@@ -25,6 +24,7 @@ from pyomo_ancf.simulation import (
     signal_for,
     simulate,
 )
+from pyomo_ancf.spline import spline_matrix
 
 
 def _di(control=PiecewiseConstant()):

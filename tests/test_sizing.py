@@ -9,15 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pyomo_ancf.discrete import (
-    Adjoint,
-    DesignOutOfBounds,
-    DiscreteShooting,
-    FiniteDifference,
-    Forward,
-    ImplicitEuler,
-    NewtonConvergenceError,
-)
+from pyomo_ancf.discrete import DesignOutOfBounds, DiscreteShooting, ImplicitEuler, NewtonConvergenceError
+from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import beam_mass, sizing_problem
 from pyomo_ancf.outputs import MarkerStressRatio
@@ -115,7 +108,7 @@ def test_sizing_gradients_adjoint_forward_fd(short_sizing):
     dJf, F = nlp.derivatives(z, Forward())
     scale = np.max(np.abs(F))
     assert np.max(np.abs(A - F)) <= 1e-10 * scale
-    _, D = nlp.derivatives(z, FiniteDifference(central=True, step=1e-6))
+    _, D = nlp.derivatives(z, FiniteDifference(step=1e-6, scheme="central"))
     assert np.max(np.abs(D - F)) <= 1e-6 * scale
     # the mass objective is linear in the heights: rho w l = 1.3 kg/m per height, times mass_scale 10
     assert np.allclose(dJa[:4], 13.0, rtol=1e-10) and np.all(dJa[4:] == 0)
@@ -162,7 +155,7 @@ def test_a_start_point_that_cannot_be_simulated_is_refused_before_ipopt():
 def test_modified_newton_matches_full_newton():
     """Same discrete solution (to the Newton tolerance) whichever iteration matrix is used."""
     s = sizing_scara()
-    from pyomo_ancf.discrete import CompiledDynamics
+    from pyomo_ancf.compiled_dynamics import CompiledDynamics
 
     cd = CompiledDynamics(s.system)
     t = np.linspace(0, 0.1, 11)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from pyomo_ancf.compiled_dynamics import CompiledDynamics
-from pyomo_ancf.discrete import Adjoint, DiscreteShooting, FiniteDifference, Forward, Trapezoidal
+from pyomo_ancf.discrete import DiscreteShooting, Trapezoidal
+from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import sizing_problem, stress_output, verify_design
 from pyomo_ancf.outputs import AggregatedStressRatio, MarkerStressRatio
@@ -66,7 +67,7 @@ def test_resolved_problem_gradients_adjoint_forward_fd_and_taylor(resolved_short
     _, F = nlp.derivatives(z, Forward())
     scale = np.max(np.abs(F))
     assert np.max(np.abs(A - F)) <= 1e-10 * scale
-    _, D = nlp.derivatives(z, FiniteDifference(central=True, step=1e-6))
+    _, D = nlp.derivatives(z, FiniteDifference(step=1e-6, scheme="central"))
     assert np.max(np.abs(D - F)[:, 4:]) <= 1e-5 * scale  # nodes
     assert np.max(np.abs(D - F)[:, :4]) <= 1e-5 * scale  # heights
     # Taylor test of the stress rows: the remainder falls with the square of the step
@@ -153,7 +154,7 @@ def test_stress_rows_aggregated_over_time_on_the_resolved_robot(resolved_short):
     assert np.all(c[4:] >= H.max(axis=0)) and np.all(c[4:] <= H.max(axis=0) + np.log(3) / 30.0 + 1e-14)
     _, A = nlp.derivatives(z, Adjoint())
     _, F = nlp.derivatives(z, Forward())
-    _, D = nlp.derivatives(z, FiniteDifference(central=True, step=1e-6))
+    _, D = nlp.derivatives(z, FiniteDifference(step=1e-6, scheme="central"))
     scale = np.max(np.abs(F))
     assert np.max(np.abs(A - F)) <= 1e-10 * scale
     assert np.max(np.abs(D - F)) <= 1e-5 * scale

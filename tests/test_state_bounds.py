@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from pyomo_ancf.controls import FreeControl, HardBounds
+from pyomo_ancf import FreeControl, HardBounds
 from pyomo_ancf.dynamics import SymbolicDynamics
 from pyomo_ancf.problem import OptimalControlProblem
 from pyomo_ancf.transcription import Collocation

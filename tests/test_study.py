@@ -461,7 +461,7 @@ def test_import_does_not_load_dask():
 @pytest.mark.slow
 def test_rigid_table_script_runs_the_study_with_the_numbers_of_a_serial_chain(tmp_path, require_ipopt):
     """The script's --table study gives the numbers of the library's continuation run in this process."""
-    from pyomo_ancf.controls import CubicSpline, PenaltyBounds
+    from pyomo_ancf import CubicSpline, PenaltyBounds
     from pyomo_ancf.models.rigid_scara import time_optimal_problem
     from pyomo_ancf.transcription import Collocation, LinearGuess, continuation
 

@@ -42,16 +42,12 @@ variables than functions ``1 + q``.
 **Finite differences** (:class:`~pyomo_ancf.gradients.FiniteDifference`): two
 simulations per variable (central) or one (forward); the check for the other two.
 
-``'auto'`` (:class:`~pyomo_ancf.gradients.Auto` with ``policy='count'``) picks the
-adjoint when ``nz > 1 + q``, else the forward method.  The old names
-``AdjointGradient``, ``ForwardGradient`` and ``FiniteDifferenceGradient`` remain as
-aliases for one release.
+:class:`~pyomo_ancf.gradients.Auto` with ``policy='count'`` (the default of
+:func:`evaluate`) picks the adjoint when ``nz > 1 + q``, else the forward method.
 """
 
 from __future__ import annotations
 
-# The strategies, the decision layout, the running cost and the sweeps lived here:
-# their names stay importable from this module (__all__ lists what is defined here).
 import time
 from dataclasses import dataclass
 from typing import Optional
@@ -65,12 +61,6 @@ from pyomo_ancf.adjoint.batched import (
     compiled_dynamics,
 )
 from pyomo_ancf.adjoint.decision import DecisionLayout
-from pyomo_ancf.adjoint.methods import NAMES
-from pyomo_ancf.adjoint.methods import AdjointGradient as AdjointGradient
-from pyomo_ancf.adjoint.methods import FiniteDifferenceGradient as FiniteDifferenceGradient
-from pyomo_ancf.adjoint.methods import ForwardGradient as ForwardGradient
-from pyomo_ancf.adjoint.methods import GradientMethod as GradientMethod
-from pyomo_ancf.adjoint.methods import choose_gradient as choose_gradient
 from pyomo_ancf.adjoint.running_cost import RunningCost
 from pyomo_ancf.adjoint.sweeps import AdjointSolution, assemble_gradients, forward_sensitivities, solve_adjoints
 from pyomo_ancf.gradients import Auto, as_method, time_sweeps
@@ -279,7 +269,7 @@ def evaluate(
     z,
     *,
     layout: Optional[DecisionLayout] = None,
-    gradient="auto",
+    gradient=Auto("count"),
     integrator=Adaptive(rtol=1e-11, atol=1e-13),
     adjoint_integrator=None,
     with_gradient: bool = True,
@@ -296,9 +286,9 @@ def evaluate(
         Packed as described by :class:`DecisionLayout`.
     layout : DecisionLayout, optional
         Defaults to ``DecisionLayout(problem)``.
-    gradient : a :mod:`pyomo_ancf.gradients` method or a name
-        ``'auto'`` is ``Auto('count')`` (adjoint when there are more variables than
-        functions).
+    gradient : a :mod:`pyomo_ancf.gradients` method or its name in :data:`~pyomo_ancf.gradients.METHODS`
+        Default ``Auto('count')``: the adjoint when there are more variables than
+        functions, else the forward sensitivities.
     integrator : Adaptive or RK4
         Forward (and FD) simulations.
     adjoint_integrator : Adaptive or RK4, optional
@@ -316,7 +306,7 @@ def evaluate(
         simulation when the method needs it with dense output (the adjoint).
     """
     fun = ShootingFunctions(problem, layout, integrator, adjoint_integrator, cost, keep_adjoint)
-    method = as_method(gradient, NAMES).resolve(fun, z)
+    method = as_method(gradient).resolve(fun, z)
     z = np.asarray(z, dtype=float)
     grads = None
     t0 = time.perf_counter()

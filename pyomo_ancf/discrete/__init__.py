@@ -14,16 +14,13 @@ direct differentiation of the same map.
 (3, 3)
 """
 
-from pyomo_ancf.compiled_dynamics import CompiledDynamics
 from pyomo_ancf.discrete.aggregation import KSInTime
 from pyomo_ancf.discrete.grid import MeshError, TimeGrid
 from pyomo_ancf.discrete.integrators import SCHEMES, ExplicitEuler, ImplicitEuler, StepSensitivities, Trapezoidal
-from pyomo_ancf.discrete.modes import Adjoint, Auto, FiniteDifference, Forward, gradient_mode
 from pyomo_ancf.discrete.newton import NewtonConvergenceError
-from pyomo_ancf.discrete.nlp import DesignOutOfBounds, DiscreteShooting, DiscreteShootingNLP, StepTrajectory, Trajectory
+from pyomo_ancf.discrete.nlp import DesignOutOfBounds, DiscreteShooting, DiscreteShootingNLP, StepTrajectory
 
 __all__ = [
-    "CompiledDynamics",
     "MeshError",
     "TimeGrid",
     "SCHEMES",
@@ -32,15 +29,9 @@ __all__ = [
     "Trapezoidal",
     "NewtonConvergenceError",
     "StepSensitivities",
-    "Adjoint",
-    "Auto",
-    "FiniteDifference",
-    "Forward",
-    "gradient_mode",
     "DesignOutOfBounds",
     "DiscreteShooting",
     "DiscreteShootingNLP",
     "KSInTime",
     "StepTrajectory",
-    "Trajectory",
 ]

@@ -16,7 +16,7 @@ the trapezoidal rule), or the one chosen by ``DiscreteShooting(quadrature=...)``
 
 Gradients are exact derivatives of this discrete map, from the discrete adjoint
 recursion (eqs. 17-19, 21) or from direct differentiation; see
-:mod:`pyomo_ancf.discrete.modes`.  In the notation used here ``mu_i = dc/dx_i`` is
+:mod:`pyomo_ancf.gradients`.  In the notation used here ``mu_i = dc/dx_i`` is
 the adjoint row vector (one row per function)::
 
     mu_N = dc/dx_N,   mu_i = mu_{i+1} Phi_i + dc/dx_i  (the source is dh_j/dx at i = e j),
@@ -38,12 +38,11 @@ import sympy as sp
 from pyomo_ancf.compiled_dynamics import CompiledDynamics, MatrixFunction
 from pyomo_ancf.discrete.grid import TimeGrid
 from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, Trapezoidal
-from pyomo_ancf.discrete.modes import gradient_mode
 from pyomo_ancf.discrete.path_rows import PathRows
 from pyomo_ancf.discrete.sweeps import DiscreteSweeps
-from pyomo_ancf.gradients import Auto
+from pyomo_ancf.gradients import Auto, as_method
 from pyomo_ancf.gradients import time_sweeps as _time_sweeps
-from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
+from pyomo_ancf.problem import OptimalControlProblem, ProblemError, tf_symbol
 from pyomo_ancf.simulation import SimulationError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import CallbackNLP, IpoptOptions
@@ -72,8 +71,7 @@ class DiscreteShooting:
     gradient : a method of :mod:`pyomo_ancf.gradients`, or its name
         How the derivatives are computed (``Adjoint()``, ``Forward()``,
         ``FiniteDifference(step, scheme)``, ``Auto(policy)``; default ``Auto()``, the timed
-        choice; the name ``'fd'`` means forward differences here, see
-        :data:`~pyomo_ancf.discrete.modes.GRADIENT_MODES`).
+        choice; a name as in :data:`pyomo_ancf.gradients.METHODS`).
     quadrature : {'scheme', 'left', 'right', 'trapezoid'}
         How the running cost is summed, ``int (L + P) dt ~ sum_i w_i (L_i + P_i)``
         over the integration points ``i = 0..N``.  ``'scheme'`` (default) takes the
@@ -110,7 +108,7 @@ class DiscreteShooting:
             )
         if self.quadrature not in QUADRATURES:
             raise ValueError(f"DiscreteShooting.quadrature: expected one of {QUADRATURES}, got {self.quadrature!r}")
-        object.__setattr__(self, "gradient", gradient_mode(self.gradient))
+        object.__setattr__(self, "gradient", as_method(self.gradient, what="DiscreteShooting.gradient"))
         agg = self.path_aggregation
         if agg is not None and not all(callable(getattr(agg, a, None)) for a in ("values", "weights", "bound")):
             raise ValueError(
@@ -156,9 +154,6 @@ class StepTrajectory:
     xi: np.ndarray
     nodes: np.ndarray
 
-
-#: The earlier name (kept for one release).
-Trajectory = StepTrajectory
 
 
 class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
@@ -227,7 +222,7 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
         pb = self.problem
         dyn = pb.dynamics
         xs, us, ps = list(dyn.state_symbols), list(dyn.control_symbols), list(dyn.parameter_symbols)
-        axu, ax, ae = (*xs, *us, *ps), (*xs, *ps), (*xs, TF, *ps)
+        axu, ax, ae = (*xs, *us, *ps), (*xs, *ps), (*xs, tf_symbol(), *ps)
 
         def jac(rows, syms):
             M = sp.Matrix(rows) if rows else sp.zeros(0, 1)
@@ -435,7 +430,7 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
     # -- derivatives ------------------------------------------------------------
     def derivatives(self, z, mode=None, check: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """``(dJ/dz (nz,), dc/dz (nc, nz))`` at ``z`` by ``mode`` (default: the settings' mode)."""
-        method = gradient_mode(self.settings.gradient if mode is None else mode).resolve(self, z)
+        method = as_method(self.settings.gradient if mode is None else mode).resolve(self, z)
         cache = self.point_cache(z)
         key = ("derivs", method)
         if key not in cache:

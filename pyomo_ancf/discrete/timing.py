@@ -11,10 +11,11 @@ import time
 
 import numpy as np
 
-from pyomo_ancf.discrete.modes import Adjoint, FiniteDifference, Forward
+from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 
-#: The modes :func:`time_gradients` knows, by name.
-MODES = {"adjoint": Adjoint, "forward": Forward, "fd": FiniteDifference}
+#: The modes :func:`time_gradients` times, by the name of their method; the finite
+#: differences are forward ones, the papers' baseline of one simulation per variable.
+MODES = {"adjoint": Adjoint(), "forward": Forward(), "fd": FiniteDifference(scheme="forward")}
 
 
 def time_gradients(nlp, z, repeat: int = 1, modes=("adjoint", "forward", "fd")) -> dict:
@@ -30,8 +31,8 @@ def time_gradients(nlp, z, repeat: int = 1, modes=("adjoint", "forward", "fd")) 
     repeat : int
         Repetitions of each exact mode (the minimum is kept); finite differences run once.
     modes : sequence of {"adjoint", "forward", "fd"}
-        The modes to time; ``"fd"`` is forward differences (one simulation per variable
-        plus the base point).
+        The modes to time (:data:`MODES`); ``"fd"`` is timed as forward differences (one
+        simulation per variable plus the base point).
 
     Returns
     -------
@@ -66,7 +67,7 @@ def time_gradients(nlp, z, repeat: int = 1, modes=("adjoint", "forward", "fd")) 
             nlp.clear_cache()
             sens0 = nlp.timers["sensitivity"][1]
             t0 = time.perf_counter()
-            jacobians[name] = nlp.derivatives(z, MODES[name]())[1]
+            jacobians[name] = nlp.derivatives(z, MODES[name])[1]
             best = min(best, time.perf_counter() - t0)
             if name != "fd" and "step_jacobians" not in out:
                 out["step_jacobians"] = nlp.timers["sensitivity"][1] - sens0

@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 
 from pyomo_ancf.ancf import BerzeriShabanaBeam
-from pyomo_ancf.controls import FreeControl, HardBounds
+from pyomo_ancf.bounds import HardBounds
+from pyomo_ancf.controls import FreeControl
 from pyomo_ancf.multibody import MultibodyModel
 from pyomo_ancf.problem import OptimalControlProblem
 

@@ -240,7 +240,8 @@ def time_optimal_problem(scara: FlexibleScara, control="spline", bounds="penalty
     (the papers' ``mu = 50`` penalty on ``|u_i| <= u_max``) or ``'hard'`` (bounds at the
     mesh points); free final time in ``[0.5, 20]`` s, guess ``tf_guess``.
     """
-    from pyomo_ancf.controls import CubicSpline, FreeControl, HardBounds, PenaltyBounds
+    from pyomo_ancf.bounds import HardBounds, PenaltyBounds
+    from pyomo_ancf.controls import CubicSpline, FreeControl
     from pyomo_ancf.problem import OptimalControlProblem
 
     if control not in ("spline", "free"):

@@ -24,7 +24,8 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.controls import CubicSpline, HardBounds
+from pyomo_ancf.bounds import HardBounds
+from pyomo_ancf.controls import CubicSpline
 from pyomo_ancf.dynamics import SymbolicDynamics
 from pyomo_ancf.problem import OptimalControlProblem
 

@@ -70,15 +70,3 @@ __all__ = [
     "SLSQP",
     "kkt_residual",
 ]
-
-_MOVED_TO_MULTIBODY = ("FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS",
-                       "FLEXIBLE_WARM_START")
-
-
-def __getattr__(name):
-    # the flexible-model settings live with the flexible models; the old names stay importable
-    if name in _MOVED_TO_MULTIBODY:
-        from pyomo_ancf.multibody import ipopt_settings
-
-        return getattr(ipopt_settings, name)
-    raise AttributeError(f"module 'pyomo_ancf.solver' has no attribute {name!r}")

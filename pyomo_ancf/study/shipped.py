@@ -60,7 +60,8 @@ def rigid_scara_spline(k: int, method: str = "collocation", nfe: int = 100, ncp:
     start : Solution, optional
         Warm start (the previous k of a chain).
     """
-    from pyomo_ancf.controls import CubicSpline, PenaltyBounds
+    from pyomo_ancf.bounds import PenaltyBounds
+    from pyomo_ancf.controls import CubicSpline
     from pyomo_ancf.models.rigid_scara import PUBLISHED_TF, time_optimal_problem
     from pyomo_ancf.solver import IpoptOptions
 
@@ -71,11 +72,11 @@ def rigid_scara_spline(k: int, method: str = "collocation", nfe: int = 100, ncp:
         sol = Collocation(nfe=nfe, ncp=ncp, scheme=scheme).solve(problem, start if start is not None else LinearGuess(),
                                                                  IpoptOptions())
     elif method == "shooting":
-        from pyomo_ancf.adjoint import AdjointGradient
+        from pyomo_ancf.gradients import Adjoint
         from pyomo_ancf.simulation import Adaptive
         from pyomo_ancf.transcription.shooting import Shooting
 
-        sol = Shooting(gradient=AdjointGradient(), integrator=Adaptive(rtol=1e-10, atol=1e-12)).solve(
+        sol = Shooting(gradient=Adjoint(), integrator=Adaptive(rtol=1e-10, atol=1e-12)).solve(
             problem, start, IpoptOptions())
     else:
         raise StudyError(f"rigid_scara_spline: method must be 'collocation' or 'shooting', got {method!r}")

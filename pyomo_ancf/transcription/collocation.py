@@ -38,10 +38,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pyomo_ancf import sympy_bridge
+from pyomo_ancf import TF, sympy_bridge
 from pyomo_ancf.controls import CollocationMesh
 from pyomo_ancf.dynamics import PointScale, scale_at
-from pyomo_ancf.problem import TF, OptimalControlProblem, ProblemError
+from pyomo_ancf.problem import OptimalControlProblem, ProblemError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import IpoptOptions, solve_pyomo
 from pyomo_ancf.transcription.adaptive import AdaptiveMesh

@@ -34,15 +34,11 @@ from typing import Any, Optional
 
 import numpy as np
 
-from pyomo_ancf.adjoint.continuous import (
-    NAMES,
-    DecisionLayout,
-    RunningCost,
-    ShootingFunctions,
-    evaluate,
-    solve_adjoints,
-)
-from pyomo_ancf.gradients import as_method
+from pyomo_ancf.adjoint.continuous import ShootingFunctions, evaluate
+from pyomo_ancf.adjoint.decision import DecisionLayout
+from pyomo_ancf.adjoint.running_cost import RunningCost
+from pyomo_ancf.adjoint.sweeps import solve_adjoints
+from pyomo_ancf.gradients import Auto, as_method
 from pyomo_ancf.problem import OptimalControlProblem, ProblemError
 from pyomo_ancf.simulation import Adaptive, SimulationError
 from pyomo_ancf.solution import Solution
@@ -62,10 +58,9 @@ class Shooting:
     Parameters
     ----------
     gradient : a :mod:`pyomo_ancf.gradients` method (``Adjoint()``, ``Forward()``,
-        ``FiniteDifference(step, scheme)``, ``Auto(policy)``) or its name
-        (names as in :data:`pyomo_ancf.adjoint.continuous.NAMES`: ``'auto'`` here means
-        ``Auto('count')``, adjoint when there are more variables than functions ``1 + q``;
-        ``'fd'`` central differences with step ``1e-5``).
+        ``FiniteDifference(step, scheme)``, ``Auto(policy)``) or its name in
+        :data:`pyomo_ancf.gradients.METHODS`.  Default ``Auto('count')``: the adjoint when
+        there are more variables than functions ``1 + q``, else the forward sensitivities.
     integrator : Adaptive or RK4
         Forward simulations (and the finite differences' perturbations).
     adjoint_integrator : Adaptive or RK4, optional
@@ -90,7 +85,7 @@ class Shooting:
         at 1e-5 to 1e-4 for 170 of them, and 133 (314) with ``'scalar2'``, at the same tf.
     """
 
-    gradient: Any = "auto"
+    gradient: Any = Auto("count")
     integrator: Any = Adaptive(rtol=1e-10, atol=1e-12)
     adjoint_integrator: Any = None
     intervals: Optional[int] = None
@@ -99,7 +94,7 @@ class Shooting:
     lbfgs_initialization: str = "scalar2"
 
     def __post_init__(self):
-        as_method(self.gradient, NAMES, what="Shooting.gradient")  # validates the name / type
+        as_method(self.gradient, what="Shooting.gradient")  # validates the name / type
         if not isinstance(self.output_points, (int, np.integer)) or self.output_points < 2:
             raise ValueError(f"Shooting.output_points must be an integer >= 2, got {self.output_points!r}")
         if self.intervals is not None and (not isinstance(self.intervals, (int, np.integer)) or self.intervals < 1):
@@ -165,7 +160,7 @@ class ShootingNLP(CallbackNLP):
         self.functions = ShootingFunctions(
             problem, self.layout, settings.integrator, settings.adjoint_integrator, self.cost
         )
-        self.requested_method = as_method(settings.gradient, NAMES, what="Shooting.gradient")
+        self.requested_method = as_method(settings.gradient, what="Shooting.gradient")
         self.method = self.requested_method.resolve(self.functions)
         self.fd_function_evaluations = 0
         self.fd_gradients = 0

@@ -73,7 +73,8 @@ def _rigid_scara_collocation(k: int):
     """case_studies/rigid_scara_time_optimal.py: the first solve of its spline chain, from a linear guess."""
 
     def build():
-        from pyomo_ancf.controls import CubicSpline, PenaltyBounds
+        from pyomo_ancf.bounds import PenaltyBounds
+        from pyomo_ancf.controls import CubicSpline
         from pyomo_ancf.models.rigid_scara import time_optimal_problem
         from pyomo_ancf.solver import IpoptOptions
         from pyomo_ancf.transcription import Collocation, LinearGuess
@@ -88,8 +89,9 @@ def _rigid_scara_shooting(k: int):
     """case_studies/rigid_scara_shooting.py: single shooting with adjoint gradients from u = 0, tf = 3 s."""
 
     def build():
-        from pyomo_ancf.adjoint import AdjointGradient
-        from pyomo_ancf.controls import CubicSpline, PenaltyBounds
+        from pyomo_ancf.bounds import PenaltyBounds
+        from pyomo_ancf.controls import CubicSpline
+        from pyomo_ancf.gradients import Adjoint as AdjointGradient
         from pyomo_ancf.models.rigid_scara import time_optimal_problem
         from pyomo_ancf.simulation import Adaptive
         from pyomo_ancf.solver import IpoptOptions

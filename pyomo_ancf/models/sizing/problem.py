@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.controls import CubicSpline, HardBounds
+from pyomo_ancf.bounds import HardBounds
+from pyomo_ancf.controls import CubicSpline
 from pyomo_ancf.models.flexible_scara import FlexibleScara, sizing_scara
 from pyomo_ancf.outputs import MarkerStressRatio
 from pyomo_ancf.problem import OptimalControlProblem, non_negative_number
