@@ -33,7 +33,7 @@ from pathlib import Path
 
 from pyomo_ancf.case_study import format_table, int_at_least
 from pyomo_ancf.study import ListOf, Study, connect, run_study
-from pyomo_ancf.study.runner import machine_cores
+from pyomo_ancf.study.cluster import machine_cores
 from pyomo_ancf.study.shipped import rigid_scara_spline
 
 KS = (10, 15, 20, 25, 30, 35, 40, 50)

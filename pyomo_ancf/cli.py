@@ -123,7 +123,7 @@ def _workers(text):
 
 def _study(args, parser) -> int:
     """``pyomo-ancf study``: list, resolve and run a study; 0 when every run ended optimal."""
-    from pyomo_ancf.study.api import StudyError
+    from pyomo_ancf.study.plain_data import StudyError
     from pyomo_ancf.study.shipped import SHIPPED
 
     if args.list:
@@ -137,7 +137,8 @@ def _study(args, parser) -> int:
     try:
         study = _resolve_study(args.name, args.module, args.quick)
         out = args.out or Path("results") / f"study_{study.name}"
-        from pyomo_ancf.study.runner import FAILED, report_study, run_study
+        from pyomo_ancf.study.runner import report_study, run_study
+        from pyomo_ancf.study.store import FAILED
 
         if args.report:
             report_study(study, out)
@@ -158,7 +159,8 @@ def _resolve_study(name: str, module: str | None, quick: bool):
     import importlib.util
     import inspect
 
-    from pyomo_ancf.study.api import Study, StudyError
+    from pyomo_ancf.study.api import Study
+    from pyomo_ancf.study.plain_data import StudyError
     from pyomo_ancf.study.shipped import SHIPPED, shipped
 
     if module is None and ":" not in name:

@@ -32,14 +32,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-# The signals and the dense output lived here: their names stay importable from this module.
 from pyomo_ancf.dense_output import CubicHermite, PiecewiseDense
-from pyomo_ancf.signals import MIN_INTERVAL as MIN_INTERVAL
-from pyomo_ancf.signals import PiecewiseConstantSignal as PiecewiseConstantSignal
-from pyomo_ancf.signals import SampledSignal as SampledSignal
 from pyomo_ancf.signals import Segments, Signal, segments_for, signal_for
-from pyomo_ancf.signals import SplineSignal as SplineSignal
-from pyomo_ancf.signals import no_control as no_control
 
 __all__ = [
     "Adaptive",

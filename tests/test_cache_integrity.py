@@ -26,7 +26,8 @@ import pytest
 import sympy as sp
 
 from pyomo_ancf.ancf import BerzeriShabanaBeam, _cache, _ccompile, _codegen
-from pyomo_ancf.ancf.element import PlanarElement, gravity_matrix
+from pyomo_ancf.ancf.building_blocks import gravity_matrix
+from pyomo_ancf.ancf.element import PlanarElement
 
 HAS_CC = _ccompile.find_compiler() is not None and not _ccompile.disabled()
 needs_cc = pytest.mark.skipif(not HAS_CC, reason="no C compiler (or PYOMO_ANCF_NO_C set)")

@@ -417,14 +417,15 @@ def test_flexible_settings_are_pord_below_the_huge_size_unless_finely_meshed_and
     assert model_ipopt_settings(m, 10 ** 6)["mumps_pivot_order"] == 3
 
 
-def test_the_old_settings_names_still_import_from_solver():
+def test_the_flexible_settings_have_one_home():
     import pyomo_ancf.solver as solver
     from pyomo_ancf.multibody import ipopt_settings
 
-    for name in ("FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS", "FLEXIBLE_WARM_START"):
-        assert getattr(solver, name) is getattr(ipopt_settings, name)
-    with pytest.raises(AttributeError, match="FLEXIBLE_LARGE_NLP"):
-        solver.FLEXIBLE_LARGE_NLP  # noqa: B018  (the withdrawn size rule is gone)
+    for name in ("FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_LONG_MESH_POINTS"):
+        assert isinstance(getattr(ipopt_settings, name), (int, type(ipopt_settings.FLEXIBLE_MULTIBODY)))
+        assert not hasattr(solver, name)
+    for gone in ("FLEXIBLE_LARGE_NLP", "FLEXIBLE_WARM_START"):  # the withdrawn size rule, the copy
+        assert not hasattr(solver, gone) and not hasattr(ipopt_settings, gone)
 
 
 def test_the_system_records_its_settings_with_the_mesh_length():

@@ -184,7 +184,8 @@ def test_bad_methods_are_named():
 
 def test_compiled_jacobians_equal_the_lambdified_ones(scara):
     """The batched sweep's f, f_x, f_u, f_xi and l, l_x, l_u, l_xi are the per-point ones to round-off."""
-    from pyomo_ancf.adjoint.continuous import RunningCost, compiled_dynamics
+    from pyomo_ancf.adjoint.batched import compiled_dynamics
+    from pyomo_ancf.adjoint.running_cost import RunningCost
 
     fun, z = scara
     pb = fun.problem
@@ -204,7 +205,8 @@ def test_compiled_jacobians_equal_the_lambdified_ones(scara):
 @pytest.mark.parametrize("primal_rtol", [1e-12, 1e-7], ids=["same grid", "refined grid"])
 def test_batched_sweep_matches_the_adaptive_backward_solve(scara, primal_rtol):
     """On the forward steps (or on refined ones when they are too coarse for the adjoint)."""
-    from pyomo_ancf.adjoint.continuous import batched_adjoint_gradients, solve_adjoints
+    from pyomo_ancf.adjoint.batched import batched_adjoint_gradients
+    from pyomo_ancf.adjoint.sweeps import solve_adjoints
 
     fun, z = scara
     pb = fun.problem

@@ -13,17 +13,8 @@ from pyomo_ancf import (
     SymbolicDynamics,
 )
 from pyomo_ancf.models import double_integrator as di
-from pyomo_ancf.simulation import (
-    RK4,
-    Adaptive,
-    PiecewiseConstantSignal,
-    SampledSignal,
-    SimulationError,
-    SplineSignal,
-    segments_for,
-    signal_for,
-    simulate,
-)
+from pyomo_ancf.signals import PiecewiseConstantSignal, SampledSignal, SplineSignal, segments_for, signal_for
+from pyomo_ancf.simulation import RK4, Adaptive, SimulationError, simulate
 from pyomo_ancf.spline import spline_matrix
 
 

@@ -358,7 +358,8 @@ def _pointwise_pieces(problem, cost, pieces, xi):
 @pytest.mark.parametrize("case", ["rigid_scara_penalty", "flexible_arm"])
 def test_batched_hamiltonian_pieces_equal_the_pointwise_ones(case):
     """The verifier evaluates f, f_u and the running cost at all points in one call: same numbers."""
-    from pyomo_ancf.adjoint.continuous import RunningCost, solve_adjoints
+    from pyomo_ancf.adjoint.running_cost import RunningCost
+    from pyomo_ancf.adjoint.sweeps import solve_adjoints
     from pyomo_ancf.simulation import Adaptive, simulate
     from pyomo_ancf.verification.costates import sample_pieces
 

@@ -8,7 +8,9 @@ from typing import Optional
 import numpy as np
 
 from pyomo_ancf.adjoint.running_cost import RunningCost
-from pyomo_ancf.simulation import Adaptive, PiecewiseDense, Trajectory, integrate_piecewise, segments_for
+from pyomo_ancf.dense_output import PiecewiseDense
+from pyomo_ancf.signals import segments_for
+from pyomo_ancf.simulation import Adaptive, Trajectory, integrate_piecewise
 
 __all__ = ["AdjointSolution", "assemble_gradients", "forward_sensitivities", "solve_adjoints"]
 

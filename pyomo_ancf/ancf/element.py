@@ -31,18 +31,7 @@ import numpy as np
 import sympy as sp
 
 from pyomo_ancf.ancf import _cache, _ccompile
-
-# the symbolic building blocks lived here: their names stay importable from this module
-from pyomo_ancf.ancf.building_blocks import check_placement as check_placement
 from pyomo_ancf.ancf.building_blocks import float_array
-from pyomo_ancf.ancf.building_blocks import gravity_matrix as gravity_matrix
-from pyomo_ancf.ancf.building_blocks import kron_identity2 as kron_identity2
-from pyomo_ancf.ancf.building_blocks import quadrature_forces as quadrature_forces
-from pyomo_ancf.ancf.building_blocks import shape_integrals as shape_integrals
-
-# and so did the generated functions' layout and evaluation
-from pyomo_ancf.ancf.generated_code import SMALL_BATCH as SMALL_BATCH
-from pyomo_ancf.ancf.generated_code import SYMMETRIC_OUTPUTS as SYMMETRIC_OUTPUTS
 from pyomo_ancf.ancf.generated_code import code_problem, compile_code, evaluate_function, generate_code, output_sizes
 
 

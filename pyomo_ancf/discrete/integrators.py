@@ -31,18 +31,12 @@ from typing import Optional
 import numpy as np
 
 from pyomo_ancf.compiled_dynamics import CompiledDynamics
-
-# Newton's method of the implicit schemes lived here: its names stay importable from this module
-from pyomo_ancf.discrete.newton import MODIFIED_NEWTON_THETA as MODIFIED_NEWTON_THETA
 from pyomo_ancf.discrete.newton import (
     MODIFIED_NEWTON_THETA_TRAPEZOIDAL,
     check_newton_settings,
     newton_step,
     simulate_by_modified_newton,
 )
-from pyomo_ancf.discrete.newton import RESIDUAL_TESTS as RESIDUAL_TESTS
-from pyomo_ancf.discrete.newton import NewtonConvergenceError as NewtonConvergenceError
-from pyomo_ancf.discrete.newton import residual_scale as residual_scale
 
 
 @dataclass

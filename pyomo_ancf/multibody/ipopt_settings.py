@@ -12,7 +12,7 @@ from __future__ import annotations
 from types import MappingProxyType
 
 __all__ = ["FLEXIBLE_MULTIBODY", "FLEXIBLE_MULTIBODY_LARGE", "FLEXIBLE_MULTIBODY_COMPRESSED",
-           "FLEXIBLE_LONG_MESH_POINTS", "FLEXIBLE_WARM_START",
+           "FLEXIBLE_LONG_MESH_POINTS",
            "FLEXIBLE_MULTIBODY_HUGE", "FLEXIBLE_HUGE_NLP_VARIABLES", "FLEXIBLE_FINE_ELEMENTS",
            "FLEXIBLE_FINE_NLP_VARIABLES", "flexible_ipopt_settings"]
 
@@ -79,10 +79,6 @@ FLEXIBLE_HUGE_NLP_VARIABLES = 150_000
 #: PORD's long-mesh solves there are measured.
 FLEXIBLE_FINE_ELEMENTS = 4
 FLEXIBLE_FINE_NLP_VARIABLES = 15_000
-
-#: The flexible settings plus an adaptive barrier (kept for callers of the earlier name).
-FLEXIBLE_WARM_START = MappingProxyType({**FLEXIBLE_MULTIBODY, "mu_strategy": "adaptive"})
-
 
 def flexible_ipopt_settings(n_points: int | None = None, n_variables: int | None = None,
                             elements_per_body: int | None = None) -> dict:

@@ -27,16 +27,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Callable, Optional
 
-# the parameter sets and the plain-data checks lived here: their names stay importable
-from pyomo_ancf.study.parameters import Chain as Chain
-from pyomo_ancf.study.parameters import Concat as Concat
-from pyomo_ancf.study.parameters import Grid as Grid
-from pyomo_ancf.study.parameters import ListOf as ListOf
 from pyomo_ancf.study.parameters import ParameterSet
-from pyomo_ancf.study.parameters import RandomStarts as RandomStarts
-from pyomo_ancf.study.parameters import settled as settled
-from pyomo_ancf.study.plain_data import CHECKPOINT, START, StudyError, check_plain
-from pyomo_ancf.study.plain_data import plain as plain
+from pyomo_ancf.study.plain_data import CHECKPOINT, START, StudyError, check_plain, plain
 from pyomo_ancf.study.plain_data import short as _short
 
 

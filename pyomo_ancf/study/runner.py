@@ -2,7 +2,7 @@
 
 :func:`run_study` checks everything first (parameters, folder, scheduler), skips the
 runs whose records are complete, and submits one Dask task per *unit* -- a single
-run, or a whole :class:`~pyomo_ancf.study.api.Chain`, whose steps must run in order
+run, or a whole :class:`~pyomo_ancf.study.parameters.Chain`, whose steps must run in order
 (:func:`~pyomo_ancf.study.worker.run_unit`, on a cluster from
 :func:`~pyomo_ancf.study.cluster.connect`).  The task writes each run's record itself
 as soon as the run ends, so a result survives whatever happens to the other runs, to
@@ -30,13 +30,7 @@ import time
 from pathlib import Path
 
 from pyomo_ancf.study.api import Study
-
-# the cluster connection, the worker's unit, the progress lines and the results lived here:
-# their names stay importable from this module
-from pyomo_ancf.study.cluster import SCHEDULER_ENV as SCHEDULER_ENV
 from pyomo_ancf.study.cluster import connect, describe_client
-from pyomo_ancf.study.cluster import machine_cores as machine_cores
-from pyomo_ancf.study.cluster import serial_without_dask as serial_without_dask
 from pyomo_ancf.study.plain_data import StudyError, plain
 from pyomo_ancf.study.progress import Progress
 from pyomo_ancf.study.results import StudyResults, collect

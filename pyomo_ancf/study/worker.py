@@ -1,6 +1,6 @@
 """One unit of a study on a worker: its runs in order, each run's record written as soon as the run ends.
 
-A *unit* is a single run or a whole :class:`~pyomo_ancf.study.api.Chain`, whose steps
+A *unit* is a single run or a whole :class:`~pyomo_ancf.study.parameters.Chain`, whose steps
 must run in order (each handed the last optimal result as ``start``).
 :func:`run_unit` is the Dask task (and the serial loop's step); it writes each record
 itself (:class:`~pyomo_ancf.study.store.StudyStore`), so a result survives whatever
