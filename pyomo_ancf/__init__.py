@@ -11,8 +11,9 @@ from pyomo_ancf.solver import IpoptOptions, SolverUnavailable
 from pyomo_ancf.bounds import HardBounds, PenaltyBounds
 from pyomo_ancf.controls import CubicSpline, FreeControl, PiecewiseConstant
 from pyomo_ancf.dynamics import Dynamics, SymbolicDynamics
-from pyomo_ancf.problem import OptimalControlProblem, ProblemError
+from pyomo_ancf.problem import OptimalControlProblem
 from pyomo_ancf.solution import Solution
+from pyomo_ancf.validation import ProblemError
 
 __all__ = [
     "CubicSpline",

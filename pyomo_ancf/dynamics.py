@@ -69,6 +69,10 @@ class Dynamics(abc.ABC):
     #: Units of the controls for figure labels, e.g. ``('N',)`` for a cart force;
     #: ``None`` where not given (see :func:`control_units_of` for the defaults).
     control_units: Optional[tuple[str, ...]] = None
+    #: The unit of every control where ``control_units`` is not given; a family of models
+    #: whose controls share one kind (the motors of a multibody system apply torques) says
+    #: so here, so that this base class never needs to know its subclasses.
+    default_control_unit: str = ""
 
     @property
     def n_states(self) -> int:
@@ -192,19 +196,15 @@ def control_units_of(dynamics) -> list:
     Returns
     -------
     list of str
-        One unit per control: ``dynamics.control_units`` when set; else ``'N m'``
-        for every motor of a :class:`~pyomo_ancf.multibody.FlexibleMultibodySystem`
-        (its motors apply torques); else ``''`` (unknown).
+        One unit per control: ``dynamics.control_units`` when set; else the class's
+        ``default_control_unit`` for every control (``'N m'`` for the motors of a
+        :class:`~pyomo_ancf.multibody.FlexibleMultibodySystem`, which apply torques;
+        ``''``, unknown, for the base class).
     """
-    m = dynamics.n_controls
     units = getattr(dynamics, "control_units", None)
     if units is not None:
         return [str(u) for u in units]
-    from pyomo_ancf.multibody.system import FlexibleMultibodySystem
-
-    if isinstance(dynamics, FlexibleMultibodySystem):
-        return ["N m"] * m
-    return [""] * m
+    return [str(getattr(dynamics, "default_control_unit", ""))] * dynamics.n_controls
 
 
 def _check_distinct(states, controls, parameters):

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pyomo_ancf.problem import positive_number
+from pyomo_ancf.validation import positive_number
 
 
 class PathOutput:

@@ -27,6 +27,8 @@ from pyomo_ancf import sympy_bridge
 from pyomo_ancf.bounds import BoundHandling, HardBounds
 from pyomo_ancf.controls import ControlParameterization, FreeControl
 from pyomo_ancf.dynamics import Dynamics
+from pyomo_ancf.outputs import PathOutput
+from pyomo_ancf.validation import ProblemError, positive_number
 
 # deferred: sympy costs a quarter of a second to import, and `import pyomo_ancf` should not pay it
 sp, _ = attempt_import("sympy")  # deferred (Pyomo's default)
@@ -39,10 +41,6 @@ def tf_symbol():
     same symbol for the same name and assumptions, so every call gives ``TF``.
     """
     return sp.Symbol("tf", positive=True)
-
-
-class ProblemError(ValueError):
-    """Inconsistent problem data (raised before any model is built)."""
 
 
 def _vector(name, value, size, allow_inf=False, broadcast=False):
@@ -72,29 +70,6 @@ def _vector(name, value, size, allow_inf=False, broadcast=False):
     if np.any(bad):
         raise ProblemError(f"{name}: values must be {'numbers' if allow_inf else 'finite'}, got {arr.tolist()}")
     return arr
-
-
-def _finite_number(name, value, accept, what) -> float:
-    """``value`` as a finite float for which ``accept`` holds, else a :class:`ProblemError` saying ``what``."""
-    if not isinstance(value, (str, bytes, bool)) and np.ndim(value) == 0:
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            pass
-        else:
-            if np.isfinite(v) and accept(v):
-                return v
-    raise ProblemError(f"{name}: must be {what}, got {value!r}")
-
-
-def positive_number(name, value) -> float:
-    """A positive finite number, or a :class:`ProblemError` (a ``ValueError``) naming ``name`` and ``value``."""
-    return _finite_number(name, value, lambda v: v > 0, "a positive number")
-
-
-def non_negative_number(name, value) -> float:
-    """A finite number >= 0, or a :class:`ProblemError` (a ``ValueError``) naming ``name`` and ``value``."""
-    return _finite_number(name, value, lambda v: v >= 0, "a number >= 0")
 
 
 @dataclass
@@ -230,8 +205,6 @@ class OptimalControlProblem:
         self.path_constraints = tuple(
             self._check_expr(f"path_constraints[{i}]", e, xs | us | ps) for i, e in enumerate(self.path_constraints)
         )
-        from pyomo_ancf.outputs import PathOutput
-
         self.path_outputs = tuple(self.path_outputs or ())
         for i, out in enumerate(self.path_outputs):
             if not isinstance(out, PathOutput):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pyomo_ancf import FreeControl, HardBounds, PenaltyBounds
+from pyomo_ancf import FreeControl, HardBounds, PenaltyBounds, ProblemError
 from pyomo_ancf.discrete import (
     DesignOutOfBounds,
     DiscreteShooting,
@@ -15,7 +15,6 @@ from pyomo_ancf.discrete import (
 from pyomo_ancf.gradients import Auto
 from pyomo_ancf.models.oscillator import sensitivity_problem
 from pyomo_ancf.models.spring_pendulum import L_MAX, energy_optimal_problem, spring_length
-from pyomo_ancf.problem import ProblemError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import IpoptOptions
 

@@ -2,8 +2,8 @@
 
 import pytest
 
+from pyomo_ancf import ProblemError
 from pyomo_ancf.models.sizing import sizing_problem
-from pyomo_ancf.problem import ProblemError
 
 
 @pytest.fixture(scope="module")

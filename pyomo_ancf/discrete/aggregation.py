@@ -38,7 +38,7 @@ class KSInTime:
     rho: float = 200.0
 
     def __post_init__(self):
-        from pyomo_ancf.problem import positive_number
+        from pyomo_ancf.validation import positive_number
 
         positive_number("KSInTime.rho", self.rho)
 

@@ -62,6 +62,8 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
         Which generalized coordinate is which (:class:`~.layout.CoordinateLayout`).
     """
 
+    #: the motors apply torques (figure labels, :func:`~pyomo_ancf.dynamics.control_units_of`)
+    default_control_unit = "N m"
     #: the library's Ipopt settings for ANCF collocations (:mod:`pyomo_ancf.multibody.ipopt_settings`)
     IPOPT_SETTINGS = dict(FLEXIBLE_MULTIBODY)
     #: the flexible SCARA at nfe 192 converged in the classic form only (the compact one

@@ -11,7 +11,8 @@ from pyomo_ancf.bounds import HardBounds
 from pyomo_ancf.controls import CubicSpline
 from pyomo_ancf.models.flexible_scara import FlexibleScara, sizing_scara
 from pyomo_ancf.outputs import MarkerStressRatio
-from pyomo_ancf.problem import OptimalControlProblem, non_negative_number
+from pyomo_ancf.problem import OptimalControlProblem
+from pyomo_ancf.validation import non_negative_number
 
 #: Publication III, Sect. 5.3.
 TF = 2.0

@@ -29,7 +29,7 @@ from pyomo_ancf.models.sizing.problem import (
     sizing_ipopt_options,
     sizing_problem,
 )
-from pyomo_ancf.problem import non_negative_number
+from pyomo_ancf.validation import non_negative_number
 
 __all__ = ["ResolvedSizing", "ResolvedResult", "solve_resolved", "fully_stressed_heights", "resolved_case",
            "resolved_robot"]
