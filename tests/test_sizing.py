@@ -13,7 +13,7 @@ from pyomo_ancf.discrete import DesignOutOfBounds, DiscreteShooting, ImplicitEul
 from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import beam_mass, sizing_problem
-from pyomo_ancf.outputs import MarkerStressRatio
+from pyomo_ancf.multibody.stresses import MarkerStressRatio
 
 ROOT = Path(__file__).resolve().parents[1]
 

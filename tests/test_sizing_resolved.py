@@ -13,7 +13,8 @@ from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import verify_design
 from pyomo_ancf.multibody.model import MultibodyModel
 from pyomo_ancf.multibody.statics import solve_static
-from pyomo_ancf.outputs import AggregatedStressRatio, ResolvedStress, ResolvedStressRatio, ks_aggregate
+from pyomo_ancf.multibody.stresses import AggregatedStressRatio, ResolvedStress, ResolvedStressRatio
+from pyomo_ancf.outputs import ks_aggregate
 
 P_EL = np.array([0.5, 0.01, 0.002, 1300.0, 3e9, 0.3])  # l, h, w, rho, E, nu
 

@@ -15,7 +15,7 @@ from pyomo_ancf.discrete import DiscreteShooting, Trapezoidal
 from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import sizing_problem, stress_output, verify_design
-from pyomo_ancf.outputs import AggregatedStressRatio, MarkerStressRatio
+from pyomo_ancf.multibody.stresses import AggregatedStressRatio, MarkerStressRatio
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -120,7 +120,7 @@ def test_verifier_returns_its_trajectory_and_the_library_draws_both_results(tmp_
     assert X.shape == (5, sc.system.n_states) and t[-1] == pytest.approx(0.02) and rep["steps"] == 4
     assert rep["elements_per_arm"] == 4 and sc.system.n_parameters == 4
     # the reported peak is the largest resolved ratio of the returned states
-    from pyomo_ancf.outputs import ResolvedStress
+    from pyomo_ancf.multibody.stresses import ResolvedStress
 
     assert rep["max_stress_ratio"] == pytest.approx(
         ResolvedStress(sc.system, points=11).ratio(X, h, 1.1e7).max(), rel=1e-12

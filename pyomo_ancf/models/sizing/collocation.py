@@ -247,7 +247,7 @@ def solve_resolved_collocation(start, settings=None, collocation=None, max_iter:
     The problem is that of :func:`~pyomo_ancf.models.sizing.solve_resolved` with the same
     ``settings`` (elements per arm, height bound, margin, deflection limit), its stress limit
     written without aggregation at the stations of the recovered stress
-    (:class:`~pyomo_ancf.outputs.ResolvedStressRatio`, on the element boundaries or every
+    (:class:`~pyomo_ancf.multibody.stresses.ResolvedStressRatio`, on the element boundaries or every
     collocation point, ``where``) and the torques held at the holding torque at both ends.
     Three steps:
 

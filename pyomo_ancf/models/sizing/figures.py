@@ -110,7 +110,7 @@ def plot_sizing_stress(out, entries, sigma_max: float, h_initial: float = 0.02, 
     entries : list of dict
         One per result: ``label``, ``scara`` (the robot the states belong to), ``t (N+1,)`` [s],
         ``X (N+1, n)``, ``heights (2 s,)`` segment heights [m].  The stress is
-        :class:`~pyomo_ancf.outputs.ResolvedStress` (model ``S_xx`` recovered from the element
+        :class:`~pyomo_ancf.multibody.stresses.ResolvedStress` (model ``S_xx`` recovered from the element
         middles, 11 points per element, fibres ``b = +-1/2``) divided by ``sigma_max`` [Pa], as
         :func:`~pyomo_ancf.models.sizing.verify_design` judges it.
     h_initial, h_min : float
@@ -121,7 +121,7 @@ def plot_sizing_stress(out, entries, sigma_max: float, h_initial: float = 0.02, 
     dict
         ``{"stress_resolved": path, "heights": path}`` (str).
     """
-    from pyomo_ancf.outputs import ResolvedStress
+    from pyomo_ancf.multibody.stresses import ResolvedStress
 
     plt = plots.pyplot()
     out = Path(out)

@@ -10,7 +10,7 @@ import sympy as sp
 from pyomo_ancf.bounds import HardBounds
 from pyomo_ancf.controls import CubicSpline
 from pyomo_ancf.models.flexible_scara import FlexibleScara, sizing_scara
-from pyomo_ancf.outputs import MarkerStressRatio
+from pyomo_ancf.multibody.stresses import MarkerStressRatio
 from pyomo_ancf.problem import OptimalControlProblem
 from pyomo_ancf.validation import non_negative_number
 
@@ -48,7 +48,7 @@ class SizingCase:
     problem : OptimalControlProblem
     stress : PathOutput or None
         The stress output (:class:`MarkerStressRatio` or
-        :class:`~pyomo_ancf.outputs.AggregatedStressRatio`; None in stage 1).
+        :class:`~pyomo_ancf.multibody.stresses.AggregatedStressRatio`; None in stage 1).
     """
 
     scara: FlexibleScara
@@ -168,13 +168,13 @@ def sizing_problem(
         In-plane gravity along ``-y`` [m/s^2] (ignored when ``scara`` is given).
     stress : {"marker", "aggregate"} or PathOutput
         The stress constraint.  ``"marker"`` (the paper's eq. 66):
-        :class:`~pyomo_ancf.outputs.MarkerStressRatio`, the model's von Mises value at
+        :class:`~pyomo_ancf.multibody.stresses.MarkerStressRatio`, the model's von Mises value at
         one marker per element.  ``"aggregate"`` (the resolved problem):
-        :class:`~pyomo_ancf.outputs.AggregatedStressRatio`, a KS aggregate per element of
+        :class:`~pyomo_ancf.multibody.stresses.AggregatedStressRatio`, a KS aggregate per element of
         the axial stress recovered from the element middles at ``points`` points along
         every element and both outer fibres (``stress_options``: ``rho`` (default 100),
         ``group``, ``points`` (default 5), ``fibres``, ``measure``, ``recovery``); discrete
-        shooting only.  ``"resolved"``: :class:`~pyomo_ancf.outputs.ResolvedStressRatio`, the
+        shooting only.  ``"resolved"``: :class:`~pyomo_ancf.multibody.stresses.ResolvedStressRatio`, the
         same recovered stress unaggregated at the stations where its maximum lies (an element
         middle, a body end, either side of a change of height), for shooting and collocation.
         Or any :class:`~pyomo_ancf.outputs.PathOutput` of ``scara.system``.
@@ -219,7 +219,8 @@ def sizing_problem(
 
 def stress_output(system, stress="marker", sigma_max: float = SIGMA_MAX, options: dict | None = None):
     """The stress path output of :func:`sizing_problem`: ``"marker"``, ``"aggregate"`` or a given PathOutput."""
-    from pyomo_ancf.outputs import AggregatedStressRatio, PathOutput, ResolvedStressRatio
+    from pyomo_ancf.multibody.stresses import AggregatedStressRatio, ResolvedStressRatio
+    from pyomo_ancf.outputs import PathOutput
 
     opts = dict(options or {})
     if isinstance(stress, PathOutput):

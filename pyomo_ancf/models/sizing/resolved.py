@@ -301,7 +301,7 @@ def resolved_case(cfg: ResolvedSizing, k: int = K_NODES, gravity: float = GRAVIT
 
     ``stress="aggregate"``: a KS aggregate per element over ``cfg.points`` points and both fibres
     (discrete shooting); ``"resolved"``: the recovered stress at its stations, unaggregated
-    (:class:`~pyomo_ancf.outputs.ResolvedStressRatio`; collocation).  Both limit the stress to
+    (:class:`~pyomo_ancf.multibody.stresses.ResolvedStressRatio`; collocation).  Both limit the stress to
     ``sigma_max / (1 + margin)`` and the deflection to ``deflection_limit / (1 + margin)``.
     """
     options = dict(rho=cfg.rho, points=cfg.points, group="element") if stress == "aggregate" else None

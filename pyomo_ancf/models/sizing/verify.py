@@ -41,7 +41,7 @@ def verify_design(
 
     * ``tcp_defect``: ``{"position": |r_TCP(tf) - target| [m], "velocity": |v_TCP(tf)| [m/s]}``;
     * ``max_stress_ratio``: the largest ``|sigma| / sigma_max`` of the resolved axial stress
-      (:class:`~pyomo_ancf.outputs.ResolvedStress`, model ``S_xx`` recovered from the element
+      (:class:`~pyomo_ancf.multibody.stresses.ResolvedStress`, model ``S_xx`` recovered from the element
       middles) over every time step, ``points`` points along every element and both outer
       fibres, with ``peak`` (body, element, ``a``, fibre, ``t``);
     * ``max_marker_ratio``: the optimized marker constraint on the refined simulation,
@@ -69,7 +69,7 @@ def verify_design(
     from pyomo_ancf.controls import CubicSpline
     from pyomo_ancf.discrete import ImplicitEuler, Trapezoidal
     from pyomo_ancf.models.flexible_scara import sizing_scara
-    from pyomo_ancf.outputs import ResolvedStress
+    from pyomo_ancf.multibody.stresses import ResolvedStress
 
     h = np.asarray(heights, dtype=float).reshape(-1)
     if h.size % 2 or h.size == 0:
