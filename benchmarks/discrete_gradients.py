@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler
+from pyomo_ancf.discrete import ExplicitEuler
 from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward
+from pyomo_ancf.transcription import DiscreteShooting
 
 
 def _pendulum(k):

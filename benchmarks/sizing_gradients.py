@@ -31,9 +31,10 @@ import time
 
 import numpy as np
 
-from pyomo_ancf.discrete import DiscreteShooting, ImplicitEuler
+from pyomo_ancf.discrete import ImplicitEuler
 from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward
 from pyomo_ancf.models.sizing import sizing_problem
+from pyomo_ancf.transcription import DiscreteShooting
 
 DISCRETIZATIONS = ("published", "resolved")
 

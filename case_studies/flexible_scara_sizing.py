@@ -63,7 +63,6 @@ from pyomo_ancf.case_study import (
     say,
     write_summary,
 )
-from pyomo_ancf.discrete import DiscreteShooting
 from pyomo_ancf.discrete.timing import time_gradients
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import (
@@ -84,6 +83,7 @@ from pyomo_ancf.models.sizing import (
 )
 from pyomo_ancf.models.sizing.figures import plot_sizing, plot_sizing_stress
 from pyomo_ancf.solver import Equilibration
+from pyomo_ancf.transcription import DiscreteShooting
 
 PAPER = {
     "mass_initial": 0.1040,

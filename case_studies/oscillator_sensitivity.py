@@ -24,10 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from pyomo_ancf.case_study import output_directory, positive_float, say, write_summary
-from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler
+from pyomo_ancf.discrete import ExplicitEuler
 from pyomo_ancf.fileio import atomic_output
 from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.oscillator import PAPER_DT, PAPER_M, PAPER_NODES, sensitivity_problem
+from pyomo_ancf.transcription import DiscreteShooting
 
 
 def plot_adjoints(t, R, macro_t, path):

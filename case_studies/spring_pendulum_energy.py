@@ -32,7 +32,7 @@ import numpy as np
 
 from pyomo_ancf import plots
 from pyomo_ancf.case_study import format_table, int_at_least, output_directory, positive_float, say, write_summary
-from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler
+from pyomo_ancf.discrete import ExplicitEuler
 from pyomo_ancf.gradients import FiniteDifference, as_method
 from pyomo_ancf.models.spring_pendulum import (
     DT,
@@ -46,6 +46,7 @@ from pyomo_ancf.models.spring_pendulum import (
 )
 from pyomo_ancf.plots import plot_controls
 from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.transcription import DiscreteShooting
 
 
 def discrete_run(k, gradient, dt, M, options, fd_central=False, log=say):

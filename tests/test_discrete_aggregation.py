@@ -8,10 +8,11 @@ gives one row ``KS = (1/rho) ln sum_j exp(rho h_j)``, with ``max_j h_j <= KS <= 
 import numpy as np
 import pytest
 
-from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler, ImplicitEuler, KSInTime, Trapezoidal
+from pyomo_ancf.discrete import ExplicitEuler, ImplicitEuler, KSInTime, Trapezoidal
 from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.oscillator import sensitivity_problem
 from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.transcription import DiscreteShooting
 
 NODES = np.array([10.0, 6.0, 2.0])
 XI = np.array([1.2, 0.4, 0.9])

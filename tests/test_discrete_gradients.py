@@ -10,12 +10,13 @@ import sympy as sp
 
 from pyomo_ancf import CubicSpline, HardBounds
 from pyomo_ancf.compiled_dynamics import CompiledDynamics
-from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler, ImplicitEuler, Trapezoidal
+from pyomo_ancf.discrete import ExplicitEuler, ImplicitEuler, Trapezoidal
 from pyomo_ancf.dynamics import Dynamics, SymbolicDynamics
 from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward
 from pyomo_ancf.models.oscillator import sensitivity_problem
 from pyomo_ancf.models.spring_pendulum import energy_optimal_problem
 from pyomo_ancf.problem import OptimalControlProblem
+from pyomo_ancf.transcription import DiscreteShooting
 
 SCHEMES = [ExplicitEuler(), ImplicitEuler(), Trapezoidal()]
 PAPER_NODES = np.array([10.0, 6.0, 2.0])

@@ -6,7 +6,6 @@ import pytest
 from pyomo_ancf import FreeControl, HardBounds, PenaltyBounds, ProblemError
 from pyomo_ancf.discrete import (
     DesignOutOfBounds,
-    DiscreteShooting,
     ExplicitEuler,
     MeshError,
     TimeGrid,
@@ -17,6 +16,7 @@ from pyomo_ancf.models.oscillator import sensitivity_problem
 from pyomo_ancf.models.spring_pendulum import L_MAX, energy_optimal_problem, spring_length
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.transcription import DiscreteShooting
 
 # -- bad input -------------------------------------------------------------------------
 

@@ -10,11 +10,12 @@ import pytest
 
 from pyomo_ancf import CubicSpline, PenaltyBounds, gradients
 from pyomo_ancf.adjoint import DecisionLayout, ShootingFunctions, evaluate
-from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler, ImplicitEuler
+from pyomo_ancf.discrete import ExplicitEuler, ImplicitEuler
 from pyomo_ancf.gradients import Adjoint, Auto, DifferentiableNLP, FiniteDifference, Forward
 from pyomo_ancf.models.oscillator import sensitivity_problem
 from pyomo_ancf.models.rigid_scara import time_optimal_problem
 from pyomo_ancf.simulation import Adaptive, SimulationError
+from pyomo_ancf.transcription import DiscreteShooting
 
 TIGHT = Adaptive(rtol=1e-12, atol=1e-14)
 NODES_K5 = np.array([[4.6, 2.0, -1.0, -3.0, -4.5], [1.0, 2.4, 0.3, -2.3, -1.0]])

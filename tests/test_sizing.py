@@ -9,11 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pyomo_ancf.discrete import DesignOutOfBounds, DiscreteShooting, ImplicitEuler, NewtonConvergenceError
+from pyomo_ancf.discrete import DesignOutOfBounds, ImplicitEuler, NewtonConvergenceError
 from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import beam_mass, sizing_problem
 from pyomo_ancf.multibody.stresses import MarkerStressRatio
+from pyomo_ancf.transcription import DiscreteShooting
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -4,11 +4,12 @@ torque, the public gradient timing, the sizing figures."""
 import numpy as np
 import pytest
 
-from pyomo_ancf.discrete import DiscreteShooting, ImplicitEuler
+from pyomo_ancf.discrete import ImplicitEuler
 from pyomo_ancf.discrete.timing import time_gradients
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import control_stage, held_ends_nlp, holding_torques, sizing_problem
 from pyomo_ancf.solver import IpoptOptions
+from pyomo_ancf.transcription import DiscreteShooting
 
 SCHEME = ImplicitEuler(tol=1e-12, max_newton=40, newton="modified")
 

@@ -246,8 +246,8 @@ HEIGHTS = [0.012, 0.006, 0.01, 0.004]
 
 
 def test_verifier_at_the_design_resolution_reproduces_the_shooting_simulation():
-    from pyomo_ancf.discrete import DiscreteShooting
     from pyomo_ancf.models.sizing import sizing_problem
+    from pyomo_ancf.transcription import DiscreteShooting
 
     case = sizing_problem(k=4, tf=0.2)
     scheme = ImplicitEuler(tol=1e-10, max_newton=30, newton="modified")

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from pyomo_ancf.compiled_dynamics import CompiledDynamics
-from pyomo_ancf.discrete import DiscreteShooting, Trapezoidal
+from pyomo_ancf.discrete import Trapezoidal
 from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import sizing_problem, stress_output, verify_design
 from pyomo_ancf.multibody.stresses import AggregatedStressRatio, MarkerStressRatio
+from pyomo_ancf.transcription import DiscreteShooting
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from pyomo_ancf.discrete import DiscreteShooting, ExplicitEuler, Trapezoidal
+from pyomo_ancf.discrete import ExplicitEuler, Trapezoidal
 from pyomo_ancf.models.oscillator import sensitivity_problem
 from pyomo_ancf.models.spring_pendulum import energy_optimal_problem
 from pyomo_ancf.solver import SLSQP, IpoptOptions, kkt_residual
 from pyomo_ancf.solver.callback import _FunctionNLP
+from pyomo_ancf.transcription import DiscreteShooting
 
 
 def quadratic_nlp(fixed_y=None):

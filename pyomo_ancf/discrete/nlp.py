@@ -12,7 +12,8 @@ and the states ``x_i`` from a one-step scheme.  The constraints are stacked as
 ``c = (g_N, h_0, ..., h_M)`` (eq. 8; inside ``h_j`` the path functions in the
 problem's order).  ``w_i`` is the quadrature consistent with the scheme (left
 rectangle for explicit Euler, right rectangle for implicit Euler, trapezoid for
-the trapezoidal rule), or the one chosen by ``DiscreteShooting(quadrature=...)``.
+the trapezoidal rule), or the one chosen by
+``pyomo_ancf.transcription.DiscreteShooting(quadrature=...)``.
 
 Gradients are exact derivatives of this discrete map, from the discrete adjoint
 recursion (eqs. 17-19, 21) or from direct differentiation; see
@@ -29,15 +30,13 @@ explicit Euler).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 import sympy as sp
 
 from pyomo_ancf.compiled_dynamics import CompiledDynamics, MatrixFunction
 from pyomo_ancf.discrete.grid import TimeGrid
-from pyomo_ancf.discrete.integrators import ExplicitEuler, ImplicitEuler, Trapezoidal
 from pyomo_ancf.discrete.path_rows import PathRows
 from pyomo_ancf.discrete.sweeps import DiscreteSweeps
 from pyomo_ancf.gradients import Auto, as_method
@@ -48,101 +47,9 @@ from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import CallbackNLP, IpoptOptions
 from pyomo_ancf.validation import ProblemError
 
-_SCHEME_TYPES = (ExplicitEuler, ImplicitEuler, Trapezoidal)
-
-#: The running-cost quadratures :class:`DiscreteShooting` offers.
-QUADRATURES = ("scheme", "left", "right", "trapezoid")
-
 
 class DesignOutOfBounds(ProblemError):
     """Design parameters outside their bounds (refused before any simulation)."""
-
-
-@dataclass(frozen=True)
-class DiscreteShooting:
-    """Settings of the discrete single-shooting transcription.
-
-    Parameters
-    ----------
-    scheme : ExplicitEuler | ImplicitEuler | Trapezoidal
-    dt : float
-        Integration step [s]; ``tf / dt`` must be whole.
-    macro_intervals : int
-        ``M``: inequality constraints at ``M + 1`` equidistant times (``M`` divides ``N``).
-    gradient : a method of :mod:`pyomo_ancf.gradients`, or its name
-        How the derivatives are computed (``Adjoint()``, ``Forward()``,
-        ``FiniteDifference(step, scheme)``, ``Auto(policy)``; default ``Auto()``, the timed
-        choice; a name as in :data:`pyomo_ancf.gradients.METHODS`).
-    quadrature : {'scheme', 'left', 'right', 'trapezoid'}
-        How the running cost is summed, ``int (L + P) dt ~ sum_i w_i (L_i + P_i)``
-        over the integration points ``i = 0..N``.  ``'scheme'`` (default) takes the
-        rule consistent with the scheme (:meth:`quadrature_weights`): left
-        rectangle ``dt sum_{i<N}`` for explicit Euler, right rectangle
-        ``dt sum_{i>0}`` for implicit Euler, trapezoid for the trapezoidal rule.
-        The others impose that rule whatever the scheme; every gradient mode
-        differentiates the chosen sum exactly.
-    path_aggregation : None or a time aggregate such as :class:`~pyomo_ancf.discrete.KSInTime`
-        ``None`` (default): one row per path function and macro instant, ``c = (g_N, h_0, ..., h_M)``.
-        An aggregate (an object with ``values(H)``, ``weights(H)`` and ``bound(n)`` over
-        ``H (M+1, r)``) replaces the ``M + 1`` samples of each path function by one row,
-        ``c = (g_N, A(h))``; every gradient mode differentiates the aggregate exactly (the
-        adjoint carries one row per aggregated function).
-    design_scale : None, float or (p,) array
-        Ipopt works in ``design_scale * xi`` instead of ``xi`` (e.g. ``100`` for heights of
-        order 1e-2 m next to spline nodes of order 1 N m); ``None`` (default): Ipopt's own
-        scaling only.
-    """
-
-    scheme: Any = field(default_factory=ExplicitEuler)
-    dt: float = 1e-3
-    macro_intervals: int = 1
-    gradient: Any = field(default_factory=Auto)
-    quadrature: str = "scheme"
-    path_aggregation: Any = None
-    design_scale: Any = None
-
-    def __post_init__(self):
-        if not isinstance(self.scheme, _SCHEME_TYPES):
-            raise ValueError(
-                "DiscreteShooting.scheme: expected ExplicitEuler(), ImplicitEuler() or Trapezoidal(), got "
-                f"{self.scheme!r}"
-            )
-        if self.quadrature not in QUADRATURES:
-            raise ValueError(f"DiscreteShooting.quadrature: expected one of {QUADRATURES}, got {self.quadrature!r}")
-        object.__setattr__(self, "gradient", as_method(self.gradient, what="DiscreteShooting.gradient"))
-        agg = self.path_aggregation
-        if agg is not None and not all(callable(getattr(agg, a, None)) for a in ("values", "weights", "bound")):
-            raise ValueError(
-                "DiscreteShooting.path_aggregation: expected None or a time aggregate with values(H), weights(H) "
-                f"and bound(n) (e.g. KSInTime(rho)), got {agg!r}"
-            )
-        if self.design_scale is not None:
-            ds = np.asarray(self.design_scale, dtype=float) if not isinstance(self.design_scale, (str, bool)) else None
-            if ds is None or ds.ndim > 1 or not np.all(np.isfinite(ds) & (ds > 0)):
-                raise ValueError(
-                    "DiscreteShooting.design_scale: expected None or positive finite factors, got "
-                    f"{self.design_scale!r}"
-                )
-
-    def quadrature_weights(self, N: int, dt: float) -> np.ndarray:
-        """Weights ``w`` of shape ``(N+1,)`` of the running-cost sum (see ``quadrature``)."""
-        if self.quadrature == "scheme":
-            return self.scheme.quadrature_weights(N, dt)
-        w = np.full(N + 1, float(dt))
-        if self.quadrature == "left":
-            w[-1] = 0.0
-        elif self.quadrature == "right":
-            w[0] = 0.0
-        else:
-            w[0] = w[-1] = 0.5 * dt
-        return w
-
-    def transcribe(self, problem: OptimalControlProblem) -> "DiscreteShootingNLP":
-        return DiscreteShootingNLP(problem, self)
-
-    def solve(self, problem, initial_guess=None, options: IpoptOptions | None = None) -> Solution:
-        """Transcribe and solve in one call."""
-        return self.transcribe(problem).solve(initial_guess, options)
 
 
 @dataclass
@@ -158,7 +65,10 @@ class StepTrajectory:
 
 
 class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
-    """The NLP of a problem under :class:`DiscreteShooting` (functions of ``z``).
+    """The NLP of a problem under :class:`~pyomo_ancf.transcription.DiscreteShooting` (functions of ``z``).
+
+    Made by ``DiscreteShooting(...).transcribe(problem)``; ``settings`` is that
+    :class:`~pyomo_ancf.transcription.DiscreteShooting`.
 
     It is the :class:`~pyomo_ancf.gradients.DifferentiableNLP` its gradient methods
     are called with (``function_values``, ``probe``, ``adjoint_sweep``,
@@ -184,7 +94,7 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
     #: A simulation that fails at a trial point (Newton does not converge) is an evaluation error.
     evaluation_errors = (SimulationError,)
 
-    def __init__(self, problem: OptimalControlProblem, settings: DiscreteShooting):
+    def __init__(self, problem: OptimalControlProblem, settings):
         if not isinstance(problem, OptimalControlProblem):
             raise ProblemError(f"problem: expected an OptimalControlProblem, got {type(problem).__name__}")
         if problem.free_final_time:

@@ -266,7 +266,6 @@ def sizing_choice(marker: float = 0.0, poisson: str = "centerline", nu: float = 
     controls and heights; implicit Euler, discrete shooting, exact gradients), without the
     gradient timings and figures.  ``quick``: dt = 0.01 s, M = 10, k = 4.
     """
-    from pyomo_ancf.discrete import DiscreteShooting
     from pyomo_ancf.models.flexible_scara import sizing_scara
     from pyomo_ancf.models.sizing import (
         PUBLISHED_SETTINGS,
@@ -276,6 +275,7 @@ def sizing_choice(marker: float = 0.0, poisson: str = "centerline", nu: float = 
         sizing_scheme,
         solve_two_stage,
     )
+    from pyomo_ancf.transcription import DiscreteShooting
 
     cfg = QUICK_SETTINGS if quick else PUBLISHED_SETTINGS
     shooting = DiscreteShooting(sizing_scheme(), dt=cfg["dt"], macro_intervals=cfg["macro"], gradient="auto")

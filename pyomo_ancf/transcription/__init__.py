@@ -3,6 +3,7 @@
 from pyomo_ancf.transcription.adaptive import AdaptiveMesh, MeshPass
 from pyomo_ancf.transcription.collocation import Collocation, CollocationModel
 from pyomo_ancf.transcription.continuation import continuation
+from pyomo_ancf.transcription.discrete_shooting import DiscreteShooting
 from pyomo_ancf.transcription.initial_guess import (
     CollocationSimulation,
     ConstantGuess,
@@ -33,6 +34,7 @@ __all__ = [
     "SwitchTimes",
     "switch_structure",
     "Shooting",
+    "DiscreteShooting",
     "CollocationSimulation",
     "ConstantGuess",
     "LinearGuess",

@@ -206,7 +206,8 @@ class ResolvedSizing:
 
     def shooting(self):
         """The discrete shooting settings (scheme, step, macro mesh, time aggregation of the stress rows)."""
-        from pyomo_ancf.discrete import DiscreteShooting, KSInTime
+        from pyomo_ancf.discrete import KSInTime
+        from pyomo_ancf.transcription import DiscreteShooting
 
         agg = KSInTime(self.time_rho) if self.time_rho is not None else None
         return DiscreteShooting(self.integrator(), dt=self.dt, macro_intervals=self.macro, gradient="auto",
