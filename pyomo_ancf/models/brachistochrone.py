@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.controls import FreeControl, HardBounds
+from pyomo_ancf.bounds import HardBounds
+from pyomo_ancf.controls import FreeControl
 from pyomo_ancf.dynamics import SymbolicDynamics
 from pyomo_ancf.problem import OptimalControlProblem
 

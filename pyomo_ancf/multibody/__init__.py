@@ -5,6 +5,7 @@ Build with :class:`MultibodyModel`, call :meth:`MultibodyModel.assemble` to get 
 :mod:`.statics` has Newton statics and natural frequencies.
 """
 
+from pyomo_ancf.multibody.layout import MIN_SLOPE_NORM
 from pyomo_ancf.multibody.model import Body, MultibodyModel
 from pyomo_ancf.multibody.starts import (
     RefinedStart,
@@ -14,7 +15,7 @@ from pyomo_ancf.multibody.starts import (
     rigid_configuration,
 )
 from pyomo_ancf.multibody.statics import natural_frequencies, solve_static
-from pyomo_ancf.multibody.system import MIN_SLOPE_NORM, FlexibleMultibodySystem
+from pyomo_ancf.multibody.system import FlexibleMultibodySystem
 
 __all__ = [
     "Body",

@@ -28,11 +28,11 @@ import sympy as sp
 from pyomo_ancf.dynamics import Dynamics
 from pyomo_ancf.multibody import forces, pyomo_backend
 from pyomo_ancf.multibody.ipopt_settings import FLEXIBLE_MULTIBODY, flexible_ipopt_settings
-from pyomo_ancf.multibody.layout import MIN_SLOPE_NORM, CoordinateLayout
+from pyomo_ancf.multibody.layout import CoordinateLayout
 from pyomo_ancf.multibody.pointwise import PointFunctions
 from pyomo_ancf.multibody.quantities import SystemQuantities
 
-__all__ = ["FlexibleMultibodySystem", "MIN_SLOPE_NORM", "WORKSPACE_REACH_FACTOR", "WORKSPACE_SLOPE_LIMIT"]
+__all__ = ["FlexibleMultibodySystem", "WORKSPACE_REACH_FACTOR", "WORKSPACE_SLOPE_LIMIT"]
 
 #: Node positions lie within this factor times the summed body lengths of a ground support
 #: (:meth:`FlexibleMultibodySystem.state_bounds`).

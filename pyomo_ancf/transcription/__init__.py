@@ -1,7 +1,8 @@
 """Transcriptions of an optimal control problem into a finite-dimensional NLP."""
 
 from pyomo_ancf.transcription.adaptive import AdaptiveMesh, MeshPass
-from pyomo_ancf.transcription.collocation import Collocation, CollocationModel
+from pyomo_ancf.transcription.collocation import Collocation
+from pyomo_ancf.transcription.collocation_model import CollocationModel
 from pyomo_ancf.transcription.continuation import continuation
 from pyomo_ancf.transcription.discrete_shooting import DiscreteShooting
 from pyomo_ancf.transcription.initial_guess import (

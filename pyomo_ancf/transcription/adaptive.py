@@ -160,7 +160,6 @@ class AdaptiveMesh:
         from pyomo_ancf.solver import IpoptOptions
         from pyomo_ancf.solver.pyomo_solve import WARM_START_BARRIER
         from pyomo_ancf.transcription.mesh_error import estimate_mesh_error
-        from pyomo_ancf.transcription.refinement import solve_on_mesh
 
         options = options or IpoptOptions()
         warm_options = options.replace(extra={**options.extra, **WARM_START_BARRIER})
@@ -360,6 +359,28 @@ def _checked(moved, free, err, problem):
     moved.info["free_control_check"] = {"tf": free.tf, "objective": free.objective, "status": free.status,
                                         "iterations": free.iterations, "max_error": err.max_error}
     return moved
+
+
+def solve_on_mesh(cm, guess, options, warm_options, carried) -> tuple:
+    """Solve a refined mesh ``cm``, from the previous mesh's multipliers ``carried`` where there are any.
+
+    Returns ``(solution, abandoned_at)``: where the carried multipliers led Ipopt into its
+    restoration phase, the solve is repeated from ``guess`` with Ipopt's own estimate and
+    ``abandoned_at`` is the iteration it was abandoned at (its time is included), else None.
+    """
+    if carried is False or carried is None:
+        return cm.solve(options), None
+    sol = cm.solve(warm_options, warm_start=carried, abandon_on_restoration=True)
+    if sol.status != "abandoned_in_restoration":
+        return sol, None
+    # the coarse mesh did not resolve what the fine one does: its multipliers do not fit
+    # here, so start again from the same point with Ipopt's own estimate
+    abandoned = (sol.iterations, sol.solve_seconds, sol.handover_seconds)
+    cm.initialize(guess)
+    sol = cm.solve(options)
+    sol.solve_seconds += abandoned[1]
+    sol.handover_seconds += abandoned[2]
+    return sol, abandoned[0]
 
 
 def _has_bounded_controls(problem) -> bool:

@@ -29,6 +29,7 @@ An entry of the new mesh that the old one has no counterpart for starts at zero
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -154,6 +155,42 @@ class MeshMultipliers:
                 vals[np.asarray(rows)[found]] = carried[found]
             out[kind] = vals
         return MappedMultipliers(Multipliers(out["rows"], out["lower"], out["upper"]), unmatched, from_nfe=self.nfe)
+
+
+def start_multipliers(cm, warm_start, interface, multipliers) -> tuple:
+    """Ipopt's first multipliers for a solve of the collocation model ``cm``.
+
+    ``warm_start`` as :meth:`CollocationModel.solve
+    <pyomo_ancf.transcription.collocation_model.CollocationModel.solve>` takes it;
+    ``interface`` and ``multipliers`` are those of ``cm``'s last solve (None before one).
+    Returns ``(interface, multipliers, mapped, mapping_seconds, written)``: the NLP
+    interface to solve with (``written``: made here), the multipliers to start from, the
+    :class:`MappedMultipliers` when they were carried, and the time the carrying took [s].
+    """
+    from pyomo_ancf.solver.nlp_interface import NLPInterface
+
+    carry, mapped, mapping_seconds, written = None, None, 0.0, False
+    t0 = time.perf_counter()
+    if isinstance(warm_start, MeshMultipliers):
+        carry, multipliers = warm_start, None
+    elif warm_start:
+        if multipliers is None:
+            raise ValueError("CollocationModel.solve: warm_start=True needs an earlier solve of this model")
+        if not interface.matches(cm.model):
+            # rows were added or removed since (a proximal term taken off): a new NLP of the
+            # same mesh, so carry the multipliers by component and index; new rows start at zero
+            carry = MeshMultipliers.of(cm, interface, multipliers)
+            interface = None
+    else:
+        multipliers = None
+    if carry is not None:
+        # the mapping needs this NLP's order of rows and unknowns: write the interface first
+        if interface is None or not interface.matches(cm.model):
+            interface, written = NLPInterface(cm.model), True
+        mapped = carry.onto(cm, interface)
+        multipliers = mapped.multipliers
+        mapping_seconds = time.perf_counter() - t0
+    return interface, multipliers, mapped, mapping_seconds, written
 
 
 def _at_points(source, name, layout, ats):

@@ -19,6 +19,7 @@ from pathlib import Path
 from pyomo_ancf import fileio
 from pyomo_ancf.solver import IpoptOptions
 from pyomo_ancf.solver.pyomo_solve import WARM_START_BARRIER
+from pyomo_ancf.transcription.adaptive import solve_on_mesh
 from pyomo_ancf.transcription.collocation import Collocation
 
 
@@ -167,28 +168,6 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         # a mesh taken from the checkpoint has no model, hence no multipliers to carry
         carried = cm.mesh_multipliers() if carry_multipliers and cm is not None else False
         del cm  # its NLP (the ASL structures) is not needed for the next mesh
-
-
-def solve_on_mesh(cm, guess, options, warm_options, carried) -> tuple:
-    """Solve a refined mesh ``cm``, from the previous mesh's multipliers ``carried`` where there are any.
-
-    Returns ``(solution, abandoned_at)``: where the carried multipliers led Ipopt into its
-    restoration phase, the solve is repeated from ``guess`` with Ipopt's own estimate and
-    ``abandoned_at`` is the iteration it was abandoned at (its time is included), else None.
-    """
-    if carried is False or carried is None:
-        return cm.solve(options), None
-    sol = cm.solve(warm_options, warm_start=carried, abandon_on_restoration=True)
-    if sol.status != "abandoned_in_restoration":
-        return sol, None
-    # the coarse mesh did not resolve what the fine one does: its multipliers do not fit
-    # here, so start again from the same point with Ipopt's own estimate
-    abandoned = (sol.iterations, sol.solve_seconds, sol.handover_seconds)
-    cm.initialize(guess)
-    sol = cm.solve(options)
-    sol.solve_seconds += abandoned[1]
-    sol.handover_seconds += abandoned[2]
-    return sol, abandoned[0]
 
 
 def _checkpoint_folder(checkpoint, problem, coarsest, ncp, scheme) -> Path:

@@ -7,7 +7,8 @@ from typing import Optional
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.adjoint.continuous import RunningCost, solve_adjoints
+from pyomo_ancf.adjoint.running_cost import RunningCost
+from pyomo_ancf.adjoint.sweeps import solve_adjoints
 from pyomo_ancf.dynamics import control_units_of
 from pyomo_ancf.simulation import Adaptive, simulate
 from pyomo_ancf.solution import Solution

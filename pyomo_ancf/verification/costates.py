@@ -15,7 +15,8 @@ from typing import Optional
 
 import numpy as np
 
-from pyomo_ancf.adjoint.continuous import DecisionLayout, assemble_gradients
+from pyomo_ancf.adjoint.decision import DecisionLayout
+from pyomo_ancf.adjoint.sweeps import assemble_gradients
 
 __all__ = ["GridPieces", "Multipliers", "trapezoid_weights", "sample_pieces", "fit_multipliers"]
 
