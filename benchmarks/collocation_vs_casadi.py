@@ -63,9 +63,9 @@ def run_pyomo_ancf(nfe: int, form: str) -> dict:
     import pyomo.environ  # noqa: F401
     from pyomo.contrib.pynumero.interfaces import cyipopt_interface, pyomo_nlp  # noqa: F401
 
-    from pyomo_ancf import FreeControl, HardBounds
+    from pyomo_ancf import FreeControl, HardBounds, IpoptOptions
     from pyomo_ancf.models.rigid_scara import time_optimal_problem
-    from pyomo_ancf.solver import IpoptOptions, check_pynumero
+    from pyomo_ancf.solver import check_pynumero
     from pyomo_ancf.transcription import Collocation, LinearGuess
 
     check_pynumero()

@@ -19,10 +19,11 @@ import time
 
 import numpy as np
 
+from pyomo_ancf import IpoptOptions
 from pyomo_ancf.models.flexible_link import flexible_link, turn_problem
 from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
 from pyomo_ancf.multibody import RefinedStart, RigidMotion
-from pyomo_ancf.solver import IpoptOptions, mumps_blas
+from pyomo_ancf.solver import mumps_blas
 from pyomo_ancf.transcription import Collocation
 
 

@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import argparse
 
+from pyomo_ancf import IpoptOptions
 from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
 from pyomo_ancf.multibody import RigidMotion
-from pyomo_ancf.solver import IpoptOptions, mumps_blas
+from pyomo_ancf.solver import mumps_blas
 from pyomo_ancf.solver.pyomo_solve import WARM_START_BARRIER
 from pyomo_ancf.transcription import Collocation, refine_mesh
 

@@ -13,8 +13,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from pyomo_ancf.bounds import HardBounds
-from pyomo_ancf.controls import FreeControl
+from pyomo_ancf import FreeControl, HardBounds
 from pyomo_ancf.models import brachistochrone, double_integrator
 from pyomo_ancf.models.rigid_scara import time_optimal_problem as rigid_scara_problem
 from pyomo_ancf.transcription import AdaptiveMesh, Collocation, LinearGuess

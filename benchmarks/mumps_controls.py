@@ -30,10 +30,10 @@ def main(argv=None):
     ap.add_argument("--variants", nargs="+", default=["1", "2"], help="ICNTL(12)[:pivtol] per run (default 1 2)")
     args = ap.parse_args(argv)
 
+    from pyomo_ancf import IpoptOptions, Solution
     from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
     from pyomo_ancf.multibody import RigidMotion
-    from pyomo_ancf.solution import Solution
-    from pyomo_ancf.solver import IpoptOptions, mumps_blas, mumps_controls
+    from pyomo_ancf.solver import mumps_blas, mumps_controls
     from pyomo_ancf.transcription import Collocation
 
     if mumps_controls.interposer() is None:

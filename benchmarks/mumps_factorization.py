@@ -96,9 +96,9 @@ def main(argv=None):
 
     from pyomo.contrib.pynumero.interfaces.pyomo_nlp import PyomoNLP
 
+    from pyomo_ancf import Solution
     from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
     from pyomo_ancf.multibody import RigidMotion
-    from pyomo_ancf.solution import Solution
     from pyomo_ancf.transcription import Collocation
 
     scara = flexible_scara(elements_per_arm=args.elements_per_arm)

@@ -28,11 +28,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
-from pyomo_ancf import FreeControl, HardBounds  # noqa: E402
+from pyomo_ancf import FreeControl, HardBounds, IpoptOptions  # noqa: E402
 from pyomo_ancf.models import flexible_scara as fs  # noqa: E402
 from pyomo_ancf.models.rigid_scara import time_optimal_problem  # noqa: E402
 from pyomo_ancf.multibody import RigidMotion  # noqa: E402
-from pyomo_ancf.solver import IpoptOptions  # noqa: E402
 from pyomo_ancf.transcription import Collocation, LinearGuess  # noqa: E402
 
 

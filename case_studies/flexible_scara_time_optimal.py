@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
+from pyomo_ancf import IpoptOptions
 from pyomo_ancf.case_study import exit_code, format_table, int_at_least, output_directory, say, write_summary
 from pyomo_ancf.models.flexible_scara import flexible_scara, time_optimal_problem
 from pyomo_ancf.plots import animate_frames, plot_controls, plot_path, plot_snapshots
-from pyomo_ancf.solver import IpoptOptions
 from pyomo_ancf.transcription import refine_mesh
 
 PUBLISHED_TF = 3.7289

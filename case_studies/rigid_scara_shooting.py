@@ -29,14 +29,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from pyomo_ancf import CubicSpline, PenaltyBounds
+from pyomo_ancf import CubicSpline, IpoptOptions, PenaltyBounds
 from pyomo_ancf.case_study import format_table, int_at_least, output_directory, positive_float, say
 from pyomo_ancf.fileio import write_json
 from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.rigid_scara import PUBLISHED_TF, tcp_path, time_optimal_problem
 from pyomo_ancf.plots import plot_controls, plot_path
 from pyomo_ancf.simulation import Adaptive
-from pyomo_ancf.solver import IpoptOptions
 from pyomo_ancf.transcription import Shooting, continuation
 
 #: Publication I, Table 1: SQP function evaluations to converge.

@@ -25,11 +25,10 @@ import sys
 
 import numpy as np
 
-from pyomo_ancf import CubicSpline, FreeControl, HardBounds, PenaltyBounds
+from pyomo_ancf import CubicSpline, FreeControl, HardBounds, IpoptOptions, PenaltyBounds
 from pyomo_ancf.case_study import exit_code, format_table, int_at_least, output_directory, say, write_summary
 from pyomo_ancf.models.rigid_scara import PUBLISHED_TF, tcp_path, time_optimal_problem
 from pyomo_ancf.plots import plot_controls, plot_path
-from pyomo_ancf.solver import IpoptOptions
 from pyomo_ancf.transcription import Collocation, LinearGuess, continuation
 
 TABLE_KS = (5, 10, 20, 30, 40, 50)

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pyomo_ancf import plots
+from pyomo_ancf import IpoptOptions, plots
 from pyomo_ancf.case_study import format_table, int_at_least, output_directory, positive_float, say, write_summary
 from pyomo_ancf.discrete import ExplicitEuler
 from pyomo_ancf.gradients import FiniteDifference, as_method
@@ -45,7 +45,6 @@ from pyomo_ancf.models.spring_pendulum import (
     spring_length,
 )
 from pyomo_ancf.plots import plot_controls
-from pyomo_ancf.solver import IpoptOptions
 from pyomo_ancf.transcription import DiscreteShooting
 
 
