@@ -35,7 +35,7 @@ __all__ = [
 def __getattr__(name):
     # ``pyomo_ancf.TF``, the final-time symbol, needs sympy: made on first use
     if name == "TF":
-        from pyomo_ancf.problem import tf_symbol
+        from pyomo_ancf.sympy_bridge import tf_symbol
 
         return tf_symbol()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

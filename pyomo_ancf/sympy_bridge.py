@@ -3,7 +3,7 @@
 One symbolic source feeds both backends: :func:`to_pyomo_function` maps the
 elementary functions onto Pyomo's intrinsic functions (so the NL writer sees
 ``sin``, ``cos``, ... and Ipopt gets exact derivatives), :func:`to_numpy_function`
-lambdifies with numpy.
+lambdifies with numpy; :func:`tf_symbol` is the final time's symbol.
 """
 
 from __future__ import annotations
@@ -14,6 +14,14 @@ from pyomo.common.dependencies import attempt_import
 # deferred: sympy costs a quarter of a second to import, and `import pyomo_ancf` should not pay it
 sp, _ = attempt_import("sympy")  # deferred (Pyomo's default)
 
+
+def tf_symbol():
+    """The final time as a sympy symbol (``tf``, positive), for Mayer terms; also ``pyomo_ancf.TF``.
+
+    A function, so that importing the package does not import sympy; sympy returns the
+    same symbol for the same name and assumptions, so every call gives ``TF``.
+    """
+    return sp.Symbol("tf", positive=True)
 
 
 def _pyomo_modules():

@@ -158,6 +158,6 @@ def test_importing_the_package_leaves_sympy_and_scipy_for_later():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     # and the lazily made pieces are the real ones
-    code = ("import pyomo_ancf, sympy; from pyomo_ancf import TF; from pyomo_ancf.problem import tf_symbol; "
+    code = ("import pyomo_ancf, sympy; from pyomo_ancf import TF; from pyomo_ancf.sympy_bridge import tf_symbol; "
             "assert pyomo_ancf.TF == TF == tf_symbol() == sympy.Symbol('tf', positive=True)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

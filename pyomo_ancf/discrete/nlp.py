@@ -41,10 +41,11 @@ from pyomo_ancf.discrete.path_rows import PathRows
 from pyomo_ancf.discrete.sweeps import DiscreteSweeps
 from pyomo_ancf.gradients import Auto, as_method
 from pyomo_ancf.gradients import time_sweeps as _time_sweeps
-from pyomo_ancf.problem import OptimalControlProblem, tf_symbol
+from pyomo_ancf.problem import OptimalControlProblem
 from pyomo_ancf.simulation import SimulationError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import CallbackNLP, IpoptOptions
+from pyomo_ancf.sympy_bridge import tf_symbol
 from pyomo_ancf.validation import ProblemError
 
 
