@@ -6,7 +6,7 @@ per element type, the cold derivation time (sympy + code generation + cache
 write), the warm load time (fresh element object reading the cache), and the
 time per element per state of ``Q_elast`` and ``(Q_elast, dQ_elast/dq)``
 evaluated vectorized over 1000 states, for the numpy path and the compiled C
-kernels (:mod:`pyomo_ancf.ancf._ccompile`).  A second table gives the time per
+kernels (:mod:`pyomo_ancf.native`).  A second table gives the time per
 call for a single state of a 4-element mesh (arguments ``(nd, 4, 1)`` and
 ``(np, 4, 1)``, as the multibody system calls the elements), numpy vs C.
 """

@@ -23,7 +23,7 @@ def model_key(builder, args: tuple) -> str:
     """Cache stem of ``builder(*args)``: the builder's name, a hash of its source, args and versions."""
     import sympy
 
-    from pyomo_ancf.ancf._cache import CODE_VERSION
+    from pyomo_ancf.native.cache import CODE_VERSION
 
     text = repr((builder.__module__, builder.__qualname__, inspect.getsource(builder), args, sympy.__version__,
                  CODE_VERSION))
@@ -38,20 +38,20 @@ def cached_derivation(builder, *args):
     """
     import os
 
-    from pyomo_ancf.ancf import _cache
+    from pyomo_ancf.native import cache
 
     if os.environ.get("PYOMO_ANCF_NO_MODEL_CACHE"):
         STATS["derived"] += 1
         return builder(*args)
     stem = model_key(builder, args)
-    obj = _cache.load(stem, "sympy", lambda o: None if isinstance(o, tuple) else f"a {type(o).__name__}, not a tuple")
+    obj = cache.load(stem, "sympy", lambda o: None if isinstance(o, tuple) else f"a {type(o).__name__}, not a tuple")
     if obj is not None:
         STATS["loaded"] += 1
         return obj
     obj = builder(*args)
     STATS["derived"] += 1
     try:
-        _cache.store(stem, "sympy", obj)
+        cache.store(stem, "sympy", obj)
     except OSError as err:  # a read-only cache: derive every time, say so once
         log.warning("pyomo_ancf: could not cache the derived model %s (%s)", stem, err)
     return obj

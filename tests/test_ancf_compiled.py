@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from pyomo_ancf.ancf import BerzeriShabanaBeam, OmarShabanaBeam, _ccompile, _codegen
+from pyomo_ancf.ancf import BerzeriShabanaBeam, OmarShabanaBeam, _codegen
+from pyomo_ancf.native import build, kernels
 
-HAS_CC = _ccompile.find_compiler() is not None and not _ccompile.disabled()
+HAS_CC = build.find_compiler() is not None and not kernels.disabled()
 needs_cc = pytest.mark.skipif(not HAS_CC, reason="no C compiler (or PYOMO_ANCF_NO_C set)")
 
 BS_PV = dict(l=0.5, rhoA=2.0, EA=300.0, EI=3.0)
@@ -146,7 +147,7 @@ def test_no_c_environment_variable_falls_back_to_numpy(monkeypatch):
 
 def test_missing_compiler_falls_back_to_numpy(monkeypatch):
     monkeypatch.delenv("PYOMO_ANCF_NO_C", raising=False)
-    monkeypatch.setattr(_ccompile, "find_compiler", lambda: None)
+    monkeypatch.setattr(kernels, "find_compiler", lambda: None)
     el = BerzeriShabanaBeam().derive()
     assert el.backend("energy") == "numpy"
     q = el.reference_coordinates(0.5)
@@ -181,7 +182,7 @@ def test_translation_of_powers_and_constants(tmp_path, monkeypatch):
         -x / 3,
     ]
     src = _codegen.generate("demo", {"a": (x, y)}, outs)
-    kern = _ccompile.compile_function("demo", src)
+    kern = kernels.compile_function("demo", src)
     assert kern is not None and kern.compiled
     fn = _codegen.compile_source("demo", src)
     A = np.array([[0.7, 1.3, 2.1], [0.4, 0.2, 1.9]])
@@ -194,5 +195,5 @@ def test_translation_of_powers_and_constants(tmp_path, monkeypatch):
     np.testing.assert_allclose(out, np.repeat(ref[:, 1:2], 3, axis=1), rtol=1e-14, atol=0)
     # the library and its manifest are in the cache directory, no temporary build files are left behind
     assert sorted(p.name for p in tmp_path.iterdir()) == [kern.path.name, kern.path.name + ".manifest.json"]
-    again = _ccompile.compile_function("demo", src)
+    again = kernels.compile_function("demo", src)
     assert again is not None and not again.compiled and again.path == kern.path

@@ -13,7 +13,8 @@ import sys
 import numpy as np
 import pytest
 
-from pyomo_ancf.ancf import BerzeriShabanaBeam, NotDerivedError, OmarShabanaBeam, _cache
+from pyomo_ancf.ancf import BerzeriShabanaBeam, NotDerivedError, OmarShabanaBeam
+from pyomo_ancf.native import cache as _cache
 
 RNG = np.random.default_rng(12345)
 

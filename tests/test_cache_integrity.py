@@ -25,13 +25,16 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from pyomo_ancf.ancf import BerzeriShabanaBeam, _cache, _ccompile, _codegen
+from pyomo_ancf.ancf import BerzeriShabanaBeam, _codegen
 from pyomo_ancf.ancf.building_blocks import gravity_matrix
 from pyomo_ancf.ancf.element import PlanarElement
+from pyomo_ancf.native import build, kernels
+from pyomo_ancf.native import cache as _cache
+from pyomo_ancf.native.translate import translate
 
-HAS_CC = _ccompile.find_compiler() is not None and not _ccompile.disabled()
+HAS_CC = build.find_compiler() is not None and not kernels.disabled()
 needs_cc = pytest.mark.skipif(not HAS_CC, reason="no C compiler (or PYOMO_ANCF_NO_C set)")
-CACHE_LOG = "pyomo_ancf.ancf._cache"
+CACHE_LOG = "pyomo_ancf.native.cache"
 
 
 @pytest.fixture
@@ -41,7 +44,7 @@ def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("PYOMO_ANCF_CACHE", str(d))
     monkeypatch.delenv("PYOMO_ANCF_NO_C", raising=False)
     monkeypatch.setattr(_cache, "_warned", set())
-    monkeypatch.setattr(_ccompile, "_warned", set())
+    monkeypatch.setattr(kernels, "_warned", set())
     d.mkdir()
     return d
 
@@ -70,10 +73,10 @@ def build_only(name):
     then fault here (as any process fails whose loaded library is truncated
     under it, which is why the cache never writes in place).
     """
-    c_source = _ccompile.translate(source(name), name)[0]
-    compiler = _ccompile.find_compiler()
-    path = _ccompile._library_path(c_source, compiler)
-    _ccompile._build(c_source, compiler, path)
+    c_source = translate(source(name), name)[0]
+    compiler = build.find_compiler()
+    path = build.library_path(c_source, compiler)
+    build.build(c_source, compiler, path)
     return path
 
 
@@ -88,9 +91,9 @@ CHILD = textwrap.dedent(
     """
     import json, sys
     import numpy as np
-    from pyomo_ancf.ancf import _ccompile
+    from pyomo_ancf.native import kernels
     name, src, A = sys.argv[1], open(sys.argv[2]).read(), np.array(json.loads(sys.argv[3]))
-    kern = _ccompile.compile_function(name, src)
+    kern = kernels.compile_function(name, src)
     res = {"kernel": kern is not None}
     if kern is not None:
         out = np.empty((kern.n_outputs, A.shape[1]))
@@ -161,7 +164,7 @@ def test_damage_is_checked_before_loading_in_process_too(cache, caplog):
     size = path.stat().st_size
     path.write_bytes(path.read_bytes()[:1000])
     with caplog.at_level(logging.WARNING):
-        again = _ccompile.compile_function("demo_a", source("demo_a"))
+        again = kernels.compile_function("demo_a", source("demo_a"))
     assert again is not None and again.compiled and again.path == path
     assert damaged_lines(caplog) == [
         f"pyomo_ancf cache: {path} is damaged (1000 bytes, the manifest records {size}); rebuilding it"
@@ -185,7 +188,7 @@ def test_a_kernel_whose_manifest_is_missing_or_wrong_is_rebuilt(cache, caplog, m
         shutil.copyfile(other, path)
         shutil.copyfile(_cache.manifest_path(other), mpath)
     with caplog.at_level(logging.WARNING):
-        again = _ccompile.compile_function("demo_a", source("demo_a"))
+        again = kernels.compile_function("demo_a", source("demo_a"))
     assert again is not None and again.compiled
     # an entry of an older version is rebuilt silently; anything else is reported once
     assert len(damaged_lines(caplog)) == (0 if manifest == "missing" else 1)
@@ -193,20 +196,20 @@ def test_a_kernel_whose_manifest_is_missing_or_wrong_is_rebuilt(cache, caplog, m
 
 
 def test_truncated_elf_files_are_recognized(cache):
-    if _ccompile.elf_problem(b"") is None:
+    if build.elf_problem(b"") is None:
         pytest.skip("shared libraries are not ELF files here")
     data = build_only("demo_a").read_bytes()
-    assert _ccompile.elf_problem(data) is None
+    assert build.elf_problem(data) is None
     for cut in (0, 10, 63, 64, len(data) // 3, len(data) - 1):
-        assert _ccompile.elf_problem(data[:cut]) is not None, cut
-    assert "not an ELF" in _ccompile.elf_problem(Path(_ccompile.__file__).read_bytes())
+        assert build.elf_problem(data[:cut]) is not None, cut
+    assert "not an ELF" in build.elf_problem(Path(kernels.__file__).read_bytes())
 
 
 @needs_cc
 def test_a_failing_compiler_is_reported_not_silent(cache, caplog, monkeypatch):
     monkeypatch.setenv("CC", shutil.which("false") or "false")
     with caplog.at_level(logging.WARNING):
-        assert _ccompile.compile_function("demo_a", source("demo_a")) is None
+        assert kernels.compile_function("demo_a", source("demo_a")) is None
     msgs = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
     assert any("numpy path (several times slower)" in m and "demo_a" in m for m in msgs), msgs
     assert not [p for p in cache.iterdir() if p.name.startswith(_cache.BUILD_PREFIX)]
@@ -221,8 +224,9 @@ def test_a_killed_compile_leaves_no_build_folder_after_the_next_build(cache, tmp
     env = dict(os.environ, PYOMO_ANCF_CACHE=str(cache), CC=str(slow_cc))
     env.pop("PYOMO_ANCF_NO_C", None)
     code = (
-        "from pyomo_ancf.ancf import _ccompile, _codegen; import sympy as sp; x = sp.Symbol('x');"
-        "_ccompile.compile_function('slow', _codegen.generate('slow', {'a': (x,)}, [x + 1]))"
+        "from pyomo_ancf.ancf import _codegen; from pyomo_ancf.native import kernels; import sympy as sp;"
+        "x = sp.Symbol('x');"
+        "kernels.compile_function('slow', _codegen.generate('slow', {'a': (x,)}, [x + 1]))"
     )
     # its own session, so that the compiler it starts is killed with it
     proc = subprocess.Popen([sys.executable, "-c", code], env=env, start_new_session=True)
@@ -237,7 +241,7 @@ def test_a_killed_compile_leaves_no_build_folder_after_the_next_build(cache, tmp
     left = [p.name for p in cache.iterdir() if p.name.startswith(_cache.BUILD_PREFIX)]
     assert len(left) == 1 and f".{proc.pid}." in left[0]  # what a kill leaves
 
-    kern = _ccompile.compile_function("demo_a", source("demo_a"))
+    kern = kernels.compile_function("demo_a", source("demo_a"))
     assert kern is not None and kern.compiled
     assert not [p for p in cache.iterdir() if p.name.startswith(_cache.BUILD_PREFIX)]
 

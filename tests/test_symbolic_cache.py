@@ -7,7 +7,7 @@ import pytest
 import sympy as sp
 
 from pyomo_ancf import symbolic_cache
-from pyomo_ancf.ancf import _cache
+from pyomo_ancf.native import cache as _cache
 
 
 @pytest.fixture

@@ -4,10 +4,10 @@
 * :class:`OmarShabanaBeam` – fully parameterized beam ``(r, r_xi, r_eta)`` per node (12 dof).
 
 Elements derive lazily (first numeric use or :meth:`~PlanarElement.derive`); the
-generated code is cached under ``$PYOMO_ANCF_CACHE`` or ``~/.cache/pyomo_ancf``.
+generated code is cached under ``$PYOMO_ANCF_CACHE`` or ``~/.cache/pyomo_ancf`` and compiled to C
+(:mod:`pyomo_ancf.native`).
 """
 
-from pyomo_ancf.ancf._cache import CODE_VERSION, cache_dir
 from pyomo_ancf.ancf.berzeri_shabana import BerzeriShabanaBeam, gauss_legendre_01
 from pyomo_ancf.ancf.element import NotDerivedError, PlanarElement
 from pyomo_ancf.ancf.omar_shabana import OmarShabanaBeam
@@ -17,7 +17,5 @@ __all__ = [
     "OmarShabanaBeam",
     "PlanarElement",
     "NotDerivedError",
-    "CODE_VERSION",
-    "cache_dir",
     "gauss_legendre_01",
 ]

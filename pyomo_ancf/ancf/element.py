@@ -30,9 +30,10 @@ import time as _time
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.ancf import _cache, _ccompile
 from pyomo_ancf.ancf.building_blocks import float_array
 from pyomo_ancf.ancf.generated_code import code_problem, compile_code, evaluate_function, generate_code, output_sizes
+from pyomo_ancf.native import cache
+from pyomo_ancf.native.kernels import compile_function
 
 
 class NotDerivedError(RuntimeError):
@@ -97,7 +98,7 @@ class PlanarElement:
 
     @property
     def cache_stem(self) -> str:
-        return _cache.cache_key(self.kind, self.options)
+        return cache.cache_key(self.kind, self.options)
 
     def __repr__(self):
         opts = ", ".join(f"{k}={v!r}" for k, v in self.options.items())
@@ -136,7 +137,7 @@ class PlanarElement:
     def derive(self, force: bool = False):
         """Load the generated code from the cache, or derive and cache it.
 
-        A damaged cache entry (see :mod:`._cache`) is rebuilt in place with one
+        A damaged cache entry (see :mod:`pyomo_ancf.native.cache`) is rebuilt in place with one
         WARNING log line: the generated code from the cached symbolic quantities
         when those are intact (seconds), else by a full derivation.
 
@@ -152,21 +153,21 @@ class PlanarElement:
         if self._functions is not None and not force:
             return self
         t0 = _time.perf_counter()
-        code = None if force else _cache.load(self.cache_stem, "code", self._code_problem)
+        code = None if force else cache.load(self.cache_stem, "code", self._code_problem)
         funcs = None
         if code is not None:
             try:
                 funcs = compile_code(code)
                 self.loaded_from_cache = True
             except Exception as err:  # source that does not execute: rebuild it
-                _cache.warn_damaged(_cache.entry_path(self.cache_stem, "code"), f"generated source fails: {err}"[:200])
+                cache.warn_damaged(cache.entry_path(self.cache_stem, "code"), f"generated source fails: {err}"[:200])
         if funcs is None:
-            symbolic = None if force else _cache.load(self.cache_stem, "sympy", self._symbolic_problem)
+            symbolic = None if force else cache.load(self.cache_stem, "sympy", self._symbolic_problem)
             if symbolic is None:
                 symbolic = self._derive_all()
-                _cache.store(self.cache_stem, "sympy", symbolic)
+                cache.store(self.cache_stem, "sympy", symbolic)
             code = self._generate(symbolic)
-            _cache.store(self.cache_stem, "code", code)
+            cache.store(self.cache_stem, "code", code)
             funcs = compile_code(code)
             self._symbolic = symbolic
             self.loaded_from_cache = False
@@ -237,10 +238,10 @@ class PlanarElement:
                 "call .derive() first (numeric methods derive on first use)"
             )
         if self._symbolic is None:
-            sym = _cache.load(self.cache_stem, "sympy", self._symbolic_problem)
+            sym = cache.load(self.cache_stem, "sympy", self._symbolic_problem)
             if sym is None:  # removed or damaged since loading: re-derive and repair the entry
                 sym = self._derive_all()
-                _cache.store(self.cache_stem, "sympy", sym)
+                cache.store(self.cache_stem, "sympy", sym)
             self._symbolic = sym
         if name not in self._symbolic:
             raise KeyError(
@@ -268,7 +269,7 @@ class PlanarElement:
         """
         self.function(name)
         if name not in self._kernels:
-            self._kernels[name] = _ccompile.compile_function(name, self._sources[name])
+            self._kernels[name] = compile_function(name, self._sources[name])
         return self._kernels[name]
 
     def backend(self, name: str) -> str:

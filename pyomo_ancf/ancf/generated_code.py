@@ -159,7 +159,7 @@ def evaluate_function(name, fn, outputs, layout, args, backend, kernel) -> dict:
 
 
 def _run_kernel(kern, name, arrays, batch, nb, total):
-    """Run compiled ``kern``: ``(total,) + batch`` output array (see :mod:`._ccompile`)."""
+    """Run compiled ``kern``: ``(total,) + batch`` output array (see :mod:`pyomo_ancf.native.kernels`)."""
     if len(arrays) != len(kern.groups):
         raise TypeError(
             f"{name}() takes {len(kern.groups)} argument groups ({', '.join(kern.groups)}), got {len(arrays)}"

@@ -285,9 +285,9 @@ def _load():
         return None, f"only on Linux (this is {sys.platform})"
     if "cyipopt" in sys.modules:
         return None, "cyipopt was imported before pyomo_ancf needed it, so Ipopt is already bound to MUMPS"
-    from pyomo_ancf.ancf import _cache, _ccompile
+    from pyomo_ancf.native.build import find_compiler, shared_library
 
-    compiler = _ccompile.find_compiler()
+    compiler = find_compiler()
     if compiler is None:
         return None, "no C compiler found ($CC, cc, gcc)"
     include = next((d for d in _HEADER_DIRS if os.path.exists(os.path.join(d, "dmumps_c.h"))), None)
@@ -301,13 +301,8 @@ def _load():
         with open(os.path.join(include, "dmumps_c.h"), "rb") as fh:
             header = hashlib.sha256(fh.read()).hexdigest()
         source = f"{_SOURCE}/* dmumps_c.h sha256 {header} */\n"
-        path = _ccompile._library_path(source, compiler, prefix="mumps_controls", cflags=cflags, libs=libs)
-        usable, reason = _ccompile._usable_library(path)
-        if not usable:
-            if reason not in (None, "no manifest"):
-                _cache.warn_damaged(path, reason)
-            _ccompile._build(source, compiler, path, cflags=cflags, libs=libs)
-        lib = ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
+        lib, path, _ = shared_library(source, compiler, prefix="mumps_controls", cflags=cflags, libs=libs,
+                                      mode=ctypes.RTLD_GLOBAL)
     except Exception as exc:  # a performance aid only: the solves run without it, and say so
         return None, f"building or loading it failed: {exc}"
     return MumpsStatistics(lib, str(path)), None

@@ -1,4 +1,4 @@
-"""On-disk cache for derived element code and compiled kernels, verified before use.
+"""On-disk cache for derived element code, derived models and compiled libraries, verified before use.
 
 Deriving an element with sympy costs tens of seconds; loading the generated
 source costs milliseconds.  Entries are keyed by element type, its options and
@@ -8,13 +8,13 @@ without manual cleanup.
 The directory is ``$PYOMO_ANCF_CACHE`` if set, else ``~/.cache/pyomo_ancf``.
 
 Every entry ``NAME`` (a pickle ``<stem>.<part>.pkl`` or a shared library
-``ancf_c-<hash>.so``) has a manifest ``NAME.manifest.json`` holding its file
+``<prefix>-<hash>.so``, see :mod:`pyomo_ancf.native.build`) has a manifest ``NAME.manifest.json`` holding its file
 name, size and SHA-256, written (atomically, see :mod:`pyomo_ancf.fileio`) after
 the entry itself.  Before an entry is used its bytes are compared with the
 manifest; a missing, truncated, overwritten or foreign entry is never handed to
 :mod:`pickle` or :func:`ctypes.CDLL` (a truncated shared library there is a Bus
 error that kills the process).  A damaged entry is reported with one log line
-(logger ``pyomo_ancf.ancf._cache``, level WARNING) and rebuilt in place by the
+(logger ``pyomo_ancf.native.cache``, level WARNING) and rebuilt in place by the
 caller.  Entries written by older versions, without a manifest, are adopted
 once their content passes the caller's structural check (pickles) or rebuilt
 (shared libraries).
@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 CODE_VERSION = "4"
 
 MANIFEST_SUFFIX = ".manifest.json"
-#: Prefix of the compiler's temporary build folders (see :mod:`._ccompile`).
+#: Prefix of the compiler's temporary build folders (see :mod:`pyomo_ancf.native.build`).
 BUILD_PREFIX = ".ancf_c_build."
 #: Temporary files and build folders older than this are removed even if their writer
 #: cannot be identified (names written by older versions carry no process id) [s].
