@@ -397,3 +397,24 @@ def test_oscillator_force_limit(f_max):
 def test_cli_run_reports_the_bad_option_of_a_case_study(capsys):
     code, err = run_cli(["run", "spring_pendulum_energy", "--k", "0"], capsys)
     assert code == 2 and "argument --k: must be an integer >= 2, got '0'" in err
+
+
+# -- initial guesses: one reader, one error type -----------------------------------------------
+@pytest.mark.parametrize("bad", ["a string", 3.0, {"tf": 1.0}])
+def test_every_transcription_refuses_a_start_it_cannot_read_with_a_guess_error(bad):
+    from pyomo_ancf import CubicSpline
+    from pyomo_ancf.discrete import ExplicitEuler
+    from pyomo_ancf.models.oscillator import sensitivity_problem
+    from pyomo_ancf.transcription import Collocation, DiscreteShooting, GuessError, Shooting
+
+    pb = problem(**MIN_TIME)
+    with pytest.raises(GuessError, match=r"initial_guess: expected None, a Solution or a guess object"):
+        Collocation(nfe=4).transcribe(pb, bad)
+    with pytest.raises(GuessError, match=r"initial_guess: expected None, a Solution or a guess object .* or an array"):
+        Shooting().transcribe(pb.replace(control=CubicSpline(4), bounds=PenaltyBounds(10.0))).initial_point(bad)
+    nlp = DiscreteShooting(ExplicitEuler(), dt=1e-2, macro_intervals=2).transcribe(sensitivity_problem())
+    with pytest.raises(GuessError, match=r"initial_guess: expected None, a Solution or a guess object .* or an array"):
+        nlp.initial_z(bad)
+    with pytest.raises(GuessError, match=r"initial_guess: expected None, a Solution, nodes"):
+        nlp.initial_z(np.zeros(nlp.nz + 1))
+    assert issubclass(GuessError, ProblemError)

@@ -46,6 +46,7 @@ from pyomo_ancf.simulation import SimulationError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import CallbackNLP, IpoptOptions
 from pyomo_ancf.sympy_bridge import tf_symbol
+from pyomo_ancf.transcription.initial_guess import GuessError, read_guess
 from pyomo_ancf.validation import ProblemError
 
 
@@ -395,28 +396,28 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
     def initial_z(self, initial_guess=None) -> np.ndarray:
         """``z0`` from None (zero nodes, nominal xi), a Solution or guess with ``node_values``,
         nodes ``(m, k)`` or ``z``."""
-        if initial_guess is None:
+        kind, value = read_guess(initial_guess, arrays=True)
+        if kind == "none":
             return self.join(np.zeros((self.m, self.k)))
-        if isinstance(initial_guess, Solution):
-            if initial_guess.node_values is None:
-                raise ProblemError("initial_guess: the Solution has no spline node values")
-            nodes = np.asarray(initial_guess.node_values, dtype=float)
+        if kind == "solution":
+            if value.node_values is None:
+                raise GuessError("initial_guess: the Solution has no spline node values")
+            nodes = np.asarray(value.node_values, dtype=float)
             if nodes.shape != (self.m, self.k):
-                raise ProblemError(f"initial_guess: node values of shape {nodes.shape}, expected {(self.m, self.k)}")
-            xi = initial_guess.xi if (self.problem.design and initial_guess.xi.size == self.p) else None
+                raise GuessError(f"initial_guess: node values of shape {nodes.shape}, expected {(self.m, self.k)}")
+            xi = value.xi if (self.problem.design and value.xi.size == self.p) else None
             return self.join(nodes, xi)
-        if hasattr(initial_guess, "trajectory"):
-            g = initial_guess.trajectory(self.problem, self.grid.tau)
+        if kind == "guess":
+            g = value.trajectory(self.problem, self.grid.tau)
             nodes = g.node_values if g.node_values is not None else np.zeros((self.m, self.k))
             return self.join(nodes, g.xi if self.problem.design else None)
-        arr = np.asarray(initial_guess, dtype=float)
-        if arr.shape == (self.m, self.k):
-            return self.join(arr)
-        if arr.size == self.nz:
-            return arr.reshape(-1).copy()
-        raise ProblemError(
+        if value.shape == (self.m, self.k):
+            return self.join(value)
+        if value.size == self.nz:
+            return value.reshape(-1).copy()
+        raise GuessError(
             f"initial_guess: expected None, a Solution, nodes {(self.m, self.k)} or z ({self.nz},), got shape "
-            f"{arr.shape}"
+            f"{value.shape}"
         )
 
     def solve(self, initial_guess=None, options: IpoptOptions | None = None) -> Solution:

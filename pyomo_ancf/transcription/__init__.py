@@ -8,6 +8,7 @@ from pyomo_ancf.transcription.discrete_shooting import DiscreteShooting
 from pyomo_ancf.transcription.initial_guess import (
     CollocationSimulation,
     ConstantGuess,
+    GuessError,
     LinearGuess,
     Perturbed,
     SimulationGuess,
@@ -38,6 +39,7 @@ __all__ = [
     "DiscreteShooting",
     "CollocationSimulation",
     "ConstantGuess",
+    "GuessError",
     "LinearGuess",
     "Perturbed",
     "SimulationGuess",

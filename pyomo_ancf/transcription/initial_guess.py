@@ -3,6 +3,10 @@
 Each guess answers ``trajectory(problem, tau) -> Guess`` on the normalized time
 points the transcription needs.  A :class:`~pyomo_ancf.solution.Solution` can be
 passed wherever a guess is expected (a warm start).
+
+:func:`read_guess` is the one reader of what a transcription is given as its start
+(``None``, a Solution, a guess object, or, for the shooting transcriptions, an array of
+decision variables); whatever it cannot start from is a :class:`GuessError`.
 """
 
 from __future__ import annotations
@@ -11,6 +15,8 @@ from dataclasses import dataclass
 from typing import Any, Callable, Optional
 
 import numpy as np
+
+from pyomo_ancf.validation import ProblemError
 
 
 @dataclass
@@ -369,17 +375,45 @@ class Perturbed:
         return Guess(noisy(g.states), noisy(g.controls), float(noisy(g.tf)), noisy(g.xi), nodes)
 
 
-def as_guess(guess):
-    """Accept a guess object, a Solution (warm start), or None (constant)."""
+class GuessError(ProblemError):
+    """An initial guess a transcription cannot start from (its kind, its shape or its size)."""
+
+
+#: What every transcription takes as its start.
+_ACCEPTED = "None, a Solution or a guess object (ConstantGuess, LinearGuess, SimulationGuess, WarmStart, Perturbed)"
+
+
+def read_guess(guess, arrays: bool = False) -> tuple:
+    """The one reader of an initial guess: ``(kind, value)``.
+
+    ``kind`` is ``"none"``, ``"solution"`` (a :class:`~pyomo_ancf.solution.Solution`),
+    ``"guess"`` (an object with ``trajectory(problem, tau)``) or, where the transcription
+    takes its decision variables directly (``arrays=True``: the shooting transcriptions),
+    ``"array"`` (``value`` the float array of a sequence or ndarray).  Anything else is a
+    :class:`GuessError` naming what is accepted.
+    """
     from pyomo_ancf.solution import Solution
 
     if guess is None:
-        return ConstantGuess()
+        return "none", None
     if isinstance(guess, Solution):
-        return WarmStart(guess)
-    if not hasattr(guess, "trajectory"):
-        raise TypeError(
-            "initial_guess: expected ConstantGuess, LinearGuess, SimulationGuess, WarmStart or a Solution, "
-            f"got {type(guess).__name__}"
-        )
-    return guess
+        return "solution", guess
+    if hasattr(guess, "trajectory"):
+        return "guess", guess
+    if arrays and isinstance(guess, (np.ndarray, list, tuple)):
+        try:
+            return "array", np.asarray(guess, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise GuessError(f"initial_guess: an array of numbers expected, got {guess!r} ({err})") from None
+    accepted = _ACCEPTED + (" or an array of decision variables" if arrays else "")
+    raise GuessError(f"initial_guess: expected {accepted}, got {type(guess).__name__}")
+
+
+def as_guess(guess):
+    """A guess object for ``guess``: itself, a :class:`WarmStart` of a Solution, or :class:`ConstantGuess` for None."""
+    kind, value = read_guess(guess)
+    if kind == "none":
+        return ConstantGuess()
+    if kind == "solution":
+        return WarmStart(value)
+    return value

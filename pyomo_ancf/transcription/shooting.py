@@ -43,6 +43,7 @@ from pyomo_ancf.problem import OptimalControlProblem
 from pyomo_ancf.simulation import Adaptive, SimulationError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import CallbackNLP, IpoptOptions
+from pyomo_ancf.transcription.initial_guess import GuessError, read_guess
 from pyomo_ancf.validation import ProblemError
 
 __all__ = ["Shooting", "ShootingNLP"]
@@ -235,27 +236,27 @@ class ShootingNLP(CallbackNLP):
         (its control sampled at the new nodes: continuation in ``k``), or a guess object
         of :mod:`pyomo_ancf.transcription.initial_guess`."""
         lay, pb = self.layout, self.problem
-        if guess is None:
+        kind, value = read_guess(guess, arrays=True)
+        if kind == "none":
             return lay.join(pb.tf, np.zeros((lay.m, lay.nb)), pb.xi)
-        if isinstance(guess, np.ndarray) or isinstance(guess, (list, tuple)):
-            z = np.asarray(guess, dtype=float)
-            if z.shape != (lay.size,):
-                raise ValueError(f"initial_guess: expected z of shape ({lay.size},) [{lay.describe()}], got {z.shape}")
-            return z.copy()
-        tau = self._node_times()
-        if isinstance(guess, Solution):
-            if guess.controls.shape[1] != pb.n_controls:
-                raise ValueError(
-                    f"initial_guess: the solution has {guess.controls.shape[1]} controls, the problem {pb.n_controls}"
+        if kind == "array":
+            if value.shape != (lay.size,):
+                raise GuessError(
+                    f"initial_guess: expected z of shape ({lay.size},) [{lay.describe()}], got {value.shape}"
                 )
-            nodes = guess.control_at(tau).T
-            tf, xi = guess.tf, (guess.xi if guess.xi.size == pb.n_parameters else pb.xi)
-        elif hasattr(guess, "trajectory"):
-            g = guess.trajectory(pb, tau)
+            return value.copy()
+        tau = self._node_times()
+        if kind == "solution":
+            if value.controls.shape[1] != pb.n_controls:
+                raise GuessError(
+                    f"initial_guess: the solution has {value.controls.shape[1]} controls, the problem {pb.n_controls}"
+                )
+            nodes = value.control_at(tau).T
+            tf, xi = value.tf, (value.xi if value.xi.size == pb.n_parameters else pb.xi)
+        else:
+            g = value.trajectory(pb, tau)
             nodes = np.asarray(g.controls, dtype=float).T
             tf, xi = g.tf, g.xi
-        else:
-            raise ValueError(f"initial_guess: expected None, an array z, a Solution or a guess object, got {guess!r}")
         tf = float(np.clip(tf, *pb.tf_bounds))
         lo, hi = lay.bounds()
         z = lay.join(tf, nodes, xi)
