@@ -11,6 +11,7 @@ from pyomo_ancf.solver import IpoptOptions, SolverUnavailable
 from pyomo_ancf.bounds import HardBounds, PenaltyBounds
 from pyomo_ancf.controls import CubicSpline, FreeControl, PiecewiseConstant
 from pyomo_ancf.dynamics import Dynamics, SymbolicDynamics
+from pyomo_ancf.guess import GuessError
 from pyomo_ancf.problem import OptimalControlProblem
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.validation import ProblemError
@@ -26,6 +27,7 @@ __all__ = [
     "TF",
     "OptimalControlProblem",
     "ProblemError",
+    "GuessError",
     "Solution",
     "IpoptOptions",
     "SolverUnavailable",

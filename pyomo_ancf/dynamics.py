@@ -165,6 +165,17 @@ class Dynamics(abc.ABC):
     def jacobians(self, x, u, xi=None):
         """Return ``(f, f_x, f_u, f_xi)`` with shapes ``(n,), (n, n), (n, m), (n, p)``."""
 
+    def compile(self):
+        """The numeric form the shooting transcriptions integrate with: ``f``, ``f_x``, ``f_u``, ``f_xi``.
+
+        Here :class:`~pyomo_ancf.compiled_dynamics.CompiledDynamics`, which calls :meth:`rhs`
+        and :meth:`jacobians` one point at a time; a subclass with a faster form returns its
+        own (:class:`SymbolicDynamics`: lambdified once; the multibody systems: vectorized).
+        """
+        from pyomo_ancf.compiled_dynamics import CompiledDynamics
+
+        return CompiledDynamics(self)
+
     def design_vector(self, xi=None) -> np.ndarray:
         """The design parameters ``xi`` as a float array of shape ``(p,)``.
 
@@ -393,6 +404,13 @@ class SymbolicDynamics(Dynamics):
         if self.identity_mass:
             return F
         return _solve_mass(self.mass_matrix(x, xi), F, x)
+
+    def compile(self):
+        """``F``, its Jacobians and ``E`` lambdified once, the mass matrix classified
+        (:class:`~pyomo_ancf.compiled_dynamics.CompiledSymbolicDynamics`)."""
+        from pyomo_ancf.compiled_dynamics import CompiledSymbolicDynamics
+
+        return CompiledSymbolicDynamics(self)
 
     def jacobians(self, x, u, xi=None):
         num = self._compile()

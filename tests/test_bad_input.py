@@ -402,10 +402,10 @@ def test_cli_run_reports_the_bad_option_of_a_case_study(capsys):
 # -- initial guesses: one reader, one error type -----------------------------------------------
 @pytest.mark.parametrize("bad", ["a string", 3.0, {"tf": 1.0}])
 def test_every_transcription_refuses_a_start_it_cannot_read_with_a_guess_error(bad):
-    from pyomo_ancf import CubicSpline
+    from pyomo_ancf import CubicSpline, GuessError
     from pyomo_ancf.discrete import ExplicitEuler
     from pyomo_ancf.models.oscillator import sensitivity_problem
-    from pyomo_ancf.transcription import Collocation, DiscreteShooting, GuessError, Shooting
+    from pyomo_ancf.transcription import Collocation, DiscreteShooting, Shooting
 
     pb = problem(**MIN_TIME)
     with pytest.raises(GuessError, match=r"initial_guess: expected None, a Solution or a guess object"):

@@ -9,7 +9,6 @@ import pytest
 import sympy as sp
 
 from pyomo_ancf import CubicSpline, HardBounds
-from pyomo_ancf.compiled_dynamics import CompiledDynamics
 from pyomo_ancf.discrete import ExplicitEuler, ImplicitEuler, Trapezoidal
 from pyomo_ancf.dynamics import Dynamics, SymbolicDynamics
 from pyomo_ancf.gradients import Adjoint, Auto, FiniteDifference, Forward
@@ -195,7 +194,7 @@ def _state_dependent_mass_problem():
 
 def test_state_dependent_mass_matrix():
     pb = _state_dependent_mass_problem()
-    cd = CompiledDynamics(pb.dynamics)
+    cd = pb.dynamics.compile()
     assert cd.mass_kind == "state"
     rng = np.random.default_rng(2)
     X, U = rng.standard_normal((5, 2)), rng.standard_normal((5, 1))

@@ -5,7 +5,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from pyomo_ancf import CubicSpline
-from pyomo_ancf.compiled_dynamics import CompiledDynamics
+from pyomo_ancf.compiled_dynamics import CompiledSymbolicDynamics
 from pyomo_ancf.discrete import ExplicitEuler, ImplicitEuler, NewtonConvergenceError, Trapezoidal
 from pyomo_ancf.models.oscillator import oscillator_dynamics
 from pyomo_ancf.models.spring_pendulum import X0, spring_pendulum_dynamics
@@ -27,7 +27,7 @@ def reference():
 
 
 def final_state(scheme, N):
-    cd = CompiledDynamics(oscillator_dynamics())
+    cd = oscillator_dynamics().compile()
     U = CubicSpline(3).evaluate(np.linspace(0.0, 1.0, N + 1), NODES)
     return scheme.simulate(cd, np.zeros(2), U, np.zeros(0), TF / N)[-1]
 
@@ -46,7 +46,7 @@ def test_convergence_order(scheme, order, reference):
 
 
 def test_schemes_agree_with_each_other_on_the_pendulum():
-    cd = CompiledDynamics(spring_pendulum_dynamics())
+    cd = spring_pendulum_dynamics().compile()
     N = 400
     U = np.zeros((N + 1, 3))
     xs = [
@@ -61,7 +61,7 @@ def test_schemes_agree_with_each_other_on_the_pendulum():
 
 @pytest.mark.parametrize("cls", [ImplicitEuler, Trapezoidal])
 def test_newton_failure_names_the_step_and_the_residual(cls):
-    cd = CompiledDynamics(spring_pendulum_dynamics())
+    cd = spring_pendulum_dynamics().compile()
     N = 10
     U = np.zeros((N + 1, 3))
     scheme = cls(tol=1e-300, max_newton=1)  # one iteration cannot reach a zero residual on a nonlinear step
@@ -70,7 +70,7 @@ def test_newton_failure_names_the_step_and_the_residual(cls):
     assert info.value.step == 0 and info.value.residual_norm > 0 and info.value.iterations == 1
 
 
-class _BoundedOscillator(CompiledDynamics):
+class _BoundedOscillator(CompiledSymbolicDynamics):
     """The oscillator with a model that refuses states beyond |x_0| = 0.05 (like a degenerate ANCF slope)."""
 
     def rhs_function(self, xi):
@@ -98,7 +98,7 @@ def test_a_model_error_inside_newton_is_a_newton_failure_with_its_reason(scheme)
 
 
 def test_newton_reaches_its_tolerance():
-    cd = CompiledDynamics(spring_pendulum_dynamics())
+    cd = spring_pendulum_dynamics().compile()
     N, dt = 50, 0.02
     U = np.full((N + 1, 3), 1.0)
     X = ImplicitEuler(tol=1e-13).simulate(cd, np.array(X0), U, np.zeros(0), dt)

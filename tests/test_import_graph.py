@@ -6,9 +6,11 @@ pyomo_ancf.b``, ``from pyomo_ancf import b`` (``b`` a submodule), ``from pyomo_a
 name`` (``name`` not a submodule) and the relative forms.  Every import statement counts,
 wherever it stands: at module level, under ``if``/``try``, and inside functions and methods.
 A function-local import only postpones a circle to the first call; it still ties the two
-modules into one unit that can be neither understood nor tested apart.  Parent packages are
-not edges of their own (Python imports them first, but a module does not depend on what
-they contain).  A strongly connected component of more than one module is a circle.
+modules into one unit that can be neither understood nor tested apart.  Importing
+``pyomo_ancf.pkg.b`` runs ``pyomo_ancf/pkg/__init__.py`` first, so a module outside ``pkg``
+that imports ``b`` also depends on the package ``pkg`` (a module inside ``pkg`` does not: its
+package is being imported already).  A strongly connected component of more than one
+module is a circle.
 """
 
 from __future__ import annotations
@@ -64,6 +66,14 @@ def import_graph(package: Path) -> dict:
                     sub = f"{source}.{alias.name}"
                     edges.add(sub if sub in mods else _known(source, mods))
         edges.discard(None)
+        # importing pyomo_ancf.pkg.b runs pyomo_ancf/pkg/__init__.py first: a module outside
+        # pkg depends on what that __init__ imports too
+        for target in list(edges):
+            parts = target.split(".")
+            for k in range(2, len(parts)):
+                package = ".".join(parts[:k])
+                if package in mods and mods[package][1] and not (name == package or name.startswith(package + ".")):
+                    edges.add(package)
         edges.discard(name)
         graph[name] = edges
     return graph
@@ -150,10 +160,18 @@ def test_the_graph_sees_the_kinds_of_import(tmp_path):
         (pkg / rel).write_text(text)
     graph = import_graph(pkg)
     assert graph["pyomo_ancf"] == {"pyomo_ancf.low"}
-    assert graph["pyomo_ancf.a"] == {"pyomo_ancf.low", "pyomo_ancf.sub.b"}  # the function-local one counts
+    # the function-local one counts, and so does the package sub/__init__.py it runs
+    assert graph["pyomo_ancf.a"] == {"pyomo_ancf.low", "pyomo_ancf.sub.b", "pyomo_ancf.sub"}
     assert graph["pyomo_ancf.sub.b"] == {"pyomo_ancf.a"}  # relative
-    assert graph["pyomo_ancf.c"] == {"pyomo_ancf.sub.b"}
+    assert graph["pyomo_ancf.c"] == {"pyomo_ancf.sub.b", "pyomo_ancf.sub"}
     assert circles(pkg) == ["pyomo_ancf.a -> pyomo_ancf.sub.b -> pyomo_ancf.a"]
     (pkg / "sub/b.py").write_text("def g():\n    return 2\n")
     assert circles(pkg) == []
+    # a circle through a package's __init__: sub/__init__ imports c, c imports sub.b
+    (pkg / "sub/__init__.py").write_text("from pyomo_ancf.c import *\n")
+    assert graph_has_circle_through(pkg, "pyomo_ancf.sub")
+
+
+def graph_has_circle_through(pkg, module) -> bool:
+    return any(module in circle.split(" -> ") for circle in circles(pkg))
 

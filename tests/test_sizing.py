@@ -156,9 +156,8 @@ def test_a_start_point_that_cannot_be_simulated_is_refused_before_ipopt():
 def test_modified_newton_matches_full_newton():
     """Same discrete solution (to the Newton tolerance) whichever iteration matrix is used."""
     s = sizing_scara()
-    from pyomo_ancf.compiled_dynamics import CompiledDynamics
 
-    cd = CompiledDynamics(s.system)
+    cd = s.system.compile()
     t = np.linspace(0, 0.1, 11)
     U = np.column_stack([3 * np.sin(5 * t), -2 * np.sin(5 * t)])
     xi = s.system.parameter_values

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from pyomo_ancf.ancf import OmarShabanaBeam
-from pyomo_ancf.compiled_dynamics import CompiledDynamics
 from pyomo_ancf.discrete import ImplicitEuler, NewtonConvergenceError, Trapezoidal
 from pyomo_ancf.models.flexible_scara import sizing_scara
 from pyomo_ancf.models.sizing import verify_design
@@ -31,7 +30,7 @@ def _swing(N, T=0.1):
 
 def test_trapezoidal_steps_the_sizing_robot_with_a_residual_test_scaled_by_its_terms():
     sc = sizing_scara(heights=0.02, gravity=0.0)
-    cd, xi = CompiledDynamics(sc.system), sc.system.parameter_values
+    cd, xi = sc.system.compile(), sc.system.parameter_values
     U, dt = _swing(50)
     # the absolute residual test cannot be met: round-off of forces ~1e4 N on gram masses
     with pytest.raises(NewtonConvergenceError, match=r"step 0 ") as info:

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pyomo_ancf.compiled_dynamics import CompiledDynamics
 from pyomo_ancf.discrete import Trapezoidal
 from pyomo_ancf.gradients import Adjoint, FiniteDifference, Forward
 from pyomo_ancf.models.flexible_scara import sizing_scara
@@ -23,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_trapezoidal_modified_newton_matches_full_newton_on_the_sizing_robot():
     sc = sizing_scara(heights=0.02, gravity=0.0)
-    cd, xi = CompiledDynamics(sc.system), sc.system.parameter_values
+    cd, xi = sc.system.compile(), sc.system.parameter_values
     t = np.linspace(0.0, 0.05, 26)
     U = np.column_stack([3 * np.sin(30 * t) ** 2, -2 * np.sin(30 * t) ** 2])
     Xf = Trapezoidal(tol=1e-12, max_newton=50).simulate(cd, sc.x0, U, xi, 0.002)

@@ -29,15 +29,13 @@ _COMPILED = weakref.WeakKeyDictionary()
 
 
 def compiled_dynamics(dynamics):
-    """One :class:`~pyomo_ancf.compiled_dynamics.CompiledDynamics` per dynamics object (compiling costs)."""
-    from pyomo_ancf.compiled_dynamics import CompiledDynamics
-
+    """``dynamics.compile()`` once per dynamics object (compiling costs)."""
     try:
         cd = _COMPILED.get(dynamics)
     except TypeError:  # not weakly referenceable / hashable: compile for this call only
-        return CompiledDynamics(dynamics)
+        return dynamics.compile()
     if cd is None:
-        cd = _COMPILED[dynamics] = CompiledDynamics(dynamics)
+        cd = _COMPILED[dynamics] = dynamics.compile()
     return cd
 
 

@@ -35,18 +35,18 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.compiled_dynamics import CompiledDynamics, MatrixFunction
+from pyomo_ancf.compiled_dynamics import MatrixFunction
 from pyomo_ancf.discrete.grid import TimeGrid
 from pyomo_ancf.discrete.path_rows import PathRows
 from pyomo_ancf.discrete.sweeps import DiscreteSweeps
 from pyomo_ancf.gradients import Auto, as_method
 from pyomo_ancf.gradients import time_sweeps as _time_sweeps
+from pyomo_ancf.guess import GuessError, read_guess
 from pyomo_ancf.problem import OptimalControlProblem
 from pyomo_ancf.simulation import SimulationError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import CallbackNLP, IpoptOptions
 from pyomo_ancf.sympy_bridge import tf_symbol
-from pyomo_ancf.transcription.initial_guess import GuessError, read_guess
 from pyomo_ancf.validation import ProblemError
 
 
@@ -112,7 +112,7 @@ class DiscreteShootingNLP(DiscreteSweeps, CallbackNLP):
         self.settings = settings
         self.scheme = settings.scheme
         self.grid = TimeGrid.from_dt(problem.tf, settings.dt, settings.macro_intervals)
-        self.cd = CompiledDynamics(problem.dynamics)
+        self.cd = problem.dynamics.compile()
         n, m, p = problem.n_states, problem.n_controls, problem.n_parameters
         self.n, self.m, self.p = n, m, p
         self.k = problem.control.k

@@ -349,6 +349,13 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
         fx[nq:, nq:] = Minv @ r["Q_v"][0]
         return f, fx
 
+    def compile(self):
+        """One vectorized call for all points, the single-state functions in the step loops
+        (:class:`~pyomo_ancf.multibody.compiled.CompiledSystem`)."""
+        from pyomo_ancf.multibody.compiled import CompiledSystem
+
+        return CompiledSystem(self)
+
     def point_functions(self, xi=None):
         """Fast single-state ``(f(x, u), f_x(x, u))`` for a fixed ``xi`` (see :mod:`.pointwise`)."""
         pf = PointFunctions(self, self.design_vector(xi))

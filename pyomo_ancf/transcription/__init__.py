@@ -8,7 +8,6 @@ from pyomo_ancf.transcription.discrete_shooting import DiscreteShooting
 from pyomo_ancf.transcription.initial_guess import (
     CollocationSimulation,
     ConstantGuess,
-    GuessError,
     LinearGuess,
     Perturbed,
     SimulationGuess,
@@ -39,7 +38,6 @@ __all__ = [
     "DiscreteShooting",
     "CollocationSimulation",
     "ConstantGuess",
-    "GuessError",
     "LinearGuess",
     "Perturbed",
     "SimulationGuess",

@@ -4,9 +4,8 @@ Each guess answers ``trajectory(problem, tau) -> Guess`` on the normalized time
 points the transcription needs.  A :class:`~pyomo_ancf.solution.Solution` can be
 passed wherever a guess is expected (a warm start).
 
-:func:`read_guess` is the one reader of what a transcription is given as its start
-(``None``, a Solution, a guess object, or, for the shooting transcriptions, an array of
-decision variables); whatever it cannot start from is a :class:`GuessError`.
+:func:`~pyomo_ancf.guess.read_guess` is the one reader of what a transcription is given as
+its start; whatever it cannot start from is a :class:`~pyomo_ancf.GuessError`.
 """
 
 from __future__ import annotations
@@ -16,7 +15,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from pyomo_ancf.validation import ProblemError
+from pyomo_ancf.guess import read_guess
 
 
 @dataclass
@@ -177,12 +176,11 @@ class SimulationGuess:
                 raise RuntimeError(f"SimulationGuess: the simulation stopped at tau = {sol.t[-1]:.4g}: {sol.message}")
             x = sol.sol(tau).T
         else:
-            from pyomo_ancf.compiled_dynamics import CompiledDynamics
 
             steps = int(np.ceil(tf / (self.dt if self.dt is not None else tf / 2000.0) - 1e-9))
             grid = np.linspace(0.0, 1.0, steps + 1)
             U = np.array([ufn(s) for s in grid]).reshape(steps + 1, problem.n_controls)
-            X = self.integrator.simulate(CompiledDynamics(dyn), np.asarray(problem.x0, dtype=float), U, xi,
+            X = self.integrator.simulate(dyn.compile(), np.asarray(problem.x0, dtype=float), U, xi,
                                          tf / steps)
             # the steps resolve the motion; between them the states are linear
             x = np.column_stack([np.interp(tau, grid, X[:, i]) for i in range(X.shape[1])])
@@ -276,14 +274,13 @@ class CollocationSimulation:
         return starts, ends - starts, c[0]
 
     def trajectory(self, problem, tau) -> Guess:
-        from pyomo_ancf.compiled_dynamics import CompiledDynamics
 
         tau = np.asarray(tau, dtype=float)
         starts, widths, c = self._elements(tau)
         ufn = _control_function(self.control, problem, "CollocationSimulation")
         xi = _design_parameters(self.xi, problem, "CollocationSimulation")
         tf = float(self.tf) if self.tf is not None else float(problem.tf)
-        cd = CompiledDynamics(problem.dynamics)
+        cd = problem.dynamics.compile()
         rhs, jac = cd.rhs_function(xi), cd.jacobian_x_function(xi)
         A, s, n = radau_matrix(c), int(self.ncp), problem.n_states
         X = np.empty((tau.size, n))
@@ -373,40 +370,6 @@ class Perturbed:
 
         nodes = None if g.node_values is None else noisy(g.node_values)
         return Guess(noisy(g.states), noisy(g.controls), float(noisy(g.tf)), noisy(g.xi), nodes)
-
-
-class GuessError(ProblemError):
-    """An initial guess a transcription cannot start from (its kind, its shape or its size)."""
-
-
-#: What every transcription takes as its start.
-_ACCEPTED = "None, a Solution or a guess object (ConstantGuess, LinearGuess, SimulationGuess, WarmStart, Perturbed)"
-
-
-def read_guess(guess, arrays: bool = False) -> tuple:
-    """The one reader of an initial guess: ``(kind, value)``.
-
-    ``kind`` is ``"none"``, ``"solution"`` (a :class:`~pyomo_ancf.solution.Solution`),
-    ``"guess"`` (an object with ``trajectory(problem, tau)``) or, where the transcription
-    takes its decision variables directly (``arrays=True``: the shooting transcriptions),
-    ``"array"`` (``value`` the float array of a sequence or ndarray).  Anything else is a
-    :class:`GuessError` naming what is accepted.
-    """
-    from pyomo_ancf.solution import Solution
-
-    if guess is None:
-        return "none", None
-    if isinstance(guess, Solution):
-        return "solution", guess
-    if hasattr(guess, "trajectory"):
-        return "guess", guess
-    if arrays and isinstance(guess, (np.ndarray, list, tuple)):
-        try:
-            return "array", np.asarray(guess, dtype=float)
-        except (TypeError, ValueError) as err:
-            raise GuessError(f"initial_guess: an array of numbers expected, got {guess!r} ({err})") from None
-    accepted = _ACCEPTED + (" or an array of decision variables" if arrays else "")
-    raise GuessError(f"initial_guess: expected {accepted}, got {type(guess).__name__}")
 
 
 def as_guess(guess):

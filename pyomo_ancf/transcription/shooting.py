@@ -39,11 +39,11 @@ from pyomo_ancf.adjoint.decision import DecisionLayout
 from pyomo_ancf.adjoint.running_cost import RunningCost
 from pyomo_ancf.adjoint.sweeps import solve_adjoints
 from pyomo_ancf.gradients import Auto, as_method
+from pyomo_ancf.guess import GuessError, read_guess
 from pyomo_ancf.problem import OptimalControlProblem
 from pyomo_ancf.simulation import Adaptive, SimulationError
 from pyomo_ancf.solution import Solution
 from pyomo_ancf.solver import CallbackNLP, IpoptOptions
-from pyomo_ancf.transcription.initial_guess import GuessError, read_guess
 from pyomo_ancf.validation import ProblemError
 
 __all__ = ["Shooting", "ShootingNLP"]

@@ -65,7 +65,6 @@ def verify_design(
     """
     import time
 
-    from pyomo_ancf.compiled_dynamics import CompiledDynamics
     from pyomo_ancf.controls import CubicSpline
     from pyomo_ancf.discrete import ImplicitEuler, Trapezoidal
     from pyomo_ancf.models.flexible_scara import sizing_scara
@@ -102,7 +101,7 @@ def verify_design(
     integ = (ImplicitEuler(tol=1e-10, max_newton=30, newton="modified") if scheme == "implicit_euler"
              else Trapezoidal(tol=1e-10, max_newton=30, newton="modified"))
     t0 = time.perf_counter()
-    X = integ.simulate(CompiledDynamics(sysm), scara.x0, U, h, vdt)
+    X = integ.simulate(sysm.compile(), scara.x0, U, h, vdt)
     sim_seconds = time.perf_counter() - t0
     t = tau * tf
     pos, vel = scara.tcp(X[-1]), scara.tcp_dot(X[-1])
