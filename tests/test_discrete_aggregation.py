@@ -134,7 +134,10 @@ def test_aggregated_optimum_is_feasible_and_tends_to_the_sampled_one(require_ipo
     pb = sensitivity_problem(f_max=1.1, k=8)
     x, v = pb.dynamics.state_symbols
     pb = pb.replace(final_constraints=[x - 1, v])
-    opts = IpoptOptions(tol=1e-10, progress=False)
+    # Ipopt's tolerance above the gradient's rounding floor: at rho = 1280 the dual infeasibility
+    # stalls at 1.7e-10 (measured; 'acceptable' at tol 1e-10 on one machine, 'optimal' on another),
+    # while tol 1e-9 ends optimal with the same objective to 12 digits
+    opts = IpoptOptions(tol=1e-9, progress=False)
 
     def solve(agg):
         nlp = DiscreteShooting(Trapezoidal(), dt=1e-2, macro_intervals=40, path_aggregation=agg,
