@@ -35,9 +35,16 @@ def _compare(case, problem, start, reference, uniform, tolerance):
     t0 = time.perf_counter()
     sol = Collocation(adaptive=AdaptiveMesh(tolerance=tolerance)).solve(problem, start)
     _row(case, f"adaptive tol={tolerance:g}", sol, time.perf_counter() - t0, reference)
-    switches = [f"{ev['time']:.6f}" for ev in sol.info["control_events"] if ev["kind"] == "switch"]
-    if switches:
-        print(f"{'':28s} switches [s]: {', '.join(switches)}; passes {len(sol.info['mesh_history'])}")
+    passes = len(sol.info["mesh_history"])
+    if "switch_times" in sol.info:
+        times = ", ".join(f"{t:.7f}" for t in sol.info["switch_times"])
+        check = sol.info["free_control_check"]
+        print(f"{'':28s} switch times [s] (solved): {times}; {passes} passes; the free-control check "
+              f"tf {check['tf']:.9f}")
+    elif sol.info.get("control_events"):
+        times = ", ".join(f"{ev['time']:.7f}" for ev in sol.info["control_events"] if ev["kind"] == "switch")
+        print(f"{'':28s} switches [s] (mesh only): {times}; {passes} passes; {sol.info.get('switch_time_pass', '')}")
+    return sol
 
 
 def main(argv=None) -> int:
@@ -51,9 +58,12 @@ def main(argv=None) -> int:
              brachistochrone.cycloid_time(), (10, 20, 40), 1e-6)
     warm = Collocation(nfe=50).solve(rigid_scara_problem(), LinearGuess())
     hard = rigid_scara_problem(control=FreeControl(), bounds=HardBounds("points"))
-    for tol in (1e-6, 1e-8):
-        _compare("rigid SCARA, hard bounds", hard, warm, RIGID_SCARA_HARD_TF, (100, 200) if tol == 1e-6 else (),
-                 tol)
+    found = {tol: _compare("rigid SCARA, hard bounds", hard, warm, RIGID_SCARA_HARD_TF,
+                           (100, 200) if tol == 1e-6 else (), tol) for tol in (1e-6, 1e-7)}
+    a, b = (found[tol].info.get("switch_times") for tol in (1e-6, 1e-7))
+    if a is not None and b is not None and len(a) == len(b):
+        print(f"{'':28s} switch times at 1e-6 against 1e-7: largest difference "
+              f"{max(abs(x - y) for x, y in zip(a, b)):.1e} s")
     if args.flexible:
         from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
         from pyomo_ancf.multibody import RigidMotion
