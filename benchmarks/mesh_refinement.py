@@ -4,7 +4,8 @@
     python benchmarks/mesh_refinement.py --flexible   # and the flexible SCARA, 4 elements per arm (long)
 
 Uniform rows are fixed meshes (``Collocation(nfe=N)``); the adaptive row is
-``Collocation()`` with the tolerance given.  The reference is the closed form where there
+``Collocation()`` with the tolerance given.  "state err" is the largest element error
+(:func:`~pyomo_ancf.transcription.estimate_mesh_error`), the quantity the tolerance bounds.  The reference is the closed form where there
 is one (2 s, the cycloid's time), else the problem's own best known value.
 """
 
@@ -16,32 +17,34 @@ import time
 from pyomo_ancf import FreeControl, HardBounds
 from pyomo_ancf.models import brachistochrone, double_integrator
 from pyomo_ancf.models.rigid_scara import time_optimal_problem as rigid_scara_problem
-from pyomo_ancf.transcription import AdaptiveMesh, Collocation, LinearGuess
+from pyomo_ancf.transcription import AdaptiveMesh, Collocation, LinearGuess, estimate_mesh_error
 
 #: The rigid SCARA's hard-bounded free-control optimum [s] (the target the adaptive mesh is held to).
 RIGID_SCARA_HARD_TF = 1.833518
 
 
-def _row(case, label, sol, seconds, reference):
+def _row(case, label, sol, seconds, reference, problem):
     err = abs(sol.tf - reference)
-    print(f"{case:28s} {label:26s} {sol.status:20s} {sol.tf:14.9f} {err:10.2e} {sol.tau.size:7d} {seconds:8.1f}")
+    state_err = estimate_mesh_error(sol, problem).max_error if sol.optimal else float("nan")
+    print(f"{case:28s} {label:26s} {sol.status:20s} {sol.tf:14.9f} {err:10.2e} {state_err:10.1e} {sol.tau.size:7d} "
+          f"{seconds:8.1f}")
 
 
 def _compare(case, problem, start, reference, uniform, tolerance):
     for nfe in uniform:
         t0 = time.perf_counter()
         sol = Collocation(nfe=nfe).solve(problem, start)
-        _row(case, f"uniform nfe={nfe}", sol, time.perf_counter() - t0, reference)
+        _row(case, f"uniform nfe={nfe}", sol, time.perf_counter() - t0, reference, problem)
     t0 = time.perf_counter()
     sol = Collocation(adaptive=AdaptiveMesh(tolerance=tolerance)).solve(problem, start)
-    _row(case, f"adaptive tol={tolerance:g}", sol, time.perf_counter() - t0, reference)
+    _row(case, f"adaptive tol={tolerance:g}", sol, time.perf_counter() - t0, reference, problem)
     passes = len(sol.info["mesh_history"])
     if "switch_times" in sol.info:
         times = ", ".join(f"{t:.7f}" for t in sol.info["switch_times"])
         check = sol.info["free_control_check"]
         print(f"{'':28s} switch times [s] (solved): {times}; {passes} passes; the free-control check "
               f"tf {check['tf']:.9f}")
-    elif sol.info.get("control_events"):
+    elif any(ev["kind"] == "switch" for ev in sol.info.get("control_events", [])):
         times = ", ".join(f"{ev['time']:.7f}" for ev in sol.info["control_events"] if ev["kind"] == "switch")
         print(f"{'':28s} switches [s] (mesh only): {times}; {passes} passes; {sol.info.get('switch_time_pass', '')}")
     return sol
@@ -51,11 +54,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--flexible", action="store_true", help="also the flexible SCARA, 4 elements per arm")
     args = ap.parse_args(argv)
-    print(f"{'case':28s} {'mesh':26s} {'status':20s} {'tf [s]':>14s} {'|tf-ref|':>10s} {'points':>7s} {'wall s':>8s}")
+    print(f"{'case':28s} {'mesh':26s} {'status':20s} {'tf [s]':>14s} {'|tf-ref|':>10s} {'state err':>10s} "
+          f"{'points':>7s} {'wall s':>8s}")
     _compare("double integrator", double_integrator.time_optimal_problem(), None, double_integrator.TF_OPTIMAL,
              (20, 100), 1e-9)
     _compare("brachistochrone", brachistochrone.time_optimal_problem(), LinearGuess(),
-             brachistochrone.cycloid_time(), (10, 20, 40), 1e-6)
+             brachistochrone.cycloid_time(), (10, 16, 20, 40), 1e-6)
     warm = Collocation(nfe=50).solve(rigid_scara_problem(), LinearGuess())
     hard = rigid_scara_problem(control=FreeControl(), bounds=HardBounds("points"))
     found = {tol: _compare("rigid SCARA, hard bounds", hard, warm, RIGID_SCARA_HARD_TF,
