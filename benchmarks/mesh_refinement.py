@@ -5,8 +5,9 @@
 
 Uniform rows are fixed meshes (``Collocation(nfe=N)``); the adaptive row is
 ``Collocation()`` with the tolerance given.  "state err" is the largest element error
-(:func:`~pyomo_ancf.transcription.estimate_mesh_error`), the quantity the tolerance bounds.  The reference is the closed form where there
-is one (2 s, the cycloid's time), else the problem's own best known value.
+(:func:`~pyomo_ancf.transcription.estimate_mesh_error`), the quantity the tolerance
+bounds.  The reference is the closed form where there is one (2 s, the cycloid's time),
+else the problem's own best known value.
 """
 
 from __future__ import annotations

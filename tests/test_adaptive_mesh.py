@@ -136,3 +136,25 @@ def test_the_mesh_figure_shows_controls_errors_and_passes(require_ipopt, tmp_pat
     fixed = Collocation(nfe=4).solve(problem)
     with pytest.raises(ValueError, match="no info\\['mesh_error'\\]"):
         plot_mesh(fixed, tmp_path / "fixed.png")
+
+
+def _pass(nfe, smooth_error):
+    from pyomo_ancf.transcription import MeshPass
+
+    return MeshPass(nfe=nfe, points=3 * nfe + 1, tf=1.0, objective=1.0, status="optimal", iterations=10,
+                    seconds=1.0, max_error=smooth_error, smooth_error=smooth_error)
+
+
+def test_an_error_that_falls_far_slower_than_the_scheme_stops_the_refinement_at_once():
+    from pyomo_ancf.transcription.adaptive import _slow_rate
+
+    # a four-element flexible link turned bang-bang (measured): 29 -> 7.3 from 10 to 50 elements
+    p, order, needed = _slow_rate([_pass(10, 29.0), _pass(50, 7.3)], ncp=3, tol=1e-6, max_nfe=2000)
+    assert p == pytest.approx(np.log(29.0 / 7.3) / np.log(5.0)) and order == 4
+    assert needed == pytest.approx(50 * (7.3e6) ** (1 / p))
+    # the rigid SCARA away from its switches: order 3.9, goes on
+    assert _slow_rate([_pass(10, 1.5e-5), _pass(37, 9.5e-8)], ncp=3, tol=1e-7, max_nfe=2000) is None
+    # slow but near the tolerance, or few elements needed: goes on
+    assert _slow_rate([_pass(37, 9.5e-8), _pass(56, 1.9e-7)], ncp=3, tol=1e-7, max_nfe=2000) is None
+    assert _slow_rate([_pass(10, 2.83e-4), _pass(20, 1e-4)], ncp=3, tol=1e-6, max_nfe=2000) is None
+    assert _slow_rate([_pass(10, 29.0)], ncp=3, tol=1e-6, max_nfe=2000) is None

@@ -67,6 +67,8 @@ class MeshPass:
     warm_start_abandoned_at: Optional[int] = None
     #: 'mesh' (a solve with the mesh fixed) or 'switch_times' (the phase durations free)
     kind: str = "mesh"
+    #: the largest error of the elements that hold no event and touch none (the smooth part)
+    smooth_error: float = float("nan")
     switch_times: Optional[list] = None
 
     def as_dict(self) -> dict:
@@ -167,7 +169,7 @@ class AdaptiveMesh:
         track = self.switches and problem.control.name == "free" and _has_bounded_controls(problem)
         mesh = np.linspace(0.0, 1.0, self.initial_nfe + 1)
         guess, carried, aligned, moved = initial_guess, False, False, None
-        history, sol, stop = [], None, None
+        history, sol, stop, slow = [], None, None, None
         for _ in range(self.max_passes):
             t0 = time.perf_counter()
             col = collocation.replace(mesh=tuple(mesh))
@@ -186,6 +188,7 @@ class AdaptiveMesh:
             err = estimate_mesh_error(sol, problem)
             events, arcs = _events(sol, problem) if track else ([], [])
             record.max_error = err.max_error
+            record.smooth_error = _error_away_from_events(err, events)
             record.events = [ev.as_dict() for ev in events]
             record.singular_arcs = [arc.as_dict() for arc in arcs]
             sol.info["mesh_error"] = err.as_dict()
@@ -213,6 +216,12 @@ class AdaptiveMesh:
                 self._progress(record)
                 stop = "stalled"
                 break
+            rate = _slow_rate(history, ncp, self.tolerance, self.max_nfe)
+            if rate is not None:
+                record.seconds = time.perf_counter() - t0
+                self._progress(record)
+                stop, slow = "slow", rate
+                break
             mesh, record.split, record.merged = self._next_mesh(err, events, ncp)
             record.seconds = time.perf_counter() - t0
             self._progress(record)
@@ -224,7 +233,7 @@ class AdaptiveMesh:
             del cm
         else:
             stop = "max_passes"
-        return self._finish(sol, problem, history, stop)
+        return self._finish(sol, problem, history, stop, slow)
 
     def _switch_time_pass(self, collocation, problem, sol, events, options, history):
         """Solve the switch times of ``sol`` as unknowns; its Solution, or None when there is nothing to move.
@@ -325,7 +334,7 @@ class AdaptiveMesh:
         points[-1] = 1.0
         return points, int(np.sum(pieces[high] - 1)), merged
 
-    def _finish(self, sol, problem, history, stop):
+    def _finish(self, sol, problem, history, stop, slow=None):
         sol.info["mesh_history"] = [r.as_dict() for r in history]
         sol.info["mesh_tolerance"] = self.tolerance
         last = next(r for r in reversed(history) if r.kind == "mesh")
@@ -339,7 +348,12 @@ class AdaptiveMesh:
             return sol
         if stop != "converged":
             reason = {"stalled": "the error stopped falling", "max_nfe": f"the next mesh exceeds {self.max_nfe} "
-                      "elements", "max_passes": f"{self.max_passes} passes were solved"}[stop]
+                      "elements", "max_passes": f"{self.max_passes} passes were solved",
+                      "slow": "" if slow is None else (
+                          f"the error falls at order {slow[0]:.2g} in the number of elements, where the scheme's "
+                          f"is {slow[1]}: at that rate the tolerance takes about {slow[2]:.1e} elements, more than "
+                          f"max_nfe = {self.max_nfe}, so the mesh does not resolve the dynamics (fast modes of a "
+                          "flexible body, or a singular or chattering arc)")}[stop]
             arcs = "".join(f"; the switching function of control {a['control']} is near zero on "
                            f"[{a['start']:.6g}, {a['end']:.6g}] s: a singular or chattering arc, which a finer mesh "
                            f"does not resolve" for a in last.singular_arcs)
@@ -394,6 +408,41 @@ def _events(sol, problem):
     if sol.costates is None or not np.any(np.isfinite(sol.costates)):
         return [], []
     return control_events(sol, problem)
+
+
+def _slow_rate(history, ncp: int, tol: float, max_nfe: int):
+    """``(order, scheme order, elements needed)`` when the last two meshes show an error falling too slowly, else None.
+
+    The observed order ``p = log(e_1 / e_2) / log(N_2 / N_1)`` over the last two meshes, of
+    the error away from the switches (an element with a switch inside does not converge at
+    the scheme's order until the switch is on a boundary, so it says nothing here).  With
+    that error still a hundred times the tolerance and ``p`` below half the scheme's
+    ``ncp + 1``, the elements that order needs to reach ``tol``,
+    ``N_2 (e_2 / tol)^(1 / p)``, beyond ``max_nfe`` stop the loop at once instead of
+    solving meshes that cannot get there (each larger and slower than the last).
+    """
+    meshes = [r for r in history if r.kind == "mesh" and math.isfinite(r.smooth_error) and r.smooth_error > 0]
+    if len(meshes) < 2:
+        return None
+    a, b = meshes[-2], meshes[-1]
+    if b.nfe <= a.nfe or b.smooth_error <= 100.0 * tol:
+        return None
+    p = math.log(a.smooth_error / b.smooth_error) / math.log(b.nfe / a.nfe)
+    if p >= 0.5 * (ncp + 1):
+        return None
+    needed = math.inf if p <= 0.05 else b.nfe * (b.max_error / tol) ** (1.0 / p)
+    return (p, ncp + 1, needed) if needed > max_nfe else None
+
+
+def _error_away_from_events(err, events) -> float:
+    """The largest element error of ``err`` over the elements that hold no event and touch none (nan: none left)."""
+    fe, e = err.boundaries, err.errors
+    near = np.zeros(e.size, dtype=bool)
+    for ev in events:
+        t = ev.boundary if ev.boundary is not None else ev.tau
+        k = min(max(int(np.searchsorted(fe, t, side="right")) - 1, 0), e.size - 1)
+        near[max(k - 1, 0):k + 2] = True
+    return float(np.max(e[~near])) if np.any(~near) else float("nan")
 
 
 def _stalled(history) -> bool:
