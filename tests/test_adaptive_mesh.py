@@ -158,3 +158,22 @@ def test_an_error_that_falls_far_slower_than_the_scheme_stops_the_refinement_at_
     assert _slow_rate([_pass(37, 9.5e-8), _pass(56, 1.9e-7)], ncp=3, tol=1e-7, max_nfe=2000) is None
     assert _slow_rate([_pass(10, 2.83e-4), _pass(20, 1e-4)], ncp=3, tol=1e-6, max_nfe=2000) is None
     assert _slow_rate([_pass(10, 29.0)], ncp=3, tol=1e-6, max_nfe=2000) is None
+
+
+def test_switches_that_multiply_with_the_mesh_are_called_chattering():
+    from pyomo_ancf.transcription.adaptive import _switches_multiply
+
+    def passes(counts, error):
+        history = []
+        for k, count in enumerate(counts):
+            p = _pass(10 * 5 ** k, error)
+            p.events = [{"kind": "switch" if k % 2 else "saturation"} for k in range(count)]
+            history.append(p)
+        return history
+
+    # the four-element link turned bang-bang (measured): 9, 10, then 19 events, errors of order 1
+    assert not _switches_multiply(passes([9, 10], 7.3), tol=1e-6)
+    assert _switches_multiply(passes([9, 10, 19], 2.0), tol=1e-6)
+    # the rigid SCARA keeps its four; a count that grows near the tolerance is a mesh settling
+    assert not _switches_multiply(passes([4, 4, 4], 6.7e-4), tol=1e-6)
+    assert not _switches_multiply(passes([2, 6], 5e-5), tol=1e-6)

@@ -217,6 +217,11 @@ class AdaptiveMesh:
                 stop = "stalled"
                 break
             rate = _slow_rate(history, ncp, self.tolerance, self.max_nfe)
+            if rate is None and _switches_multiply(history, self.tolerance):
+                record.seconds = time.perf_counter() - t0
+                self._progress(record)
+                stop = "chattering"
+                break
             if rate is not None:
                 record.seconds = time.perf_counter() - t0
                 self._progress(record)
@@ -271,7 +276,7 @@ class AdaptiveMesh:
     def _progress(self, r: MeshPass) -> None:
         if self.log is None:
             return
-        ev = f", {len(r.events)} events" if r.events else ""
+        ev = f", {len(r.events)} events (error away from them {r.smooth_error:.1e})" if r.events else ""
         if r.kind == "switch_times":
             times = ", ".join(f"{t:.6f}" for t in (r.switch_times or []))
             self.log(f"    switch times as unknowns on {r.nfe:4d} elements: tf = {r.tf:.8g} s ({r.status}, "
@@ -349,6 +354,10 @@ class AdaptiveMesh:
         if stop != "converged":
             reason = {"stalled": "the error stopped falling", "max_nfe": f"the next mesh exceeds {self.max_nfe} "
                       "elements", "max_passes": f"{self.max_passes} passes were solved",
+                      "chattering": "the control's switches and saturations multiply as the mesh grows ("
+                      + " -> ".join(str(len(r.events)) for r in history if r.kind == "mesh")
+                      + " over the passes): a chattering control, or one with more switches than the mesh "
+                      "resolves",
                       "slow": "" if slow is None else (
                           f"the error falls at order {slow[0]:.2g} in the number of elements, where the scheme's "
                           f"is {slow[1]}: at that rate the tolerance takes about {slow[2]:.1e} elements, more than "
@@ -432,6 +441,21 @@ def _slow_rate(history, ncp: int, tol: float, max_nfe: int):
         return None
     needed = math.inf if p <= 0.05 else b.nfe * (b.max_error / tol) ** (1.0 / p)
     return (p, ncp + 1, needed) if needed > max_nfe else None
+
+
+def _switches_multiply(history, tol: float) -> bool:
+    """The last mesh has half again as many control events as the one before, and three more, far above ``tol``.
+
+    A bang-bang control with a fixed number of switches keeps it from mesh to mesh once its
+    switches are found; a count of switches and saturations that keeps growing is a
+    chattering control (or one whose switches the mesh cannot resolve), and a finer mesh
+    only finds more.
+    """
+    meshes = [r for r in history if r.kind == "mesh" and math.isfinite(r.max_error)]
+    if len(meshes) < 2 or meshes[-1].max_error <= 100.0 * tol:
+        return False
+    a, b = (len(r.events) for r in meshes[-2:])
+    return b >= 1.5 * a and b >= a + 3
 
 
 def _error_away_from_events(err, events) -> float:
