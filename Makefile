@@ -9,12 +9,12 @@ install:
 	@bash scripts/install.sh
 
 # Two pytest workers (the machine's two cores); an idle worker takes tests from the other's queue
-# (measured: 578 s against 608 s with whole files per worker and 14.5 minutes serially).
+# (measured: 578 s against 608 s with whole files per worker and 14.5 minutes serially; about 9-10 minutes).
 test: install
 	$(PYTHON) -m pytest -q --durations=25 -n 2 --dist worksteal tests
 
 # Everything but the tests marked slow (long case-study runs, the flexible and gradient tutorials, the
-# API build, checks of more than about 2 s each): under 2 minutes on 2 cores.
+# API build, checks of more than about 2 s each): under 5 minutes on 2 cores.
 test-fast: install
 	$(PYTHON) -m pytest -q -m "not slow" tests
 

@@ -66,7 +66,7 @@ def sources() -> list:
     for folder in ("pyomo_ancf", "tests", "scripts", *EXAMPLES):
         for path in sorted((ROOT / folder).rglob("*.py")):
             out.append((str(path.relative_to(ROOT)), path.read_text(), folder in EXAMPLES))
-    for page in sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]:
+    for page in sorted((ROOT / "docs").rglob("*.md")) + [ROOT / "README.md"]:
         for i, block in enumerate(CODE_BLOCK.findall(page.read_text())):
             out.append((f"{page.relative_to(ROOT)} (code block {i + 1})", block, True))
     return out

@@ -67,6 +67,26 @@ def test_sizing_scara_mass_design_parameters_and_markers(sizing):
     assert np.allclose(s.marker_stress(sizing.x0), 0.0, atol=1e-3)
 
 
+def test_node_angle_conditions_vanish_on_a_rigid_turn_at_rest_only(scara):
+    import sympy as sp
+
+    s = scara.system
+    x = s.x0.copy()  # arm 1 at -pi/4 (its hub slope fixed by no support), at rest
+    value, rate = s.node_angle_conditions("arm1", 0, -math.pi / 4)
+    (sx, sy), _ = s.node_tangent_expressions("arm1", 0)
+    at = dict(zip(s.state_symbols, x))
+    assert float(sx.subs(at)) == pytest.approx(math.cos(-math.pi / 4)) and float(sy.subs(at)) == pytest.approx(
+        math.sin(-math.pi / 4))
+    assert abs(float(value.subs(at))) < 1e-14 and abs(float(rate.subs(at))) < 1e-14
+    assert float(s.node_angle_conditions("arm1", 0, 0.0)[0].subs(at)) == pytest.approx(-math.sin(math.pi / 4))
+    # turning at omega: the tangent's rate is omega x s, the rate condition reads omega |s|
+    nq, omega = s.n_coordinates, 0.7
+    i_sx, i_sy = (s.coordinate_index("arm1", 0, c) for c in ("sx", "sy"))
+    x[nq + i_sx], x[nq + i_sy] = -omega * x[i_sy], omega * x[i_sx]
+    assert float(rate.subs(dict(zip(s.state_symbols, x)))) == pytest.approx(omega)
+    assert all(isinstance(e, sp.Expr) for e in (value, rate))
+
+
 def test_centerlines_follow_the_bodies(scara):
     c = scara.system.centerlines(scara.x0, n_points=5)
     assert c["arm1"].shape == (2 * 4 + 1, 2)

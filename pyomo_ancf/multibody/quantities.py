@@ -39,6 +39,30 @@ class SystemQuantities:
         nq = self.n_coordinates
         return tuple(self.state_symbols[nq + v] if k == "idx" else sp.Integer(0) for k, v in entry[:2])
 
+    def node_tangent_expressions(self, body, node):
+        """Centerline tangent ``r_x = (sx, sy)`` at a node and its rate, as sympy expressions.
+
+        Returns ``((sx, sy), (d sx/dt, d sy/dt))``, linear in :attr:`state_symbols`; a
+        coordinate held by a support is its number (rate 0).
+        """
+        entry = self.layout.node_entry(body, node)
+        X, nq = self.state_symbols, self.n_coordinates
+        value = tuple(X[v] if k == "idx" else sp.Float(v) for k, v in entry[2:4])
+        rate = tuple(X[nq + v] if k == "idx" else sp.Integer(0) for k, v in entry[2:4])
+        return value, rate
+
+    def node_angle_conditions(self, body, node, angle):
+        """Two expressions that vanish when the centerline at a node points at ``angle`` [rad] and does not turn.
+
+        ``(sy cos a - sx sin a, d/dt of it)``: the tangent's component normal to the
+        direction ``a`` and its rate (the rate is the tangent's angular velocity times its
+        length once the tangent points at ``a``).  For final constraints such as "the hub
+        at 1 rad, at rest"; a tangent pointing at ``a + pi`` also satisfies the first.
+        """
+        (sx, sy), (dsx, dsy) = self.node_tangent_expressions(body, node)
+        c, s = float(np.cos(angle)), float(np.sin(angle))
+        return sy * c - sx * s, dsy * c - dsx * s
+
     def node_position(self, x, body, node):
         """Nodal position [m], shape (2,) or (N, 2) for states (n,) or (N, n)."""
         X = np.asarray(x, dtype=float)
