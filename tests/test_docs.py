@@ -61,3 +61,12 @@ def test_docs_speak_of_the_package_not_of_its_history():
     found = [f"{p.relative_to(ROOT)}:{i}: {m.group(0)!r}" for p in PAGES
              for i, line in enumerate(p.read_text().splitlines(), 1) for m in HISTORY.finditer(line)]
     assert not found, "issue numbers, sessions, attempts or dates in the docs:\n" + "\n".join(found)
+
+
+MD_LINK = re.compile(r"\]\(([^)#\s]+\.md)(?:#[^)]*)?\)")
+
+
+def test_links_between_pages_resolve():
+    broken = [f"{p.relative_to(ROOT)}: {target}" for p in PAGES for target in MD_LINK.findall(p.read_text())
+              if not (p.parent / target).resolve().exists()]
+    assert not broken, "links to pages that do not exist:\n" + "\n".join(broken)
