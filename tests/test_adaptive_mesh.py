@@ -177,3 +177,14 @@ def test_switches_that_multiply_with_the_mesh_are_called_chattering():
     # the rigid SCARA keeps its four; a count that grows near the tolerance is a mesh settling
     assert not _switches_multiply(passes([4, 4, 4], 6.7e-4), tol=1e-6)
     assert not _switches_multiply(passes([2, 6], 5e-5), tol=1e-6)
+
+
+def test_the_densest_events_are_named_with_their_interval():
+    from pyomo_ancf.transcription.adaptive import _densest_events
+
+    # the link's last pass (measured): events crowd towards the end of the 1.211 s turn
+    times = [0.1277, 0.1676, 0.5537, 0.6076, 0.9441, 1.0274, 1.0726, 1.1251, 1.1423, 1.1463, 1.1548, 1.1561,
+             1.1585, 1.1593, 1.1599, 1.1613, 1.1703, 1.1872, 1.2047]
+    text = _densest_events([{"time": t} for t in times], tf=1.2111)
+    assert text == ", 14 of the 19 in [1.027, 1.205] s"
+    assert _densest_events([{"time": 0.2}, {"time": 0.9}], tf=1.0) == ""

@@ -356,8 +356,8 @@ class AdaptiveMesh:
                       "elements", "max_passes": f"{self.max_passes} passes were solved",
                       "chattering": "the control's switches and saturations multiply as the mesh grows ("
                       + " -> ".join(str(len(r.events)) for r in history if r.kind == "mesh")
-                      + " over the passes): a chattering control, or one with more switches than the mesh "
-                      "resolves",
+                      + " over the passes)" + _densest_events(last.events, sol.tf)
+                      + ": a chattering control, or one with more switches than the mesh resolves",
                       "slow": "" if slow is None else (
                           f"the error falls at order {slow[0]:.2g} in the number of elements, where the scheme's "
                           f"is {slow[1]}: at that rate the tolerance takes about {slow[2]:.1e} elements, more than "
@@ -441,6 +441,20 @@ def _slow_rate(history, ncp: int, tol: float, max_nfe: int):
         return None
     needed = math.inf if p <= 0.05 else b.nfe * (b.max_error / tol) ** (1.0 / p)
     return (p, ncp + 1, needed) if needed > max_nfe else None
+
+
+def _densest_events(events, tf: float) -> str:
+    """Where a pass's events crowd: the longest run of events less than 5 % of ``tf`` apart, as text."""
+    times = np.sort([float(ev["time"]) for ev in events])
+    if times.size < 3:
+        return ""
+    runs, start = [], 0
+    for k in range(1, times.size + 1):
+        if k == times.size or times[k] - times[k - 1] > 0.05 * tf:
+            runs.append((k - start, times[start], times[k - 1]))
+            start = k
+    count, a, b = max(runs)
+    return f", {count} of the {times.size} in [{a:.4g}, {b:.4g}] s" if count >= 3 else ""
 
 
 def _switches_multiply(history, tol: float) -> bool:
