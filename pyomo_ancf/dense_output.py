@@ -16,8 +16,8 @@ __all__ = ["CubicHermite", "PiecewiseDense"]
 class CubicHermite:
     """Cubic Hermite interpolant through step values ``y`` and slopes ``dy`` (scipy's ``CubicHermiteSpline``).
 
-    ``t`` may come in either order; ``self(tau)`` returns shape ``(ny, N)`` like scipy's
-    ``OdeSolution`` (also for a scalar ``tau``), extrapolating with the end pieces.
+    ``t`` may come in either order; ``self(tau)`` returns shape ``(ny, N)``, and ``(ny,)``
+    for a scalar ``tau``, like scipy's ``OdeSolution``, extrapolating with the end pieces.
     """
 
     def __init__(self, t, y, dy):
@@ -28,7 +28,8 @@ class CubicHermite:
         self._spline = CubicHermiteSpline(self.t, self.y, self.dy, axis=0)
 
     def __call__(self, tau):
-        return self._spline(np.atleast_1d(np.asarray(tau, dtype=float))).T
+        out = self._spline(np.atleast_1d(np.asarray(tau, dtype=float))).T
+        return out[:, 0] if np.ndim(tau) == 0 else out
 
 
 class PiecewiseDense:
