@@ -17,12 +17,12 @@ also solved by Pyomo.DAE collocation from the shooting result (``--collocation-e
 on N elements per arm, from the shooting optimum carried onto the finer arms).
 
 ``--verify`` re-simulates the design on a finer model; ``--resolved`` also solves the
-resolved problem of issue 14 (4 elements per arm, trapezoidal rule at 1 ms, a KS aggregate
+resolved problem (4 elements per arm, trapezoidal rule at 1 ms, a KS aggregate
 per element of the axial stress at 5 points and both fibres on M = 400, limited to
 ``sigma_max / 1.05``, torques that start and end at the holding torque (no step at ``t = 0``),
 started from fully-stressed heights and the control stage re-solved on the resolved robot),
 verifies it on 8 elements per arm at 0.5 ms (``--resolved-time-rho``, ``--resolved-deflection``,
-``--resolved-design-scale`` and ``--resolved-optimizer slsqp`` select the fourth attempt of
+``--resolved-design-scale`` and ``--resolved-optimizer slsqp`` select the verified recipe of
 docs/sizing.md: stress rows aggregated over time, a stiffness requirement, dense SQP) and
 draws both results' stresses over time and along the arms and their heights
 (``stress_resolved.png``, ``heights.png``; drawn by
@@ -237,7 +237,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--resolved",
         action="store_true",
-        help="also solve the resolved problem (issue 14): 4 elements per arm, trapezoidal 1 ms, KS aggregate of the "
+        help="also solve the resolved problem: 4 elements per arm, trapezoidal 1 ms, KS aggregate of the "
         "resolved stress per element on M = 400, from the stage-1 controls; verified on 8 elements at 0.5 ms",
     )
     ap.add_argument(
@@ -442,7 +442,7 @@ def main(argv=None) -> int:
             summary["collocation"] = {"status": "error", "message": repr(err)}
         write_summary(out, summary)
 
-    # -- the resolved problem (issue 14) -----------------------------------------------------------------
+    # -- the resolved problem ------------------------------------------------------------------------------
     entries = [
         dict(
             label=f"published-style ({case.scara.system.n_parameters // 2} el./arm, implicit Euler "
