@@ -94,20 +94,7 @@ class BerzeriShabanaBeam(PlanarElement):
         Mbar, vbar = shape_integrals(self.shape_functions(a, l), lambda e: sp.integrate(e, (a, 0, 1)))
         M = rhoA * l * kron_identity2(Mbar)
         Ng = rhoA * l * gravity_matrix(vbar)
-        S = self.shape_matrix(a, l)
-        Sa, Saa = S.diff(a), S.diff(a, 2)
-        a1, a2, b1, b2 = sp.symbols("_a1 _a2 _b1 _b2")
-        points = []
-        W_axial = EA / 2 * ((a1**2 + a2**2 - 1) / 2) ** 2
-        for xg, wg in zip(*gauss_legendre_01(self.options["axial_order"])):
-            J = Sa.subs(a, float(xg)) / l
-            points.append((float(wg) * l, J, W_axial, (a1, a2)))
-        # (r' x r'')^2 / (r'.r')^3: the squared signed cross product needs no abs/sqrt.
-        W_bend = EI / 2 * (a1 * b2 - a2 * b1) ** 2 / (a1**2 + a2**2) ** 3
-        for xg, wg in zip(*gauss_legendre_01(self.options["bending_order"])):
-            J = sp.Matrix.vstack(Sa.subs(a, float(xg)) / l, Saa.subs(a, float(xg)) / l**2)
-            points.append((float(wg) * l, J, W_bend, (a1, a2, b1, b2)))
-        forces = quadrature_forces(points, list(q), list(self.p_symbols))
+        forces = quadrature_forces(self.elastic_points(), list(q), list(self.p_symbols))
         U, Qe, K = forces["U"][0], forces["Qe"], forces["K"]
         # Cross-section angle theta = atan2(sy, sx) at each node; c = d theta/dq.
         c = sp.zeros(2, 8)
@@ -129,6 +116,30 @@ class BerzeriShabanaBeam(PlanarElement):
             "c": c,
             "theta": sp.Matrix(theta),
         }
+
+    def elastic_points(self):
+        """The strain energy as quadrature points ``[(c, J, W, X), ...]`` (see :func:`quadrature_forces`).
+
+        ``U = sum c W(J q)``: the axial points with ``X = r'`` and the bending points with
+        ``X = (r', r'')``; :mod:`pyomo_ancf.ancf.second_derivatives` differentiates the same
+        points a third time.
+        """
+        l, rhoA, EA, EI = self.p_symbols
+        a = sp.Symbol("a")
+        S = self.shape_matrix(a, l)
+        Sa, Saa = S.diff(a), S.diff(a, 2)
+        a1, a2, b1, b2 = sp.symbols("_a1 _a2 _b1 _b2")
+        points = []
+        W_axial = EA / 2 * ((a1**2 + a2**2 - 1) / 2) ** 2
+        for xg, wg in zip(*gauss_legendre_01(self.options["axial_order"])):
+            J = Sa.subs(a, float(xg)) / l
+            points.append((float(wg) * l, J, W_axial, (a1, a2)))
+        # (r' x r'')^2 / (r'.r')^3: the squared signed cross product needs no abs/sqrt.
+        W_bend = EI / 2 * (a1 * b2 - a2 * b1) ** 2 / (a1**2 + a2**2) ** 3
+        for xg, wg in zip(*gauss_legendre_01(self.options["bending_order"])):
+            J = sp.Matrix.vstack(Sa.subs(a, float(xg)) / l, Saa.subs(a, float(xg)) / l**2)
+            points.append((float(wg) * l, J, W_bend, (a1, a2, b1, b2)))
+        return points
 
     def node_interpolation(self, a, l):
         """Matrix ``T`` (4, 8): the node coordinates ``(r, r_x)`` of the element field at ``a = x/l``.

@@ -141,23 +141,12 @@ class OmarShabanaBeam(PlanarElement):
         S = self.shape_matrix(a, b, l, h)
         D, D0 = self.elasticity_matrices()
         S_a, S_b = S.diff(a) / l, S.diff(b) / h  # d r / d xi, d r / d eta
-        X = sp.symbols("_s1 _s2 _t1 _t2")
-        eps = self._strain(X)
         centerline = self.options["poisson"] == "centerline"
-        W_bulk = (eps.T * (D0 if centerline else D) * eps)[0] / 2
-        W_center = (eps.T * (D - D0) * eps)[0] / 2
+
         def Jat(ag, bg):
             return sp.Matrix.vstack(S_a.subs({a: ag, b: bg}), S_b.subs({a: ag, b: bg}))
 
-        points = []
-        xa, wa = gauss_legendre_01(self.options["axial_order"])
-        xb, wb = gauss_legendre_01(self.options["height_order"])
-        for ag, wag in zip(xa, wa):
-            for bg, wbg in zip(xb - 0.5, wb):
-                points.append((float(wag * wbg) * w * l * h, Jat(float(ag), float(bg)), W_bulk, X))
-            if centerline:
-                points.append((float(wag) * w * l * h, Jat(float(ag), 0), W_center, X))
-        forces = quadrature_forces(points, list(q), list(self.p_symbols))
+        forces = quadrature_forces(self.elastic_points(), list(q), list(self.p_symbols))
         U, Qe, K = forces["U"][0], forces["Qe"], forces["K"]
         # Cross-section angle (eqs. 4.43–4.45): sin(theta) = -tx/f, cos(theta) = ty/f, i.e.
         # theta = atan2(-tx, ty), counterclockwise positive like the Berzeri–Shabana angle.
@@ -214,6 +203,37 @@ class OmarShabanaBeam(PlanarElement):
             "vm_p": vm_p,
             "strain": eps_m,
         }
+
+    def elastic_points(self):
+        """The strain energy as quadrature points ``[(c, J, W, X), ...]`` (see :func:`quadrature_forces`).
+
+        ``U = sum c W(J q)`` with ``X = (r_xi, r_eta)`` at the Gauss points of the cross
+        section (and, for the centerline Poisson option, on the centerline);
+        :mod:`pyomo_ancf.ancf.second_derivatives` differentiates the same points a third time.
+        """
+        l, h, w, rho, E, nu = self.p_symbols
+        a, b = sp.symbols("a b")
+        S = self.shape_matrix(a, b, l, h)
+        D, D0 = self.elasticity_matrices()
+        S_a, S_b = S.diff(a) / l, S.diff(b) / h  # d r / d xi, d r / d eta
+        X = sp.symbols("_s1 _s2 _t1 _t2")
+        eps = self._strain(X)
+        centerline = self.options["poisson"] == "centerline"
+        W_bulk = (eps.T * (D0 if centerline else D) * eps)[0] / 2
+        W_center = (eps.T * (D - D0) * eps)[0] / 2
+
+        def Jat(ag, bg):
+            return sp.Matrix.vstack(S_a.subs({a: ag, b: bg}), S_b.subs({a: ag, b: bg}))
+
+        points = []
+        xa, wa = gauss_legendre_01(self.options["axial_order"])
+        xb, wb = gauss_legendre_01(self.options["height_order"])
+        for ag, wag in zip(xa, wa):
+            for bg, wbg in zip(xb - 0.5, wb):
+                points.append((float(wag * wbg) * w * l * h, Jat(float(ag), float(bg)), W_bulk, X))
+            if centerline:
+                points.append((float(wag) * w * l * h, Jat(float(ag), 0), W_center, X))
+        return points
 
     def _extra_specs(self):
         q, p = self.q_symbols, self.p_symbols
