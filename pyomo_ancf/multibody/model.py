@@ -377,13 +377,17 @@ class MultibodyModel:
         self.stress_markers[name] = (body, e, (a, bb))
         return name
 
-    def assemble(self):
-        """The assembled :class:`~pyomo_ancf.multibody.system.FlexibleMultibodySystem`."""
+    def assemble(self, pyomo_forces: str = "expressions"):
+        """The assembled :class:`~pyomo_ancf.multibody.system.FlexibleMultibodySystem`.
+
+        ``pyomo_forces`` (``'expressions'`` or ``'compiled'``): how its ``add_to_pyomo`` writes
+        the elastic forces (:meth:`~pyomo_ancf.multibody.system.FlexibleMultibodySystem.with_pyomo_forces`).
+        """
         from pyomo_ancf.multibody.system import FlexibleMultibodySystem
 
         if not self.bodies:
             raise ValueError("the model has no bodies")
-        return FlexibleMultibodySystem(self)
+        return FlexibleMultibodySystem(self, pyomo_forces=pyomo_forces)
 
 
 __all__ = ["Body", "MultibodyModel", "BerzeriShabanaBeam", "OmarShabanaBeam"]

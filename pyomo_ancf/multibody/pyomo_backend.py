@@ -129,13 +129,23 @@ def add_to_pyomo(system, block, time, x, dxdt, u, xi, scale):
             memo[key] = c
         return memo[key]
 
+    compiled = getattr(system, "pyomo_forces", "expressions") == "compiled"
+    if compiled:
+        # one grey box of compiled element code for the elastic forces at every point
+        from pyomo_ancf.multibody.compiled_forces import add_grey_box
+
+        elastic = add_grey_box(system, block, time, x, xi)
     Qt = {}
     for t in time:
         Q = [0.0] * nq
         if gravity_on:
             for I, val in Qg.items():
                 Q[I] += val
-        for g in layout.groups:
+        if compiled:
+            for I in range(nq):
+                if (t, I) in elastic:
+                    Q[I] -= elastic[t, I]
+        for g in layout.groups if not compiled else ():
             fn, _ = g.element.function("elastic")
             for e in range(g.n):
                 vals = fn(element_q(g, e, x, t), params(g, e), wrap)

@@ -150,7 +150,13 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
         most = max((b.n_elements for b in self.model.bodies.values()), default=None)
         return flexible_ipopt_settings(n_points, n_variables, elements_per_body=most)
 
-    def __init__(self, model):
+    def __init__(self, model, pyomo_forces: str = "expressions"):
+        from pyomo_ancf.multibody.compiled_forces import check_pyomo_forces
+
+        #: how :meth:`add_to_pyomo` writes the elastic forces: ``"expressions"`` (expression trees)
+        #: or ``"compiled"`` (one PyNumero grey box of the compiled element code,
+        #: :mod:`pyomo_ancf.multibody.compiled_forces`)
+        self.pyomo_forces = check_pyomo_forces(pyomo_forces)
         self.model = model
         self.gravity = np.asarray(model.gravity, dtype=float)
         self.layout = layout = CoordinateLayout(model)
@@ -168,6 +174,25 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
         self.x0 = np.concatenate([layout.q0, np.zeros(nq)])
         self.marker_names = tuple(model.stress_markers)
         self._mass_cache = {}
+
+    def with_pyomo_forces(self, pyomo_forces: str) -> "FlexibleMultibodySystem":
+        """A copy of this system whose :meth:`add_to_pyomo` writes the elastic forces as ``pyomo_forces``.
+
+        Parameters
+        ----------
+        pyomo_forces : {'expressions', 'compiled'}
+            ``'compiled'``: the elastic forces at all points are the outputs of one PyNumero
+            grey box evaluated by the compiled element code, with derivatives from the sympy
+            derivation (:mod:`pyomo_ancf.multibody.compiled_forces`); ``'expressions'``: as
+            expression trees in the model (the default).
+        """
+        import copy
+
+        from pyomo_ancf.multibody.compiled_forces import check_pyomo_forces
+
+        other = copy.copy(self)
+        other.pyomo_forces = check_pyomo_forces(pyomo_forces, "FlexibleMultibodySystem.with_pyomo_forces")
+        return other
 
     # -- small helpers -----------------------------------------------------------------
     def __repr__(self):

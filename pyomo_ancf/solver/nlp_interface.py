@@ -40,8 +40,14 @@ class NLPInterface:
             v.unfix()
             v.setlb(value)
             v.setub(value)
+        self.grey_boxes = _grey_boxes(model)
         try:
-            self.nlp = PyomoNLP(model)
+            if self.grey_boxes:
+                # compiled model parts (pyomo_ancf.multibody.compiled_forces): PyNumero's NLP of the
+                # ASL part and the grey boxes together
+                self.nlp = _GreyBoxNLP(model)
+            else:
+                self.nlp = PyomoNLP(model)
         finally:
             for v, lower, upper in saved:
                 v.lower, v.upper = lower, upper
@@ -61,6 +67,7 @@ class NLPInterface:
         """The NLP with the model's current values as start and its current bounds (fixed: value)."""
         import numpy as np
 
+        _start_grey_box_outputs(self.grey_boxes)
         n = len(self.variables)
         x0, lb, ub = np.zeros(n), np.full(n, -np.inf), np.full(n, np.inf)
         for k, v in enumerate(self.variables):
@@ -104,6 +111,49 @@ class _StartedNLP:
         return getattr(self._nlp, name)
 
 
+def _grey_boxes(model):
+    """The active ``ExternalGreyBoxBlock`` data of ``model`` (empty without PyNumero's grey boxes in it)."""
+    from pyomo.contrib.pynumero.interfaces.external_grey_box import ExternalGreyBoxBlock
+
+    return [data for blk in model.component_objects(ExternalGreyBoxBlock, descend_into=True)
+            for data in blk.values() if data.active]
+
+
+def _start_grey_box_outputs(grey_boxes):
+    """Set the output Vars of the grey boxes that can compute them from their inputs' values.
+
+    The outputs are unknowns of the NLP: without this their start would be whatever the
+    model held (zeros after the transcription), and Ipopt would begin far off the output
+    rows, elsewhere than from the same start written as expressions.
+    """
+    for data in grey_boxes:
+        ex = data.get_external_model()
+        consistent = getattr(ex, "consistent_outputs", None)
+        if consistent is None:
+            continue
+        values = [v.value for v in data.inputs.values()]
+        if any(v is None for v in values):
+            continue
+        for var, value in zip(data.outputs.values(), consistent(values)):
+            var.set_value(float(value))
+
+
+def _GreyBoxNLP(model):
+    """``PyomoNLPWithGreyBoxBlocks`` of ``model`` with the accessors of a ``PyomoNLP`` the package uses."""
+    from pyomo.contrib.pynumero.interfaces.pyomo_grey_box_nlp import PyomoNLPWithGreyBoxBlocks
+
+    class GreyBoxNLP(PyomoNLPWithGreyBoxBlocks):
+        def get_pyomo_variables(self):
+            # PyomoNLPWithGreyBoxBlocks orders its primals by name and keeps their Vars in this list
+            return list(self._pyomo_model_var_datas)
+
+        def get_pyomo_constraints(self):
+            # rows of the grey boxes are (block, row name) pairs, as in PyNumero's own dual suffix
+            return list(self._constraint_datas)
+
+    return GreyBoxNLP(model)
+
+
 def _model_structure(model):
     """What an NL file of ``model`` was written from, apart from Var values and bounds."""
     import pyomo.environ as pyo
@@ -117,7 +167,9 @@ def _model_structure(model):
     params = [
         (p, p.value) for p in model.component_data_objects(pyo.Param, descend_into=True) if p.parent_component().mutable
     ]
-    return rows, objectives, named, params
+    # a grey box is written from its external model (ExternalGreyBoxBlock is no Block to the walk above)
+    grey = [(data, data.get_external_model()) for data in _grey_boxes(model)]
+    return rows, objectives, named, params, grey
 
 
 def _same_structure(a, b) -> bool:
