@@ -48,7 +48,9 @@ def hessian_vector_expression(points, q, w):
         WX = [W.diff(x) for x in X]
         Jw = J * wv
         # W_XXX contracted with J w: the derivative of W_XX along J w
-        T = sp.Matrix(len(X), len(X), lambda i, j: sum(WX[i].diff(X[j]).diff(X[k]) * Jw[k] for k in range(len(X))))
+        n = len(X)
+        T = sp.Matrix(n, n, [sum(WX[i].diff(X[j]).diff(X[k]) * Jw[k] for k in range(n))
+                             for i in range(n) for j in range(n)])
         T = T.xreplace(dict(zip(X, list(J * qv))))
         H += c * (J.T * T * J)
     return H

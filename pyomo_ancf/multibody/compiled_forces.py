@@ -19,11 +19,15 @@ the fixed sparsity of the Jacobian and Hessian, shared by the grey box and the t
 
 from __future__ import annotations
 
+import os
+import warnings
+
 import numpy as np
 
 from pyomo_ancf.ancf.second_derivatives import elastic_hessian
 
-__all__ = ["ElasticForces", "ElasticForceGreyBox", "PYOMO_FORCES", "check_pyomo_forces"]
+__all__ = ["ElasticForces", "ElasticForceGreyBox", "PYOMO_FORCES", "check_pyomo_forces", "missing_kernels",
+           "use_compiled"]
 
 #: How ``add_to_pyomo`` writes the elastic forces: ``"expressions"`` (expression trees, the
 #: default) or ``"compiled"`` (this module's grey box).
@@ -35,6 +39,48 @@ def check_pyomo_forces(value, what: str = "FlexibleMultibodySystem.pyomo_forces"
     if not isinstance(value, str) or value not in PYOMO_FORCES:
         raise ValueError(f"{what} must be one of {PYOMO_FORCES}, got {value!r}")
     return value
+
+
+#: What the fallback to the expression path costs (benchmarks/flexible_compiled_forces.py).
+FALLBACK_COST = "about three times the hand-over and Ipopt time on the flexible SCARA"
+
+_warned: set = set()
+
+
+def missing_kernels(system) -> list:
+    """The compiled element functions the grey box needs that are not available (C not built or disabled)."""
+    missing = []
+    for g in system.layout.groups:
+        name = type(g.element).__name__
+        if g.element.kernel("elastic_q") is None:
+            missing.append(f"elastic_q of {name}")
+        if elastic_hessian(g.element).kernel is None:
+            missing.append(f"elastic_hvp of {name}")
+    return list(dict.fromkeys(missing))
+
+
+def use_compiled(system) -> bool:
+    """Whether ``add_to_pyomo`` writes ``system``'s elastic forces as the grey box.
+
+    True for ``pyomo_forces='compiled'`` when the compiled element code is available.  When it
+    is not (no C compiler, a failed build, ``PYOMO_ANCF_NO_C``), the expressions are written
+    instead, with one ``RuntimeWarning`` per process that names the cost; under ``CI=true`` a
+    ``RuntimeError`` instead, so that CI never measures the slow route by accident.
+    """
+    if getattr(system, "pyomo_forces", "expressions") != "compiled":
+        return False
+    missing = missing_kernels(system)
+    if not missing:
+        return True
+    msg = (f"FlexibleMultibodySystem.pyomo_forces='compiled': the compiled element code is not available "
+           f"({', '.join(missing)}); the elastic forces are written as expressions instead, which costs "
+           f"{FALLBACK_COST}")
+    if os.environ.get("CI") == "true":
+        raise RuntimeError(f"{msg} (an error under CI=true)")
+    if msg not in _warned:
+        _warned.add(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=3)
+    return False
 
 
 class ElasticForces:
@@ -83,7 +129,6 @@ class ElasticForces:
         jr, jc, hr, hc = [], [], [], []
         jac_parts, hess_parts = [], []
         for g in layout.groups:
-            nd, E = g.element.n_dofs, g.n
             hess = elastic_hessian(g.element)
             # element coordinate (a, e) -> position in a point's input block, -1 where fixed
             local = np.where(g.valid, pos[g.idx_clip], -1).T  # (nd, E)
@@ -215,7 +260,8 @@ class _GreyBoxMixin:
 
     def consistent_outputs(self, input_values):
         """The outputs at ``input_values``: the start of the output variables (see ``NLPInterface``)."""
-        return self.forces.evaluate(input_values)
+        # the kernel of evaluate_outputs (the force-only kernel differs in the last bits)
+        return self.forces.evaluate(input_values, jacobian=True)[0]
 
 
 def ElasticForceGreyBox(forces: ElasticForces, input_names, output_names):

@@ -129,11 +129,13 @@ def add_to_pyomo(system, block, time, x, dxdt, u, xi, scale):
             memo[key] = c
         return memo[key]
 
-    compiled = getattr(system, "pyomo_forces", "expressions") == "compiled"
+    from pyomo_ancf.multibody.compiled_forces import add_grey_box, use_compiled
+
+    compiled = use_compiled(system)
+    # the route taken (a solve reports it: Solution.info['pyomo_forces'])
+    block.pyomo_ancf_forces = "compiled" if compiled else "expressions"
     if compiled:
         # one grey box of compiled element code for the elastic forces at every point
-        from pyomo_ancf.multibody.compiled_forces import add_grey_box
-
         elastic = add_grey_box(system, block, time, x, xi)
     Qt = {}
     for t in time:

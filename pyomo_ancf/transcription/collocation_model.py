@@ -392,6 +392,9 @@ class CollocationModel:
         sol.info["nl_constraints"] = report.n_constraints
         sol.info["nlp_reused"] = report.reused_interface and not written
         sol.info["nlp_scaling"] = report.nlp_scaling
+        forces = getattr(self.model.ode, "pyomo_ancf_forces", None)
+        if forces is not None:  # how a flexible system's elastic forces entered the NLP
+            sol.info["pyomo_forces"] = forces
         sol.info["mumps_blas"] = report.blas
         if report.mumps is not None:
             sol.info["mumps"] = dict(report.mumps)

@@ -1,0 +1,214 @@
+"""The elastic forces as compiled code inside the Pyomo model (pyomo_ancf.multibody.compiled_forces).
+
+The derivatives of the batched evaluator against finite differences and by Taylor tests, the
+collocation NLP of the compiled route against the expression route (values, Jacobian and
+Hessian of the Lagrangian at a random point), one solve on both routes, and the bad input
+and fallback cases.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pyomo_ancf.models import flexible_link
+
+
+def _forces(n_elements=2, n_points=3):
+    from pyomo_ancf.multibody.compiled_forces import ElasticForces
+
+    link = flexible_link.flexible_link(n_elements)
+    return link, ElasticForces(link, n_points)
+
+
+def _random_inputs(link, forces, rng, size=0.05):
+    """Coordinates near the reference configuration at every point (deformed by ``size``)."""
+    q0 = link.x0[: link.n_coordinates][forces.coords]
+    return (q0[None, :] + size * rng.standard_normal((forces.T, forces.nI))).ravel()
+
+
+def _sparse(values, rows, cols, n):
+    from scipy.sparse import coo_matrix
+
+    return coo_matrix((values, (rows, cols)), shape=(n, n)).toarray()
+
+
+def _slope(h, r):
+    return np.polyfit(np.log(h), np.log(r), 1)[0]
+
+
+def test_jacobian_and_hessian_agree_with_finite_differences():
+    rng = np.random.default_rng(0)
+    link, f = _forces()
+    z = _random_inputs(link, f, rng)
+    lam = rng.standard_normal(f.n_inputs)
+    F, jv = f.evaluate(z, jacobian=True)
+    np.testing.assert_allclose(F, f.evaluate(z), rtol=1e-13, atol=1e-13 * np.abs(F).max())
+    J = _sparse(jv, f.jac_rows, f.jac_cols, f.n_inputs)
+    H = _sparse(f.hessian(z, lam), f.hess_rows, f.hess_cols, f.n_inputs)
+    assert np.all(f.hess_rows >= f.hess_cols)  # the lower triangle, as PyNumero asks
+    H = H + np.tril(H, -1).T
+    h = 1e-6
+    J_fd = np.empty_like(J)
+    for k in range(f.n_inputs):
+        e = np.zeros(f.n_inputs)
+        e[k] = h
+        J_fd[:, k] = (f.evaluate(z + e) - f.evaluate(z - e)) / (2 * h)
+    np.testing.assert_allclose(J, J_fd, rtol=1e-6, atol=1e-6 * np.abs(J).max())
+    # H = d2(lam^T F)/dz2 = d(J^T lam)/dz
+    H_fd = np.empty_like(H)
+    for k in range(f.n_inputs):
+        e = np.zeros(f.n_inputs)
+        e[k] = h
+        jp = _sparse(f.evaluate(z + e, jacobian=True)[1], f.jac_rows, f.jac_cols, f.n_inputs)
+        jm = _sparse(f.evaluate(z - e, jacobian=True)[1], f.jac_rows, f.jac_cols, f.n_inputs)
+        H_fd[:, k] = (jp - jm).T @ lam / (2 * h)
+    np.testing.assert_allclose(H, H_fd, rtol=1e-6, atol=1e-6 * np.abs(H).max())
+    # block sparsity: no entry couples two points
+    point = np.arange(f.n_inputs) // f.nI
+    assert np.all(point[f.jac_rows] == point[f.jac_cols]) and np.all(point[f.hess_rows] == point[f.hess_cols])
+
+
+def test_taylor_remainders_have_the_orders_of_exact_derivatives():
+    """|F(z + h d) - F(z) - h J d| = O(h^2) and the second-order remainder of lam^T F is O(h^3)."""
+    rng = np.random.default_rng(1)
+    link, f = _forces()
+    z = _random_inputs(link, f, rng)
+    d = rng.standard_normal(f.n_inputs) * 0.05
+    lam = rng.standard_normal(f.n_inputs)
+    F, jv = f.evaluate(z, jacobian=True)
+    J = _sparse(jv, f.jac_rows, f.jac_cols, f.n_inputs)
+    H = _sparse(f.hessian(z, lam), f.hess_rows, f.hess_cols, f.n_inputs)
+    H = H + np.tril(H, -1).T
+    hs = np.logspace(-1, -3, 7)
+    r1 = [np.linalg.norm(f.evaluate(z + h * d) - F - h * J @ d) for h in hs]
+    r2 = [abs(lam @ (f.evaluate(z + h * d) - F) - h * lam @ J @ d - 0.5 * h**2 * d @ H @ d) for h in hs]
+    assert _slope(hs, r1) == pytest.approx(2.0, abs=0.1)
+    assert _slope(hs, r2) == pytest.approx(3.0, abs=0.1)
+
+
+def _nlp(route, n_elements=2):
+    """The collocation NLP of the single link's turn on ``route`` (PyNumero, at the model's start)."""
+    from pyomo_ancf.solver.nlp_interface import NLPInterface
+    from pyomo_ancf.transcription import Collocation
+
+    link = flexible_link.flexible_link(n_elements).with_pyomo_forces(route)
+    cm = Collocation(nfe=2, ncp=2).transcribe(flexible_link.turn_problem(link, hub_at_rest=False))
+    return NLPInterface(cm.model).nlp
+
+
+def _full(H):
+    """A symmetric matrix from a Hessian given as one triangle or as both."""
+    H = H.toarray()
+    if not np.any(np.triu(H, 1)) or not np.any(np.tril(H, -1)):
+        H = H + H.T - np.diag(np.diag(H))
+    return H
+
+
+def test_compiled_and_expression_routes_give_the_same_nlp(require_ipopt):
+    """At a random point: the same row values, and the Jacobian and Hessian of the Lagrangian of the
+    compiled NLP reduced onto the expression NLP's unknowns (the grey box's outputs eliminated by
+    their own rows) are those of the expression NLP, to 1e-10."""
+    expr, comp = _nlp("expressions"), _nlp("compiled")
+    names_x, names_c = expr.primals_names(), comp.primals_names()
+    rows_x, rows_c = expr.constraint_names(), comp.constraint_names()
+    at_c = {name: k for k, name in enumerate(names_c)}
+    row_c = {name: k for k, name in enumerate(rows_c)}
+    shared = np.array([at_c[name] for name in names_x])  # every unknown of the expression NLP
+    outputs = np.setdiff1d(np.arange(len(names_c)), shared)
+    shared_rows = np.array([row_c[name] for name in rows_x])
+    output_rows = np.setdiff1d(np.arange(len(rows_c)), shared_rows)
+    assert outputs.size == output_rows.size > 0
+    assert all("ancf_elastic" in names_c[k] for k in outputs)
+
+    rng = np.random.default_rng(2)
+    x = expr.init_primals() + 0.05 * rng.standard_normal(len(names_x))
+    lam = rng.standard_normal(len(rows_x))
+    expr.set_primals(x)
+    expr.set_duals(lam)
+    g_x, J_x, H_x = expr.evaluate_constraints(), expr.evaluate_jacobian().toarray(), _full(expr.evaluate_hessian_lag())
+
+    # the compiled NLP at the same unknowns, its outputs where their rows hold
+    y = np.zeros(len(names_c))
+    y[shared] = x
+    comp.set_primals(y)
+    J = comp.evaluate_jacobian().toarray()
+    C_out, C_z = J[np.ix_(output_rows, outputs)], J[np.ix_(output_rows, shared)]
+    y[outputs] -= np.linalg.solve(C_out, comp.evaluate_constraints()[output_rows])  # the rows are linear in them
+    comp.set_primals(y)
+    g, J = comp.evaluate_constraints(), comp.evaluate_jacobian().toarray()
+    assert np.abs(g[output_rows]).max() <= 1e-12 * max(1.0, np.abs(y[outputs]).max())
+    # the outputs as functions of the unknowns: d outputs / dz = -C_out^-1 C_z
+    P = np.zeros((len(names_c), len(names_x)))
+    P[shared, np.arange(len(names_x))] = 1.0
+    P[outputs] = -np.linalg.solve(C_out, C_z)
+    # the output rows' multipliers that make the Lagrangian stationary in the outputs
+    A_out = J[np.ix_(shared_rows, outputs)]
+    duals = np.zeros(len(rows_c))
+    duals[shared_rows] = lam
+    duals[output_rows] = -np.linalg.solve(C_out.T, A_out.T @ lam)
+    comp.set_duals(duals)
+    H = _full(comp.evaluate_hessian_lag())
+
+    def close(a, b):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(b).max()))
+
+    close(g[shared_rows], g_x)
+    close(J[shared_rows] @ P, J_x)
+    close(P.T @ H @ P, H_x)
+
+
+def test_one_solve_on_both_routes(require_ipopt):
+    from pyomo_ancf.multibody import RigidMotion
+    from pyomo_ancf.transcription import Collocation
+
+    sols = {}
+    for route in ("expressions", "compiled"):
+        link = flexible_link.flexible_link(1).with_pyomo_forces(route)
+        pb = flexible_link.turn_problem(link, hub_at_rest=False)
+        sols[route] = Collocation(nfe=4, ncp=3).solve(pb, RigidMotion(final=[1.0]))
+    assert sols["expressions"].status == sols["compiled"].status == "optimal"
+    assert sols["compiled"].objective == pytest.approx(sols["expressions"].objective, rel=1e-8)
+    np.testing.assert_allclose(sols["compiled"].states, sols["expressions"].states, atol=1e-6)
+    assert sols["compiled"].info["pyomo_forces"] == "compiled"
+    assert sols["expressions"].info["pyomo_forces"] == "expressions"
+
+
+@pytest.mark.parametrize("value", ["fast", None, 1])
+def test_a_bad_route_names_the_field_and_the_value(value):
+    from pyomo_ancf.multibody import FlexibleMultibodySystem
+
+    link = flexible_link.flexible_link(1)
+    with pytest.raises(ValueError, match=r"pyomo_forces must be one of \('expressions', 'compiled'\), got " +
+                       repr(repr(value))[1:-1]):
+        link.with_pyomo_forces(value)
+    with pytest.raises(ValueError, match="FlexibleMultibodySystem.pyomo_forces"):
+        FlexibleMultibodySystem(link.model, pyomo_forces=value)
+
+
+def test_without_compiled_code_the_expressions_are_used_with_one_warning(monkeypatch):
+    import warnings
+
+    import pyomo.environ as pyo
+
+    from pyomo_ancf.multibody import compiled_forces
+    from pyomo_ancf.transcription import Collocation
+
+    monkeypatch.setattr(compiled_forces, "missing_kernels", lambda system: ["elastic_q of BerzeriShabanaBeam"])
+    monkeypatch.setattr(compiled_forces, "_warned", set())
+    monkeypatch.delenv("CI", raising=False)
+    link = flexible_link.flexible_link(1).with_pyomo_forces("compiled")
+    pb = flexible_link.turn_problem(link, hub_at_rest=False)
+    with pytest.warns(RuntimeWarning, match="elastic_q of BerzeriShabanaBeam.*expressions") as record:
+        cm = Collocation(nfe=2, ncp=2).transcribe(pb)
+        Collocation(nfe=2, ncp=2).transcribe(pb)
+    assert len([w for w in record if issubclass(w.category, RuntimeWarning)]) == 1
+    from pyomo.contrib.pynumero.interfaces.external_grey_box import ExternalGreyBoxBlock
+
+    assert not list(cm.model.component_objects(ExternalGreyBoxBlock, descend_into=True))
+    assert len(list(cm.model.component_data_objects(pyo.Expression))) > 0
+    monkeypatch.setenv("CI", "true")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(RuntimeError, match="CI=true"):
+            Collocation(nfe=2, ncp=2).transcribe(pb)
