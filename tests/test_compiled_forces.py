@@ -172,6 +172,10 @@ def test_one_solve_on_both_routes(require_ipopt):
     np.testing.assert_allclose(sols["compiled"].states, sols["expressions"].states, atol=1e-6)
     assert sols["compiled"].info["pyomo_forces"] == "compiled"
     assert sols["expressions"].info["pyomo_forces"] == "expressions"
+    for sol in sols.values():  # where the time went (Ipopt's timing statistics)
+        t = sol.info["timing"]
+        assert {"build", "handover", "ipopt", "function_evaluations", "hessian", "linear_solver"} <= set(t)
+        assert 0 < t["function_evaluations"] <= t["ipopt"] and 0 < t["linear_solver"] <= t["ipopt"]
 
 
 @pytest.mark.parametrize("value", ["fast", None, 1])
@@ -212,3 +216,22 @@ def test_without_compiled_code_the_expressions_are_used_with_one_warning(monkeyp
         warnings.simplefilter("error")
         with pytest.raises(RuntimeError, match="CI=true"):
             Collocation(nfe=2, ncp=2).transcribe(pb)
+
+
+def test_ipopt_timing_reads_the_wall_seconds():
+    from pyomo_ancf.solver.pyomo_solve import ipopt_timing
+
+    log = """
+OverallAlgorithm....................:      0.065 (sys:      0.004 wall:      0.211)
+PDSystemSolverTotal.................:      0.019 (sys:      0.000 wall:      0.047)
+ LinearSystemFactorization..........:      0.000 (sys:      0.000 wall:      0.010)
+Function Evaluations................:      0.036 (sys:      0.002 wall:      0.109)
+ Objective function.................:      0.001 (sys:      0.000 wall:      0.001)
+ Objective function gradient........:      0.001 (sys:      0.000 wall:      0.002)
+ Lagrangian Hessian.................:      0.023 (sys:      0.002 wall:      0.065)
+"""
+    t = ipopt_timing(log)
+    assert t["ipopt"] == 0.211 and t["linear_solver"] == 0.047 and t["factorization"] == 0.010
+    assert t["function_evaluations"] == 0.109 and t["hessian"] == 0.065
+    assert t["objective"] == 0.001 and t["objective_gradient"] == 0.002 and t["back_solve"] == 0.0
+    assert ipopt_timing("EXIT: Invalid option encountered.") is None

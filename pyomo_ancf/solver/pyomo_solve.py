@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -106,6 +107,44 @@ def _user_scaling(model, nlp, problem, options):
     return source
 
 
+#: Ipopt's timing statistics (wall seconds) that :func:`ipopt_timing` reports, by its own labels.
+TIMING_LABELS = {
+    "ipopt": "OverallAlgorithm",
+    "function_evaluations": "Function Evaluations",
+    "objective": "Objective function",
+    "objective_gradient": "Objective function gradient",
+    "constraints": "Equality constraints",
+    "jacobian": "Equality constraint Jacobian",
+    "hessian": "Lagrangian Hessian",
+    "linear_solver": "PDSystemSolverTotal",
+    "factorization": "LinearSystemFactorization",
+    "symbolic_factorization": "LinearSystemSymbolicFactorization",
+    "back_solve": "LinearSystemBackSolve",
+}
+
+
+def ipopt_timing(text: str) -> dict | None:
+    """The wall seconds of Ipopt's timing statistics in its log ``text`` (keys of :data:`TIMING_LABELS`).
+
+    ``function_evaluations`` is the time in the NLP's callbacks (objective, rows, Jacobian,
+    Hessian: for a Pyomo model the ASL, and the Python of any grey box); ``linear_solver``
+    the primal-dual system solves (MUMPS' factorizations and back solves, which
+    ``factorization``, ``symbolic_factorization`` and ``back_solve`` split); ``ipopt`` all of
+    Ipopt's algorithm.  ``None`` when the log has no timing statistics (an early failure).
+    """
+    import re
+
+    found = {}
+    for line in text.splitlines():
+        m = re.match(r"\s*([A-Za-z][A-Za-z0-9 ]*?)\.*:\s*([0-9.eE+-]+)\s*\(sys:\s*[0-9.eE+-]+\s*wall:\s*([0-9.eE+-]+)\)",
+                     line)
+        if m:
+            found.setdefault(m.group(1).strip(), float(m.group(3)))
+    if "OverallAlgorithm" not in found:
+        return None
+    return {key: found.get(label, 0.0) for key, label in TIMING_LABELS.items()}
+
+
 def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterface | None = None,
                 multipliers: Multipliers | None = None, abandon_on_restoration: bool = False) -> SolveReport:
     """Solve a Pyomo model with Ipopt through PyNumero and cyipopt.
@@ -193,6 +232,15 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
     if scaling_source is not None:
         ipopt_options["nlp_scaling_method"] = "user-scaling"
     to_ipopt, controls = split_controls(ipopt_options)
+    timing_log = None
+    if not {"output_file", "print_timing_statistics"} & set(to_ipopt):
+        # Ipopt's timing statistics into a log of its own (the console stays as print_level says):
+        # where the time went (SolveReport.timing)
+        import tempfile
+
+        fd, timing_log = tempfile.mkstemp(prefix="pyomo_ancf_ipopt_", suffix=".log")
+        os.close(fd)
+        to_ipopt = {**to_ipopt, "output_file": timing_log, "file_print_level": 3, "print_timing_statistics": "yes"}
     for key, value in to_ipopt.items():
         problem.add_option(key, value)
     watch = MumpsWatch(controls)
@@ -201,6 +249,17 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
         x, info = problem.solve(problem.x_init(), **start_duals)
     finally:  # the controls are cleared even when a callback raised
         mumps = watch.read()
+        timing = None
+        if timing_log is not None:
+            try:
+                with open(timing_log, errors="replace") as fh:
+                    timing = ipopt_timing(fh.read())
+            except OSError:
+                pass
+            try:
+                os.remove(timing_log)
+            except OSError:
+                pass
     solve_seconds = time.perf_counter() - t1
     nlp.set_primals(x)
     nlp.set_duals(info["mult_g"])
@@ -239,5 +298,6 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
                                 np.array(info["mult_x_U"], dtype=float)),
         blas=mumps_blas(),
         mumps=mumps,
+        timing=timing,
     )
 

@@ -87,6 +87,9 @@ class SolveReport:
     #: what MUMPS reported over the solve, and whether the requested MUMPS controls were applied
     #: (:meth:`~pyomo_ancf.solver.mumps_controls.MumpsStatistics.read`; ``None`` without the interposer)
     mumps: dict | None = None
+    #: where Ipopt's time went, wall seconds from its timing statistics
+    #: (:func:`~pyomo_ancf.solver.pyomo_solve.ipopt_timing`; ``None`` if they were not recorded)
+    timing: dict | None = None
 
 
 class IterationProgress:

@@ -392,6 +392,9 @@ class CollocationModel:
         sol.info["nl_constraints"] = report.n_constraints
         sol.info["nlp_reused"] = report.reused_interface and not written
         sol.info["nlp_scaling"] = report.nlp_scaling
+        # where the time went: build, hand-over, Ipopt, and in Ipopt the callbacks and the linear solver
+        sol.info["timing"] = {"build": self.build_seconds, "handover": sol.handover_seconds,
+                              **(report.timing or {"ipopt": report.solve_seconds})}
         forces = getattr(self.model.ode, "pyomo_ancf_forces", None)
         if forces is not None:  # how a flexible system's elastic forces entered the NLP
             sol.info["pyomo_forces"] = forces
