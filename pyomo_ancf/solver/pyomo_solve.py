@@ -134,12 +134,13 @@ def ipopt_timing(text: str) -> dict | None:
     """
     import re
 
+    number = r"[0-9.eE+-]+"
+    pattern = re.compile(rf"\s*([A-Za-z][A-Za-z0-9 ]*?)\.*:\s*{number}\s*\(sys:\s*{number}\s*wall:\s*({number})\)")
     found = {}
     for line in text.splitlines():
-        m = re.match(r"\s*([A-Za-z][A-Za-z0-9 ]*?)\.*:\s*([0-9.eE+-]+)\s*\(sys:\s*[0-9.eE+-]+\s*wall:\s*([0-9.eE+-]+)\)",
-                     line)
+        m = pattern.match(line)
         if m:
-            found.setdefault(m.group(1).strip(), float(m.group(3)))
+            found.setdefault(m.group(1).strip(), float(m.group(2)))
     if "OverallAlgorithm" not in found:
         return None
     return {key: found.get(label, 0.0) for key, label in TIMING_LABELS.items()}
