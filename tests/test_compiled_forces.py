@@ -1,9 +1,10 @@
-"""The elastic forces as compiled code inside the Pyomo model (pyomo_ancf.multibody.compiled_forces).
+"""The elastic forces as compiled code inside the Pyomo model (FlexibleMultibodySystem.pyomo_forces).
 
-The derivatives of the batched evaluator against finite differences and by Taylor tests, the
-collocation NLP of the compiled route against the expression route (values, Jacobian and
-Hessian of the Lagrangian at a random point), one solve on both routes, and the bad input
-and fallback cases.
+The routes 'compiled' (AMPL external functions, pyomo_ancf.multibody.external_forces) and
+'grey_box' (pyomo_ancf.multibody.grey_box_forces) against the expression route: the
+derivatives of the batched evaluator against finite differences and by Taylor tests, the
+collocation NLPs (values, Jacobian and Hessian of the Lagrangian at a random point, to
+1e-10), one solve on every route, the bad input and fallback cases.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pyomo_ancf.models import flexible_link
 
 
 def _forces(n_elements=2, n_points=3):
-    from pyomo_ancf.multibody.compiled_forces import ElasticForces
+    from pyomo_ancf.multibody.grey_box_forces import ElasticForces
 
     link = flexible_link.flexible_link(n_elements)
     return link, ElasticForces(link, n_points)
@@ -105,11 +106,38 @@ def _full(H):
     return H
 
 
-def test_compiled_and_expression_routes_give_the_same_nlp(require_ipopt):
-    """At a random point: the same row values, and the Jacobian and Hessian of the Lagrangian of the
-    compiled NLP reduced onto the expression NLP's unknowns (the grey box's outputs eliminated by
-    their own rows) are those of the expression NLP, to 1e-10."""
+def test_the_compiled_route_gives_the_expression_routes_nlp(require_ipopt):
+    """The same unknowns and rows; at a random point the same values, Jacobian and Hessian of the
+    Lagrangian to 1e-10, and the compiled Jacobian's Taylor remainder is O(h^2)."""
     expr, comp = _nlp("expressions"), _nlp("compiled")
+    assert comp.primals_names() == expr.primals_names() and comp.constraint_names() == expr.constraint_names()
+    rng = np.random.default_rng(3)
+    x = expr.init_primals() + 0.05 * rng.standard_normal(expr.n_primals())
+    lam = rng.standard_normal(expr.n_constraints())
+    values = []
+    for nlp in (expr, comp):
+        nlp.set_primals(x)
+        nlp.set_duals(lam)
+        J, H = nlp.evaluate_jacobian().toarray(), _full(nlp.evaluate_hessian_lag())
+        values.append((nlp.evaluate_constraints(), J, H))
+    for a, b in zip(values[1], values[0]):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(b).max()))
+    # the ASL called the library: the rows of the elastic forces are external-function calls
+    g, J, _ = values[1]
+    d = 0.05 * rng.standard_normal(x.size)
+    hs = np.logspace(-1, -3, 7)
+    r = []
+    for h in hs:
+        comp.set_primals(x + h * d)
+        r.append(np.linalg.norm(comp.evaluate_constraints() - g - h * J @ d))
+    assert _slope(hs, r) == pytest.approx(2.0, abs=0.1)
+
+
+def test_the_grey_box_route_reduces_to_the_expression_routes_nlp(require_ipopt):
+    """At a random point: the same row values, and the Jacobian and Hessian of the Lagrangian of the
+    grey-box NLP reduced onto the expression NLP's unknowns (the grey box's outputs eliminated by
+    their own rows) are those of the expression NLP, to 1e-10."""
+    expr, comp = _nlp("expressions"), _nlp("grey_box")
     names_x, names_c = expr.primals_names(), comp.primals_names()
     rows_x, rows_c = expr.constraint_names(), comp.constraint_names()
     at_c = {name: k for k, name in enumerate(names_c)}
@@ -158,24 +186,27 @@ def test_compiled_and_expression_routes_give_the_same_nlp(require_ipopt):
     close(P.T @ H @ P, H_x)
 
 
-def test_one_solve_on_both_routes(require_ipopt):
+def test_one_solve_on_every_route(require_ipopt):
     from pyomo_ancf.multibody import RigidMotion
     from pyomo_ancf.transcription import Collocation
 
     sols = {}
-    for route in ("expressions", "compiled"):
+    for route in ("expressions", "compiled", "grey_box"):
         link = flexible_link.flexible_link(1).with_pyomo_forces(route)
         pb = flexible_link.turn_problem(link, hub_at_rest=False)
         sols[route] = Collocation(nfe=4, ncp=3).solve(pb, RigidMotion(final=[1.0]))
-    assert sols["expressions"].status == sols["compiled"].status == "optimal"
-    assert sols["compiled"].objective == pytest.approx(sols["expressions"].objective, rel=1e-8)
-    np.testing.assert_allclose(sols["compiled"].states, sols["expressions"].states, atol=1e-6)
-    assert sols["compiled"].info["pyomo_forces"] == "compiled"
-    assert sols["expressions"].info["pyomo_forces"] == "expressions"
-    for sol in sols.values():  # where the time went (Ipopt's timing statistics)
+    ref = sols["expressions"]
+    for route, sol in sols.items():
+        assert sol.status == "optimal" and sol.info["pyomo_forces"] == route
+        assert sol.objective == pytest.approx(ref.objective, rel=1e-8)
+        np.testing.assert_allclose(sol.states, ref.states, atol=1e-6)
+        # where the time went (Ipopt's timing statistics)
         t = sol.info["timing"]
         assert {"build", "handover", "ipopt", "function_evaluations", "hessian", "linear_solver"} <= set(t)
         assert 0 < t["function_evaluations"] <= t["ipopt"] and 0 < t["linear_solver"] <= t["ipopt"]
+    # the same NLP: the same iterations
+    assert sols["compiled"].iterations == ref.iterations
+    assert sols["compiled"].info["nl_variables"] == ref.info["nl_variables"]
 
 
 @pytest.mark.parametrize("value", ["fast", None, 1])
@@ -183,39 +214,51 @@ def test_a_bad_route_names_the_field_and_the_value(value):
     from pyomo_ancf.multibody import FlexibleMultibodySystem
 
     link = flexible_link.flexible_link(1)
-    with pytest.raises(ValueError, match=r"pyomo_forces must be one of \('expressions', 'compiled'\), got " +
-                       repr(repr(value))[1:-1]):
+    routes = r"\('expressions', 'compiled', 'grey_box'\)"
+    with pytest.raises(ValueError, match=rf"pyomo_forces must be one of {routes}, got " + repr(repr(value))[1:-1]):
         link.with_pyomo_forces(value)
     with pytest.raises(ValueError, match="FlexibleMultibodySystem.pyomo_forces"):
         FlexibleMultibodySystem(link.model, pyomo_forces=value)
 
 
-def test_without_compiled_code_the_expressions_are_used_with_one_warning(monkeypatch):
+@pytest.mark.parametrize("route", ["compiled", "grey_box"])
+def test_without_compiled_code_the_expressions_are_used_with_one_warning(monkeypatch, route):
     import warnings
 
     import pyomo.environ as pyo
 
-    from pyomo_ancf.multibody import compiled_forces
+    from pyomo_ancf.multibody import force_routes
     from pyomo_ancf.transcription import Collocation
 
-    monkeypatch.setattr(compiled_forces, "missing_kernels", lambda system: ["elastic_q of BerzeriShabanaBeam"])
-    monkeypatch.setattr(compiled_forces, "_warned", set())
+    monkeypatch.setattr(force_routes, "route_problem", lambda system, r: "no funcadd.h (a test)")
+    monkeypatch.setattr(force_routes, "_warned", set())
     monkeypatch.delenv("CI", raising=False)
-    link = flexible_link.flexible_link(1).with_pyomo_forces("compiled")
+    link = flexible_link.flexible_link(1).with_pyomo_forces(route)
     pb = flexible_link.turn_problem(link, hub_at_rest=False)
-    with pytest.warns(RuntimeWarning, match="elastic_q of BerzeriShabanaBeam.*expressions") as record:
+    with pytest.warns(RuntimeWarning, match=f"pyomo_forces='{route}': no funcadd.h .a test.; .*expressions.*costs"
+                      ) as record:
         cm = Collocation(nfe=2, ncp=2).transcribe(pb)
         Collocation(nfe=2, ncp=2).transcribe(pb)
     assert len([w for w in record if issubclass(w.category, RuntimeWarning)]) == 1
-    from pyomo.contrib.pynumero.interfaces.external_grey_box import ExternalGreyBoxBlock
-
-    assert not list(cm.model.component_objects(ExternalGreyBoxBlock, descend_into=True))
+    assert cm.model.ode.pyomo_ancf_forces == "expressions"
+    assert not list(cm.model.component_objects(pyo.ExternalFunction, descend_into=True))
     assert len(list(cm.model.component_data_objects(pyo.Expression))) > 0
     monkeypatch.setenv("CI", "true")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(RuntimeError, match="CI=true"):
             Collocation(nfe=2, ncp=2).transcribe(pb)
+
+
+def test_the_library_problems_are_named(monkeypatch):
+    from pyomo_ancf.multibody import external_forces
+
+    monkeypatch.setenv("PYOMO_ANCF_NO_C", "1")
+    assert external_forces.library_problem() == "PYOMO_ANCF_NO_C is set"
+    monkeypatch.delenv("PYOMO_ANCF_NO_C")
+    monkeypatch.setattr(external_forces, "FUNCADD_DIRS", ())
+    monkeypatch.setenv("PYOMO_ANCF_FUNCADD_INCLUDE", "/nonexistent")
+    assert "funcadd.h" in external_forces.library_problem()
 
 
 def test_ipopt_timing_reads_the_wall_seconds():

@@ -261,6 +261,11 @@ class PlanarElement:
             )
         return self._functions[name]
 
+    def function_source(self, name: str) -> str:
+        """The generated Python source of function ``name`` (what :meth:`kernel` compiles)."""
+        self.function(name)
+        return self._sources[name]
+
     def kernel(self, name: str):
         """Compiled C kernel of function ``name`` (compiled or loaded on first use), or ``None``.
 

@@ -380,7 +380,7 @@ class MultibodyModel:
     def assemble(self, pyomo_forces: str = "expressions"):
         """The assembled :class:`~pyomo_ancf.multibody.system.FlexibleMultibodySystem`.
 
-        ``pyomo_forces`` (``'expressions'`` or ``'compiled'``): how its ``add_to_pyomo`` writes
+        ``pyomo_forces`` (``'expressions'``, ``'compiled'`` or ``'grey_box'``): how its ``add_to_pyomo`` writes
         the elastic forces (:meth:`~pyomo_ancf.multibody.system.FlexibleMultibodySystem.with_pyomo_forces`).
         """
         from pyomo_ancf.multibody.system import FlexibleMultibodySystem

@@ -129,26 +129,41 @@ def add_to_pyomo(system, block, time, x, dxdt, u, xi, scale):
             memo[key] = c
         return memo[key]
 
-    from pyomo_ancf.multibody.compiled_forces import add_grey_box, use_compiled
+    from pyomo_ancf.multibody.force_routes import forces_route
 
-    compiled = use_compiled(system)
+    route = forces_route(system)
     # the route taken (a solve reports it: Solution.info['pyomo_forces'])
-    block.pyomo_ancf_forces = "compiled" if compiled else "expressions"
-    if compiled:
+    block.pyomo_ancf_forces = route
+    grey = route == "grey_box"
+    if grey:
         # one grey box of compiled element code for the elastic forces at every point
+        from pyomo_ancf.multibody.grey_box_forces import add_grey_box
+
         elastic = add_grey_box(system, block, time, x, xi)
+    forces = {}
+    for g in layout.groups:
+        if route == "compiled" and not g.design:
+            # the element's compiled external function, one call per force component
+            from pyomo_ancf.multibody.external_forces import elastic_library
+
+            lib = elastic_library(g.element)
+            name = sympy_bridge.unique_name(block, "ancf_elastic")
+            block.add_component(name, pyo.ExternalFunction(library=str(lib.path), function=lib.function))
+            forces[id(g)] = functools.partial(_external_forces, block.component(name), g.element.n_dofs)
+        else:
+            forces[id(g)] = g.element.function("elastic")[0]
     Qt = {}
     for t in time:
         Q = [0.0] * nq
         if gravity_on:
             for I, val in Qg.items():
                 Q[I] += val
-        if compiled:
+        if grey:
             for I in range(nq):
                 if (t, I) in elastic:
                     Q[I] -= elastic[t, I]
-        for g in layout.groups if not compiled else ():
-            fn, _ = g.element.function("elastic")
+        for g in layout.groups if not grey else ():
+            fn = forces[id(g)]
             for e in range(g.n):
                 vals = fn(element_q(g, e, x, t), params(g, e), wrap)
                 for a in range(g.element.n_dofs):
@@ -175,6 +190,11 @@ def add_to_pyomo(system, block, time, x, dxdt, u, xi, scale):
     con = pyo.Constraint(time, range(n), rule=rule)
     block.add_component(sympy_bridge.unique_name(block, "ode"), con)
     return con
+
+
+def _external_forces(function, n_dofs, q, p, wrap):
+    """The element's forces as calls of its external function ``function(a, *q, *p)``, ``a < n_dofs``."""
+    return [function(a, *q, *p) for a in range(n_dofs)]
 
 
 def add_stress_to_pyomo(system, block, time, x, xi, squared=False):

@@ -151,11 +151,11 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
         return flexible_ipopt_settings(n_points, n_variables, elements_per_body=most)
 
     def __init__(self, model, pyomo_forces: str = "expressions"):
-        from pyomo_ancf.multibody.compiled_forces import check_pyomo_forces
+        from pyomo_ancf.multibody.force_routes import check_pyomo_forces
 
-        #: how :meth:`add_to_pyomo` writes the elastic forces: ``"expressions"`` (expression trees)
-        #: or ``"compiled"`` (one PyNumero grey box of the compiled element code,
-        #: :mod:`pyomo_ancf.multibody.compiled_forces`)
+        #: how :meth:`add_to_pyomo` writes the elastic forces: ``"expressions"`` (expression trees),
+        #: ``"compiled"`` (external functions of the compiled element code) or ``"grey_box"``
+        #: (:mod:`pyomo_ancf.multibody.force_routes`)
         self.pyomo_forces = check_pyomo_forces(pyomo_forces)
         self.model = model
         self.gravity = np.asarray(model.gravity, dtype=float)
@@ -180,15 +180,18 @@ class FlexibleMultibodySystem(SystemQuantities, Dynamics):
 
         Parameters
         ----------
-        pyomo_forces : {'expressions', 'compiled'}
-            ``'compiled'``: the elastic forces at all points are the outputs of one PyNumero
-            grey box evaluated by the compiled element code, with derivatives from the sympy
-            derivation (:mod:`pyomo_ancf.multibody.compiled_forces`); ``'expressions'``: as
-            expression trees in the model (the default).
+        pyomo_forces : {'expressions', 'compiled', 'grey_box'}
+            ``'compiled'``: every element force is a call of an AMPL external function of the
+            element's compiled code, with first and second derivatives from the sympy derivation
+            (:mod:`pyomo_ancf.multibody.external_forces`; the same NLP as the expressions);
+            ``'grey_box'``: the forces at all points are the outputs of one PyNumero grey box
+            (:mod:`pyomo_ancf.multibody.grey_box_forces`; a larger NLP); ``'expressions'``:
+            expression trees in the model (the default, the reference).  See
+            :mod:`pyomo_ancf.multibody.force_routes` for the fallback when C is unavailable.
         """
         import copy
 
-        from pyomo_ancf.multibody.compiled_forces import check_pyomo_forces
+        from pyomo_ancf.multibody.force_routes import check_pyomo_forces
 
         other = copy.copy(self)
         other.pyomo_forces = check_pyomo_forces(pyomo_forces, "FlexibleMultibodySystem.with_pyomo_forces")

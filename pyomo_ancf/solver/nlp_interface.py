@@ -43,7 +43,7 @@ class NLPInterface:
         self.grey_boxes = _grey_boxes(model)
         try:
             if self.grey_boxes:
-                # compiled model parts (pyomo_ancf.multibody.compiled_forces): PyNumero's NLP of the
+                # compiled model parts (pyomo_ancf.multibody.grey_box_forces): PyNumero's NLP of the
                 # ASL part and the grey boxes together
                 self.nlp = _GreyBoxNLP(model)
             else:

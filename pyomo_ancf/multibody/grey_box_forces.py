@@ -1,4 +1,8 @@
-"""The elastic forces of a flexible system inside a Pyomo model as compiled code (a PyNumero grey box).
+"""The elastic forces of a flexible system inside a Pyomo model as a PyNumero grey box (``pyomo_forces='grey_box'``).
+
+The route measured against the external functions of :mod:`.external_forces` (which
+``pyomo_forces='compiled'`` takes): it makes the NLP larger (the forces are unknowns with
+rows of their own) and Ipopt's path on it is another one (benchmarks/flexible_compiled_forces.py).
 
 The expression path (:mod:`.pyomo_backend`) writes every element's forces into the model
 as expression trees, which the NL writer writes and the ASL differentiates (about 36
@@ -19,32 +23,11 @@ the fixed sparsity of the Jacobian and Hessian, shared by the grey box and the t
 
 from __future__ import annotations
 
-import os
-import warnings
-
 import numpy as np
 
 from pyomo_ancf.ancf.second_derivatives import elastic_hessian
 
-__all__ = ["ElasticForces", "ElasticForceGreyBox", "PYOMO_FORCES", "check_pyomo_forces", "missing_kernels",
-           "use_compiled"]
-
-#: How ``add_to_pyomo`` writes the elastic forces: ``"expressions"`` (expression trees, the
-#: default) or ``"compiled"`` (this module's grey box).
-PYOMO_FORCES = ("expressions", "compiled")
-
-
-def check_pyomo_forces(value, what: str = "FlexibleMultibodySystem.pyomo_forces") -> str:
-    """``value`` if it is one of :data:`PYOMO_FORCES`, else a ``ValueError`` naming ``what`` and the value."""
-    if not isinstance(value, str) or value not in PYOMO_FORCES:
-        raise ValueError(f"{what} must be one of {PYOMO_FORCES}, got {value!r}")
-    return value
-
-
-#: What the fallback to the expression path costs (benchmarks/flexible_compiled_forces.py).
-FALLBACK_COST = "about three times the hand-over and Ipopt time on the flexible SCARA"
-
-_warned: set = set()
+__all__ = ["ElasticForces", "ElasticForceGreyBox", "add_grey_box", "missing_kernels"]
 
 
 def missing_kernels(system) -> list:
@@ -57,30 +40,6 @@ def missing_kernels(system) -> list:
         if elastic_hessian(g.element).kernel is None:
             missing.append(f"elastic_hvp of {name}")
     return list(dict.fromkeys(missing))
-
-
-def use_compiled(system) -> bool:
-    """Whether ``add_to_pyomo`` writes ``system``'s elastic forces as the grey box.
-
-    True for ``pyomo_forces='compiled'`` when the compiled element code is available.  When it
-    is not (no C compiler, a failed build, ``PYOMO_ANCF_NO_C``), the expressions are written
-    instead, with one ``RuntimeWarning`` per process that names the cost; under ``CI=true`` a
-    ``RuntimeError`` instead, so that CI never measures the slow route by accident.
-    """
-    if getattr(system, "pyomo_forces", "expressions") != "compiled":
-        return False
-    missing = missing_kernels(system)
-    if not missing:
-        return True
-    msg = (f"FlexibleMultibodySystem.pyomo_forces='compiled': the compiled element code is not available "
-           f"({', '.join(missing)}); the elastic forces are written as expressions instead, which costs "
-           f"{FALLBACK_COST}")
-    if os.environ.get("CI") == "true":
-        raise RuntimeError(f"{msg} (an error under CI=true)")
-    if msg not in _warned:
-        _warned.add(msg)
-        warnings.warn(msg, RuntimeWarning, stacklevel=3)
-    return False
 
 
 class ElasticForces:
@@ -301,8 +260,9 @@ def add_grey_box(system, block, time, x, xi):
     for g in system.layout.groups:
         if g.design:
             raise NotImplementedError(
-                "FlexibleMultibodySystem.pyomo_forces='compiled' does not take element design parameters "
-                f"(here {[system.parameter_names[l] for _, _, l in g.design]}); use pyomo_forces='expressions'"
+                "FlexibleMultibodySystem.pyomo_forces='grey_box' does not take element design parameters "
+                f"(here {[system.parameter_names[l] for _, _, l in g.design]}); "
+                "use pyomo_forces='compiled' or 'expressions'"
             )
     times = list(time)
     xi_v = np.array([pyo.value(xi[l]) for l in range(system.n_parameters)]) if system.n_parameters else None
