@@ -278,3 +278,30 @@ Function Evaluations................:      0.036 (sys:      0.002 wall:      0.1
     assert t["function_evaluations"] == 0.109 and t["hessian"] == 0.065
     assert t["objective"] == 0.001 and t["objective_gradient"] == 0.002 and t["back_solve"] == 0.0
     assert ipopt_timing("EXIT: Invalid option encountered.") is None
+
+
+def test_elements_with_design_parameters_keep_their_expressions():
+    """The library has no derivatives in the element parameters: elements with a design parameter
+    are written as expressions on the compiled route (the grey box refuses them)."""
+    import pyomo.environ as pyo
+
+    from pyomo_ancf.ancf import BerzeriShabanaBeam
+    from pyomo_ancf.multibody import MultibodyModel
+    from pyomo_ancf.transcription import Collocation
+
+    mb = MultibodyModel(gravity=None)
+    mb.add_body("arm", BerzeriShabanaBeam(), 1.0, 2, (0.0, 0.0), 0.0, rhoA=2.0, EA=300.0, EI=3.0)
+    mb.ground_joint("arm", 0, damping=0.1)
+    mb.motor("u", "arm")
+    mb.point_mass("arm", -1, 0.5)
+    mb.design_parameter("EI0", "arm", "EI", elements=[0])
+    for route in ("compiled", "grey_box"):
+        link = mb.assemble(pyomo_forces=route)
+        pb = flexible_link.turn_problem(link, hub_at_rest=False)
+        if route == "grey_box":
+            with pytest.raises(NotImplementedError, match="'grey_box' does not take element design parameters"):
+                Collocation(nfe=2, ncp=2).transcribe(pb)
+            continue
+        cm = Collocation(nfe=2, ncp=2).transcribe(pb)
+        assert cm.model.ode.pyomo_ancf_forces == "compiled"
+        assert not list(cm.model.component_objects(pyo.ExternalFunction, descend_into=True))
