@@ -87,8 +87,8 @@ class FlexibleScara:
         return np.stack(out, axis=-1)
 
 
-def _finish(mb: MultibodyModel) -> FlexibleScara:
-    system = mb.assemble()
+def _finish(mb: MultibodyModel, pyomo_forces: str = "expressions") -> FlexibleScara:
+    system = mb.assemble(pyomo_forces=pyomo_forces)
     return FlexibleScara(
         system=system,
         x0=system.x0.copy(),
@@ -109,6 +109,7 @@ def flexible_scara(
     phi2: float = 0.0,
     gravity=None,
     element: BerzeriShabanaBeam | None = None,
+    pyomo_forces: str = "expressions",
 ) -> FlexibleScara:
     """Flexible SCARA of Publication I, Sect. 4.2 (Berzeri–Shabana beams).
 
@@ -117,7 +118,8 @@ def flexible_scara(
     a damper ``damping`` [N m s/rad]; motor ``u1`` between ground and arm 1, motor
     ``u2`` between arm 1 and arm 2; point mass ``tip_mass`` [kg] at the TCP; no
     gravity (horizontal plane).  The initial state is undeformed at absolute
-    angles ``phi1``, ``phi2`` [rad], at rest.
+    angles ``phi1``, ``phi2`` [rad], at rest.  ``pyomo_forces``: how a collocation writes the
+    elastic forces (:mod:`pyomo_ancf.multibody.force_routes`).
     """
     el = element or BerzeriShabanaBeam()
     mb = MultibodyModel(gravity=gravity)
@@ -130,7 +132,7 @@ def flexible_scara(
     mb.motor("u1", "arm1")
     mb.motor("u2", "arm2", "arm1")
     mb.point_mass("arm2", -1, tip_mass)
-    return _finish(mb)
+    return _finish(mb, pyomo_forces)
 
 
 def sizing_scara(
