@@ -25,7 +25,8 @@ import argparse
 import dataclasses
 import time
 
-from pyomo_ancf.solver import IpoptOptions, mumps_blas
+from pyomo_ancf import IpoptOptions
+from pyomo_ancf.solver import mumps_blas
 
 
 def solve(n, nfe, route, max_iter):

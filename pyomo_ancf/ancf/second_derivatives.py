@@ -14,7 +14,7 @@ Berzeri–Shabana element: 107 s and 365 kB of source that way, against seconds 
 
 The generated function is ``elastic_hvp(q, p, w)`` with the upper triangle of ``H``
 (row-major, ``nd (nd + 1) / 2`` outputs); it is stored in the element's disk cache
-(part ``"hvp"``, verified like the element's own code) and compiled by :mod:`._ccompile`.
+(part ``"hvp"``, verified like the element's own code) and compiled by :mod:`pyomo_ancf.native.kernels`.
 """
 
 from __future__ import annotations
@@ -24,7 +24,9 @@ import time as _time
 import numpy as np
 import sympy as sp
 
-from pyomo_ancf.ancf import _cache, _ccompile, _codegen
+from pyomo_ancf.ancf import _codegen
+from pyomo_ancf.native import cache as _cache
+from pyomo_ancf.native.kernels import compile_function
 
 __all__ = ["ElasticHessian", "hessian_vector_expression", "elastic_hessian"]
 
@@ -96,7 +98,7 @@ class ElasticHessian:
             _cache.store(element.cache_stem, "hvp", source)
             self.generation_seconds = _time.perf_counter() - t0
         self.source = source
-        self.kernel = _ccompile.compile_function(FUNCTION, source)
+        self.kernel = compile_function(FUNCTION, source)
         self._python = None if self.kernel is not None else _codegen.compile_source(FUNCTION, source)
         self.iu = np.triu_indices(nd)
 

@@ -21,7 +21,7 @@ derivatives are computed differs (a test checks them to 1e-10).  The mass matrix
 plain coefficients.  Elements with design parameters among their parameters keep the
 expression path (the library has no derivatives in ``p``).
 
-The library is built with the C compiler of :mod:`pyomo_ancf.ancf._ccompile` against
+The library is built with the C compiler of :mod:`pyomo_ancf.native.build` against
 ASL's ``funcadd.h`` (:func:`funcadd_include`), stored in the element cache with a
 manifest, verified before use and rebuilt when damaged, like the element kernels.
 """
@@ -33,8 +33,10 @@ import logging
 import os
 from pathlib import Path
 
-from pyomo_ancf.ancf import _ccompile
 from pyomo_ancf.ancf.second_derivatives import elastic_hessian
+from pyomo_ancf.native import build as _build
+from pyomo_ancf.native.kernels import disabled
+from pyomo_ancf.native.translate import translate
 
 log = logging.getLogger(__name__)
 
@@ -134,9 +136,9 @@ def funcadd_include():
 
 def library_problem():
     """Why no external-function library can be built here (``None`` if it can)."""
-    if _ccompile.disabled():
+    if disabled():
         return "PYOMO_ANCF_NO_C is set"
-    if _ccompile.find_compiler() is None:
+    if _build.find_compiler() is None:
         return "no C compiler ($CC, cc, gcc)"
     if funcadd_include() is None:
         return ("no funcadd.h of the AMPL solver library (install libamplsolver / ampl-netlib-solvers headers, "
@@ -163,8 +165,8 @@ class ElasticLibrary:
         element.derive()
         self.n_dofs = nd = element.n_dofs
         self.n_params = n_p = len(element.p_symbols)
-        kq, cq, groups_q, *_ = _ccompile.translate(element.function_source("elastic_q"), "elastic_q")
-        kh, ch, groups_h, *_ = _ccompile.translate(elastic_hessian(element).source, "elastic_hvp")
+        kq, cq, groups_q, *_ = translate(element.function_source("elastic_q"), "elastic_q")
+        kh, ch, groups_h, *_ = translate(elastic_hessian(element).source, "elastic_hvp")
         if groups_q != ["q", "p"] or groups_h != ["q", "p", "w"]:
             raise ValueError(f"unexpected argument groups {groups_q}, {groups_h}")
         digest = hashlib.sha256((kq + kh).encode()).hexdigest()[:12]
@@ -172,18 +174,11 @@ class ElasticLibrary:
         source = _TEMPLATE % {"kernels": kq + kh.replace("#include <math.h>", ""), "nd": nd, "np": n_p,
                               "slots": SLOTS, "qk": cq, "hvp": ch, "name": self.function}
         include = funcadd_include()
-        compiler = _ccompile.find_compiler()
-        cflags = (*_ccompile.CFLAGS, f"-I{include}")
-        self.path = _ccompile._library_path(source, compiler, prefix="ancf_ampl", cflags=cflags)
-        usable, reason = _ccompile._usable_library(self.path)
-        self.compiled = False
-        if not usable:
-            if reason not in (None, "no manifest"):
-                from pyomo_ancf.ancf import _cache
-
-                _cache.warn_damaged(self.path, reason)
-            _ccompile._build(source, compiler, self.path, cflags=cflags)
-            self.compiled = True
+        compiler = _build.find_compiler()
+        cflags = (*_build.CFLAGS, f"-I{include}")
+        # verified against its manifest and loaded once here (a damaged library is rebuilt); the
+        # ASL loads it again by its path
+        _, self.path, self.compiled = _build.shared_library(source, compiler, prefix="ancf_ampl", cflags=cflags)
 
 
 _libraries: dict = {}

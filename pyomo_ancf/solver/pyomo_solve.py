@@ -299,6 +299,6 @@ def solve_pyomo(model, options: IpoptOptions | None = None, interface: NLPInterf
                                 np.array(info["mult_x_U"], dtype=float)),
         blas=mumps_blas(),
         mumps=mumps,
-        timing=timing,
+        timing=timing or {"ipopt": solve_seconds},
     )
 

@@ -88,7 +88,7 @@ class SolveReport:
     #: (:meth:`~pyomo_ancf.solver.mumps_controls.MumpsStatistics.read`; ``None`` without the interposer)
     mumps: dict | None = None
     #: where Ipopt's time went, wall seconds from its timing statistics
-    #: (:func:`~pyomo_ancf.solver.pyomo_solve.ipopt_timing`; ``None`` if they were not recorded)
+    #: (:func:`~pyomo_ancf.solver.pyomo_solve.ipopt_timing`; only ``"ipopt"`` when there are none)
     timing: dict | None = None
 
 

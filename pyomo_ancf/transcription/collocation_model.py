@@ -392,12 +392,9 @@ class CollocationModel:
         sol.info["nl_constraints"] = report.n_constraints
         sol.info["nlp_reused"] = report.reused_interface and not written
         sol.info["nlp_scaling"] = report.nlp_scaling
-        # where the time went: build, hand-over, Ipopt, and in Ipopt the callbacks and the linear solver
-        sol.info["timing"] = {"build": self.build_seconds, "handover": sol.handover_seconds,
-                              **(report.timing or {"ipopt": report.solve_seconds})}
-        forces = getattr(self.model.ode, "pyomo_ancf_forces", None)
-        if forces is not None:  # how a flexible system's elastic forces entered the NLP
-            sol.info["pyomo_forces"] = forces
+        # where the time went (in Ipopt: callbacks, linear solver); how a flexible system's forces entered
+        sol.info["timing"] = {"build": self.build_seconds, "handover": sol.handover_seconds, **(report.timing or {})}
+        sol.info.update({"pyomo_forces": f} if (f := getattr(self.model.ode, "pyomo_ancf_forces", None)) else {})
         sol.info["mumps_blas"] = report.blas
         if report.mumps is not None:
             sol.info["mumps"] = dict(report.mumps)
