@@ -45,6 +45,9 @@ class MeshStep:
     warm_start_abandoned_at: int | None = None
     #: taken from ``refine_mesh``'s checkpoint folder, not solved in this call
     kept: bool = False
+    #: where the time went (``Solution.info['timing']``: build, hand-over, Ipopt, its function
+    #: evaluations and linear solver, in seconds)
+    timing: dict | None = None
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -140,7 +143,7 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         if kept is None:
             step = MeshStep(nfe, sol.tf, sol.objective, sol.status, sol.iterations, sol.build_seconds,
                             sol.handover_seconds, sol.solve_seconds, change, sol.info.get("nlp_scaling"),
-                            sol.info.get("multipliers_from_nfe"), abandoned)
+                            sol.info.get("multipliers_from_nfe"), abandoned, timing=sol.info.get("timing"))
             if folder is not None and sol.optimal:
                 sol.info["mesh_step"] = step.as_dict()
                 sol.save(folder / f"nfe{nfe}")
@@ -155,7 +158,7 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
                 f"{'' if prev is None else f', change {change:.1e}'}"
                 f"{'' if step.multipliers_from_nfe is None else f', multipliers from nfe {step.multipliers_from_nfe}'}"
                 f"{'' if abandoned_at is None else f', warm start abandoned at iteration {abandoned_at}'}"
-                f"{', kept from the checkpoint' if step.kept else ''}"
+                f"{', kept from the checkpoint' if step.kept else ''}{_time_split(step.timing)}"
             )
         if not sol.optimal:
             return out
@@ -168,6 +171,14 @@ def refine_mesh(problem, start, coarsest=12, min_nfe=96, max_nfe=384, rtol=1e-4,
         # a mesh taken from the checkpoint has no model, hence no multipliers to carry
         carried = cm.mesh_multipliers() if carry_multipliers and cm is not None else False
         del cm  # its NLP (the ASL structures) is not needed for the next mesh
+
+
+def _time_split(timing) -> str:
+    """``'; build b + hand-over h + Ipopt i s (function evaluations f, linear solver l)'`` of a mesh's timing."""
+    if not timing or "function_evaluations" not in timing:
+        return ""
+    return (f"; build {timing['build']:.1f} + hand-over {timing['handover']:.1f} + Ipopt {timing['ipopt']:.1f} s "
+            f"(function evaluations {timing['function_evaluations']:.1f}, linear solver {timing['linear_solver']:.1f})")
 
 
 def _checkpoint_folder(checkpoint, problem, coarsest, ncp, scheme) -> Path:
