@@ -5,8 +5,10 @@
     python benchmarks/flexible_compiled_forces.py --routes expressions compiled grey_box
 
 For every element count per arm and mesh, each route of ``FlexibleMultibodySystem.pyomo_forces``
-solves the case study's problem (spline k = 10, penalty mu = 50, Radau ncp = 3, from the rigid
-elbow-right motion, ``mu_strategy adaptive``) on a fixed mesh of ``nfe`` elements:
+solves the case study's problem (spline k = 10, penalty mu = 50, Radau ncp = 3,
+``mu_strategy adaptive``) on a fixed mesh of ``nfe`` elements, the coarsest mesh from the
+rigid elbow-right motion, every finer one from the same route's solution on the mesh before
+(as the case study's mesh chain does; without the multipliers):
 
 * ``expressions``: the elastic forces as expression trees (the NL writer, the ASL's derivatives);
 * ``compiled``: AMPL external functions of the compiled element code (the same NLP);
@@ -22,24 +24,23 @@ difference from the expression route's tf (which must be below 1e-8 on the same 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 from pyomo_ancf import IpoptOptions
 from pyomo_ancf.solver import mumps_blas
 
 
-def solve(n, nfe, route, max_iter):
+def solve(n, nfe, route, max_iter, start=None):
+    """The case study's problem on ``route``, from the rigid elbow-right motion or from ``start``."""
     from pyomo_ancf.models.flexible_scara import ELBOW_RIGHT, flexible_scara, time_optimal_problem
     from pyomo_ancf.multibody import RigidMotion
     from pyomo_ancf.transcription import Collocation
 
-    base = flexible_scara(elements_per_arm=n)
-    scara = dataclasses.replace(base, system=base.system.with_pyomo_forces(route))
+    scara = flexible_scara(elements_per_arm=n, pyomo_forces=route)
     pb = time_optimal_problem(scara, "spline", "penalty", 10, 5.0)
     options = IpoptOptions(max_iter=max_iter, extra={"mu_strategy": "adaptive"})
     t0 = time.perf_counter()
-    sol = Collocation(nfe=nfe, ncp=3).solve(pb, RigidMotion(final=ELBOW_RIGHT, tf=5.0), options)
+    sol = Collocation(nfe=nfe, ncp=3).solve(pb, start or RigidMotion(final=ELBOW_RIGHT, tf=5.0), options)
     return sol, time.perf_counter() - t0
 
 
@@ -59,13 +60,16 @@ def main(argv=None):
     print(head)
     print("-" * len(head))
     for n in args.elements:
-        for nfe in args.nfe:
-            ref = None
+        starts, refs = {}, {}
+        for nfe in sorted(args.nfe):
             for route in args.routes:
-                sol, total = solve(n, nfe, route, args.max_iter)
+                # the first mesh from the rigid motion, a finer one from this route's last solution
+                sol, total = solve(n, nfe, route, args.max_iter, starts.get(route))
+                starts[route] = sol if sol.optimal else starts.get(route)
                 t = sol.info.get("timing", {})
                 if route == "expressions":
-                    ref = sol.tf
+                    refs[nfe] = sol.tf
+                ref = refs.get(nfe)
                 diff = f"{sol.tf - ref:12.1e}" if ref is not None else f"{'':12s}"
                 print(f"{n:6d} {nfe:4d} {route:>11s} {sol.info.get('nl_variables', 0):8d} {sol.build_seconds:6.2f} "
                       f"{sol.handover_seconds:9.2f} {sol.solve_seconds:7.2f} {sol.iterations:5d} "
