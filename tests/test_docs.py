@@ -22,14 +22,16 @@ SLOW_PAGES = {"flexible_arm.md", "sizing.md", "flexible_scara.md", "gradients.md
               "verification.md", "flexible_robot.md"}
 
 
+#: the pages with code (the results pages and some notes are tables and prose only)
+RUNNABLE = [p for p in PAGES if blocks(p)]
+
+
 @pytest.mark.parametrize(
-    "page", [pytest.param(p, marks=pytest.mark.slow) if p.name in SLOW_PAGES else p for p in PAGES],
-    ids=[str(p.relative_to(ROOT)) for p in PAGES],
+    "page", [pytest.param(p, marks=pytest.mark.slow) if p.name in SLOW_PAGES else p for p in RUNNABLE],
+    ids=[str(p.relative_to(ROOT)) for p in RUNNABLE],
 )
 def test_docs_page_runs(page, tmp_path, monkeypatch, require_ipopt):
     code = blocks(page)
-    if not code:
-        pytest.skip(f"{page.name} has no python blocks")
     monkeypatch.chdir(tmp_path)  # pages write results into the working directory
     namespace = {"__name__": f"docs_{page.stem}"}
     for i, block in enumerate(code):

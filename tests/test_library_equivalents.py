@@ -109,7 +109,8 @@ def test_cubic_hermite_is_scipys_cubic_hermite_spline(backward):
     np.testing.assert_allclose(ours, _reference_cubic_hermite(t, y, dy, tau), rtol=0, atol=1e-12)
     o = np.argsort(t)
     np.testing.assert_allclose(ours, si.CubicHermiteSpline(t[o], y[o], dy[o], axis=0)(tau).T, rtol=0, atol=1e-12)
-    assert CubicHermite(t, y, dy)(0.3).shape == (6, 1)
+    # one time, one state: (n,) like scipy's OdeSolution (the adjoint sweep reads one step's state)
+    assert CubicHermite(t, y, dy)(0.3).shape == (6,)
     # the slopes: dy at the nodes, and the old basis differentiated by hand in between
     spline = CubicHermite(t, y, dy)._spline
     np.testing.assert_allclose(spline(t, 1), dy, rtol=0, atol=1e-12)
