@@ -26,7 +26,12 @@ RIGID_SCARA_HARD_TF = 1.833518
 
 def _row(case, label, sol, seconds, reference, problem):
     err = abs(sol.tf - reference)
-    state_err = estimate_mesh_error(sol, problem).max_error if sol.optimal else float("nan")
+    if not sol.optimal:
+        state_err = float("nan")
+    elif "mesh_error" in sol.info:  # an adaptive solve carries its own
+        state_err = max(sol.info["mesh_error"]["errors"])
+    else:
+        state_err = estimate_mesh_error(sol, problem).max_error
     print(f"{case:28s} {label:26s} {sol.status:20s} {sol.tf:14.9f} {err:10.2e} {state_err:10.1e} {sol.tau.size:7d} "
           f"{seconds:8.1f}")
 

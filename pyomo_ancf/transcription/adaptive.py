@@ -211,27 +211,14 @@ class AdaptiveMesh:
                 del cm
                 continue
             aligned = False
-            if _stalled(history):
-                record.seconds = time.perf_counter() - t0
-                self._progress(record)
-                stop = "stalled"
-                break
-            rate = _slow_rate(history, ncp, self.tolerance, self.max_nfe)
-            if rate is None and _switches_multiply(history, self.tolerance):
-                record.seconds = time.perf_counter() - t0
-                self._progress(record)
-                stop = "chattering"
-                break
-            if rate is not None:
-                record.seconds = time.perf_counter() - t0
-                self._progress(record)
-                stop, slow = "slow", rate
-                break
-            mesh, record.split, record.merged = self._next_mesh(err, events, ncp)
+            stop, slow = self._hopeless(history, ncp)
+            if stop is None:
+                mesh, record.split, record.merged = self._next_mesh(err, events, ncp)
+                if mesh.size - 1 > self.max_nfe:
+                    stop = "max_nfe"
             record.seconds = time.perf_counter() - t0
             self._progress(record)
-            if mesh.size - 1 > self.max_nfe:
-                stop = "max_nfe"
+            if stop is not None:
                 break
             guess = sol
             carried = cm.mesh_multipliers() if self.carry_multipliers else False
@@ -239,6 +226,17 @@ class AdaptiveMesh:
         else:
             stop = "max_passes"
         return self._finish(sol, problem, history, stop, slow)
+
+    def _hopeless(self, history, ncp: int) -> tuple:
+        """``(stop, slow)``: why no further mesh is worth solving (``stop`` None: refine on)."""
+        if _stalled(history):
+            return "stalled", None
+        slow = _slow_rate(history, ncp, self.tolerance, self.max_nfe)
+        if slow is not None:
+            return "slow", slow
+        if _switches_multiply(history, self.tolerance):
+            return "chattering", None
+        return None, None
 
     def _switch_time_pass(self, collocation, problem, sol, events, options, history):
         """Solve the switch times of ``sol`` as unknowns; its Solution, or None when there is nothing to move.
@@ -352,17 +350,7 @@ class AdaptiveMesh:
             sol.message = f"mesh pass {len(history)} ({last.nfe} elements) ended {sol.status}: {sol.message}"
             return sol
         if stop != "converged":
-            reason = {"stalled": "the error stopped falling", "max_nfe": f"the next mesh exceeds {self.max_nfe} "
-                      "elements", "max_passes": f"{self.max_passes} passes were solved",
-                      "chattering": "the control's switches and saturations multiply as the mesh grows ("
-                      + " -> ".join(str(len(r.events)) for r in history if r.kind == "mesh")
-                      + " over the passes)" + _densest_events(last.events, sol.tf)
-                      + ": a chattering control, or one with more switches than the mesh resolves",
-                      "slow": "" if slow is None else (
-                          f"the error falls at order {slow[0]:.2g} in the number of elements, where the scheme's "
-                          f"is {slow[1]}: at that rate the tolerance takes about {slow[2]:.1e} elements, more than "
-                          f"max_nfe = {self.max_nfe}, so the mesh does not resolve the dynamics (fast modes of a "
-                          "flexible body, or a singular or chattering arc)")}[stop]
+            reason = self._stop_reason(stop, slow, history, sol.tf)
             arcs = "".join(f"; the switching function of control {a['control']} is near zero on "
                            f"[{a['start']:.6g}, {a['end']:.6g}] s: a singular or chattering arc, which a finer mesh "
                            f"does not resolve" for a in last.singular_arcs)
@@ -372,6 +360,25 @@ class AdaptiveMesh:
         if self.verify:
             _verify_into(sol, problem)
         return sol
+
+    def _stop_reason(self, stop: str, slow, history, tf: float) -> str:
+        """Why the loop ended without converging, as the message's words."""
+        if stop == "stalled":
+            return "the error stopped falling"
+        if stop == "max_nfe":
+            return f"the next mesh exceeds {self.max_nfe} elements"
+        if stop == "max_passes":
+            return f"{self.max_passes} passes were solved"
+        if stop == "slow":
+            return (f"the error falls at order {slow[0]:.2g} in the number of elements, where the scheme's is "
+                    f"{slow[1]}: at that rate the tolerance takes about {slow[2]:.1e} elements, more than max_nfe = "
+                    f"{self.max_nfe}, so the mesh does not resolve the dynamics (fast modes of a flexible body, or a "
+                    "singular or chattering arc)")
+        meshes = [r for r in history if r.kind == "mesh"]
+        counts = " -> ".join(str(len(r.events)) for r in meshes)
+        return (f"the control's switches and saturations multiply as the mesh grows ({counts} over the passes)"
+                f"{_densest_events(meshes[-1].events, tf)}: a chattering control, or one with more switches than "
+                "the mesh resolves")
 
 
 def _checked(moved, free, err, problem):

@@ -182,8 +182,6 @@ class CollocationModel:
         )
         self.mesh = mesh
         ctrl.add_to_pyomo(m, mesh, mc)
-        if col.switch_times is not None:
-            col.switch_times.fix_controls(m, tau, elem, fe)
 
         # initial state
         for i in range(n):
@@ -266,6 +264,7 @@ class CollocationModel:
         pb.control.initialize_pyomo(m, self.mesh, g)
         sw = self.collocation.switch_times
         if sw is not None:
+            # after the controls' own start, which would overwrite the arcs' fixed values
             sw.initialize(m, self.finite_elements, tf)
             sw.fix_controls(m, tau, self.element_of_point, self.finite_elements)
         # Derivative Vars from the discretization itself, never from the guess: a guess's own
@@ -467,8 +466,9 @@ class CollocationModel:
         nodes = pb.control.read_pyomo(m, self.mesh, U)
         xi = np.array([pyo.value(m.xi[l]) for l in range(pb.n_parameters)])
         col = self.collocation
+        fe = self.finite_elements
         if col.switch_times is not None:
-            tau, _ = col.switch_times.physical_tau(m, tau, self.element_of_point, self.finite_elements)
+            tau, fe = col.switch_times.physical_tau(m, tau, self.element_of_point, fe)
         return Solution(
             tau=tau,
             states=X,
@@ -483,19 +483,17 @@ class CollocationModel:
             control_names=list(pb.dynamics.control_names),
             control=pb.control.name,
             method=f"collocation {col.scheme} nfe={col.nfe} ncp={col.ncp}",
-            info=self._mesh_info(),
+            info=self._mesh_info(fe),
         )
 
-    def _mesh_info(self) -> dict:
+    def _mesh_info(self, finite_elements) -> dict:
         col = self.collocation
-        fe = self.finite_elements
         info = {"scheme": col.scheme, "ncp": int(col.ncp)}
         if col.switch_times is not None:
             m = self.model
-            _, fe = col.switch_times.physical_tau(m, self.tau, self.element_of_point, fe)
             info["switch_times"] = col.switch_times.times(m).tolist()
             info["switch_times_at_trust_bound"] = col.switch_times.at_trust_bound(m)
-        info["finite_elements"] = np.asarray(fe).tolist()
+        info["finite_elements"] = np.asarray(finite_elements).tolist()
         return info
 
     def costates(self, X=None, xi=None) -> np.ndarray:
